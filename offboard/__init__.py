@@ -1,0 +1,7 @@
+"""PF-MPC offboard control of quadcopters over MAVLink.
+
+The numerical core (``offboard.model``, ``offboard.estimation``, ``offboard.control``,
+``offboard.controller``) is pure numpy: no sockets, no pymavlink, no wall clock.
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,261 @@
+"""Configuration: frozen dataclasses with the paper's values as defaults, loadable from TOML.
+
+A TOML file mirrors the dataclasses: top-level ``dt_s`` and the tables ``[vehicle]``, ``[noise]``,
+``[filter]`` and ``[planner]``. Any key may be left out (the default stays); an unknown key is an
+error that names it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from offboard.model.params import VehicleParams
+
+Vec3 = tuple[float, float, float]
+Vec6 = tuple[float, float, float, float, float, float]
+
+RESAMPLING_SCHEMES = ("systematic", "stratified", "multinomial")
+
+
+class ConfigError(ValueError):
+    """A configuration value or file that cannot be used; the message names the key."""
+
+
+@dataclass(frozen=True)
+class NoiseParams:
+    """The paper's noise of the simulated world (truth), sec. IV-A.
+
+    process_var: Sigma_v, variances of the system noise xi on [a_n, a_e, a_d] (m/s^2)^2 and
+    [alpha_x, alpha_y, alpha_z] (rad/s^2)^2, per step of dt_s.
+    measurement_var: Sigma_w, variances of the measurement noise eta on position [n, e, d] m^2
+    and attitude [roll, pitch, yaw] rad^2.
+    The paper's planar values (x, z non-zero) are extended to the east axis, see docs/paper.md.
+    """
+
+    process_var: Vec6 = (0.03, 0.03, 0.03, 0.0, 0.0, 0.0)
+    measurement_var: Vec6 = (0.001, 0.001, 0.001, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    """Particle filter (eq. 17-20)."""
+
+    particles: int = 20  # M
+    resample_threshold: float = 0.5  # N_T as a fraction of M
+    resampling: str = "systematic"
+    # The filter's own model of the noise; defaults follow Sigma_v, Sigma_w plus what the paper
+    # leaves at zero (angular process noise, attitude and rate measurement), see docs/paper.md.
+    process_var: Vec6 = (0.03, 0.03, 0.03, 1.0, 1.0, 1.0)
+    position_var: Vec3 = (0.001, 0.001, 0.001)  # m^2
+    attitude_var: Vec3 = (1e-3, 1e-3, 1e-3)  # rad^2, used when the attitude is measured
+    rate_var: Vec3 = (1e-2, 1e-2, 1e-2)  # (rad/s)^2, used when body rates are measured
+    init_pos_std_m: float = 0.03
+    init_vel_std_m_s: float = 0.1
+    init_att_std_rad: float = 0.02
+    init_rate_std_rad_s: float = 0.02
+    max_gap_s: float = 5.0  # a longer gap between samples re-initializes the filter
+
+
+@dataclass(frozen=True)
+class PlannerParams:
+    """PF-MPC planner (eq. 21-29)."""
+
+    horizon: int = 40  # N_P
+    # Sigma_u over the paper's input [a_x, a_y, a_z, alpha_x, alpha_y, alpha_z]; mapped onto
+    # (thrust, p, q, r) as documented in docs/paper.md.
+    input_var: Vec6 = (10.5, 10.5, 10.5, 6.0, 6.0, 0.0)
+    lam: float = 0.46  # lambda of eq. 29
+    sigma_d2: float = 0.03  # sigma_d^2 of eq. 28
+    reference_ts_m: float = 3.0  # T_s of eq. 27, metres of horizontal progress
+    # T_s is shortened to this fraction of the horizontal distance to the target when that
+    # distance is short, so that vertical targets have a reference (inf: the paper's eq. 27).
+    reference_ts_max_fraction: float = 1.0 / 3.0
+    resample_threshold: float = 0.5  # N-bar_T as a fraction of M
+    resampling: str = "systematic"
+    process_noise: bool = True  # eq. 23 predicts with the system noise xi
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything the controller and the headless simulation need."""
+
+    dt_s: float = 0.01  # Delta, the model's sampling time
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    noise: NoiseParams = field(default_factory=NoiseParams)
+    filter: FilterParams = field(default_factory=FilterParams)
+    planner: PlannerParams = field(default_factory=PlannerParams)
+
+    def __post_init__(self) -> None:
+        _check_positive("dt_s", self.dt_s)
+        f, pl = self.filter, self.planner
+        if f.particles < 1:
+            raise ConfigError(f"filter.particles must be at least 1, got {f.particles}")
+        if pl.horizon < 1:
+            raise ConfigError(f"planner.horizon must be at least 1, got {pl.horizon}")
+        for name, scheme in (("filter.resampling", f.resampling), ("planner.resampling", pl.resampling)):
+            if scheme not in RESAMPLING_SCHEMES:
+                raise ConfigError(f"{name} must be one of {', '.join(RESAMPLING_SCHEMES)}, got {scheme!r}")
+        for name, value in (
+            ("filter.resample_threshold", f.resample_threshold),
+            ("planner.resample_threshold", pl.resample_threshold),
+            ("planner.lam", pl.lam),
+        ):
+            if not 0.0 <= value <= 1.0:
+                raise ConfigError(f"{name} must be within [0, 1], got {value}")
+        _check_positive("planner.sigma_d2", pl.sigma_d2)
+        _check_positive("planner.reference_ts_m", pl.reference_ts_m)
+        _check_positive("planner.reference_ts_max_fraction", pl.reference_ts_max_fraction, allow_inf=True)
+        _check_positive("filter.max_gap_s", f.max_gap_s, allow_inf=True)
+        for name, values in (
+            ("noise.process_var", self.noise.process_var),
+            ("noise.measurement_var", self.noise.measurement_var),
+            ("filter.process_var", f.process_var),
+            ("planner.input_var", pl.input_var),
+        ):
+            if not all(math.isfinite(v) and v >= 0 for v in values):
+                raise ConfigError(f"{name} must be non-negative numbers, got {values}")
+        for name, values in (
+            ("filter.position_var", f.position_var),
+            ("filter.attitude_var", f.attitude_var),
+            ("filter.rate_var", f.rate_var),
+        ):
+            if not all(math.isfinite(v) and v > 0 for v in values):
+                raise ConfigError(f"{name} must be positive numbers, got {values}")
+
+
+def _check_positive(name: str, value: float, allow_inf: bool = False) -> None:
+    ok = value > 0 and (math.isfinite(value) or (allow_inf and value == math.inf))
+    if not ok:
+        raise ConfigError(f"{name} must be a positive number, got {value}")
+
+
+def load_config(path: str | Path) -> Config:
+    """Read a TOML file into a Config; raises ConfigError with a one-line reason."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ConfigError(f"config file not found: {p}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read config file {p}: {exc}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
+    return config_from_dict(data)
+
+
+def config_from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
+    """Build a Config from nested dicts (as TOML gives), over ``base`` (default: the paper's)."""
+    return _build(Config, data, base or Config(), "")
+
+
+def config_to_dict(cfg: Any) -> dict[str, Any]:
+    """The inverse of config_from_dict: nested dicts of plain values (TOML/JSON-ready)."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        if dataclasses.is_dataclass(value):
+            out[f.name] = config_to_dict(value)
+        elif isinstance(value, tuple):
+            out[f.name] = list(value)
+        else:
+            out[f.name] = value
+    return out
+
+
+def to_toml(cfg: Config) -> str:
+    """Serialize a Config as TOML that load_config reads back to an equal Config."""
+    data = config_to_dict(cfg)
+    lines = [f"dt_s = {_toml_value(data.pop('dt_s'))}"]
+    for section, values in data.items():
+        lines.append(f"\n[{section}]")
+        lines.extend(f"{k} = {_toml_value(v)}" for k, v in values.items())
+    return "\n".join(lines) + "\n"
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, float):
+        if math.isinf(v):
+            return "inf" if v > 0 else "-inf"
+        return repr(v)
+    return str(v)
+
+
+def _build(cls: type, data: Any, base: Any, prefix: str) -> Any:
+    if not isinstance(data, dict):
+        raise ConfigError(f"{prefix.rstrip('.') or 'config'} must be a table")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in names:
+            where = f" in [{prefix.rstrip('.')}]" if prefix else ""
+            raise ConfigError(f"unknown config key '{prefix}{key}'{where}")
+    changes: dict[str, Any] = {}
+    for key, raw in data.items():
+        name = prefix + key
+        current = getattr(base, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = _build(type(current), raw, current, name + ".")
+        else:
+            changes[key] = _coerce(name, hints[key], raw)
+    try:
+        return dataclasses.replace(base, **changes)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def _coerce(name: str, hint: Any, raw: Any) -> Any:
+    origin = typing.get_origin(hint)
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(raw, list | tuple) or len(raw) != len(args):
+            raise ConfigError(f"{name} must be a list of {len(args)} numbers, got {raw!r}")
+        return tuple(_coerce(f"{name}[{i}]", a, v) for i, (a, v) in enumerate(zip(args, raw, strict=True)))
+    if origin in (typing.Union, types.UnionType):
+        raise ConfigError(f"{name}: unsupported type")
+    if hint is bool:
+        if not isinstance(raw, bool):
+            raise ConfigError(f"{name} must be true or false, got {raw!r}")
+        return raw
+    if hint is int:
+        if isinstance(raw, bool) or not isinstance(raw, int):
+            raise ConfigError(f"{name} must be an integer, got {raw!r}")
+        return raw
+    if hint is float:
+        if isinstance(raw, bool) or not isinstance(raw, int | float):
+            raise ConfigError(f"{name} must be a number, got {raw!r}")
+        value = float(raw)
+        if math.isnan(value):
+            raise ConfigError(f"{name} must be a number, got nan")
+        return value
+    if hint is str:
+        if not isinstance(raw, str):
+            raise ConfigError(f"{name} must be a string, got {raw!r}")
+        return raw
+    raise ConfigError(f"{name}: unsupported type {hint}")
+
+
+def with_overrides(cfg: Config, **paths: Any) -> Config:
+    """Replace dotted keys, e.g. with_overrides(cfg, **{"filter.particles": 100})."""
+    data: dict[str, Any] = {}
+    for path, value in paths.items():
+        node = data
+        parts = path.split(".")
+        for part in parts[:-1]:
+            node = node.setdefault(part, {})
+        node[parts[-1]] = list(value) if isinstance(value, tuple) else value
+    return config_from_dict(data, cfg)

@@ -1,0 +1,56 @@
+"""What flows into and out of a controller: observations and commands, in MAVLink's frames.
+
+Times are vehicle times in seconds (time_boot_ms / 1000 of the telemetry), never the wall clock.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Observation:
+    """One telemetry sample.
+
+    t_s: vehicle time, s. pos_ned_m: (3,) local NED position, m (LOCAL_POSITION_NED x, y, z).
+    euler_rad: (3,) roll, pitch, yaw, rad (ATTITUDE), or None when not measured.
+    rates_frd_rad_s: (3,) body rates p, q, r, rad/s (ATTITUDE rollspeed...), or None.
+    vel_ned_m_s: (3,) reported velocity, m/s, or None (kept for records; the filter estimates it).
+    """
+
+    t_s: float
+    pos_ned_m: np.ndarray
+    euler_rad: np.ndarray | None = None
+    rates_frd_rad_s: np.ndarray | None = None
+    vel_ned_m_s: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Command:
+    """What SET_ATTITUDE_TARGET with type_mask 128 carries.
+
+    t_s: the vehicle time of the observation it answers, s. thrust: collective, 0..1.
+    rates_frd_rad_s: (3,) body rates p, q, r, rad/s.
+    """
+
+    t_s: float
+    thrust: float
+    rates_frd_rad_s: np.ndarray
+
+    def is_finite(self) -> bool:
+        return bool(np.isfinite(self.thrust) and np.all(np.isfinite(self.rates_frd_rad_s)))
+
+
+class Controller(Protocol):
+    """A controller core: no I/O, no wall clock; time comes from the observations."""
+
+    def update(self, obs: Observation) -> Command:
+        """Consume one observation and return the command to send now."""
+        ...
+
+    def hover_command(self, t_s: float) -> Command:
+        """A level hover command (the safe fallback)."""
+        ...
