@@ -1,0 +1,168 @@
+"""The thin adapter that owns a pymavlink connection: open, receive, send, sign, log.
+
+Accepts pymavlink connection strings (``udpin:0.0.0.0:14540``, ``udpout:HOST:PORT``,
+``tcp:HOST:PORT``, ``/dev/ttyACM0`` or ``/dev/ttyUSB0,57600``) and MAVSDK-style URLs
+(``udpin://0.0.0.0:14540``, ``udp://:14540``, ``udpout://HOST:PORT``, ``tcp://HOST:PORT``,
+``serial:///dev/ttyUSB0:57600``). Every packet received or sent goes to the tlog writer, if any.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+import select
+import time
+from pathlib import Path
+from typing import Any
+
+import offboard.link  # noqa: F401  (sets MAVLINK20=1 before pymavlink's mavutil loads)
+from offboard.link import convert
+from offboard.link.tlog import TlogWriter
+
+
+class LinkError(Exception):
+    """A connection that cannot be opened or used; the message is one line for the user."""
+
+
+_PORT = r"(\d{1,5})"
+
+
+def normalize_url(url: str) -> str:
+    """A pymavlink connection string for a pymavlink or MAVSDK-style URL; LinkError if bad."""
+    u = url.strip()
+    if not u:
+        raise LinkError("empty connection URL")
+    m = re.fullmatch(r"(udp|udpin|udpout|tcp|tcpin)://([^:/]*):" + _PORT, u)
+    if m:
+        scheme, host, port = m.groups()
+        if scheme == "udp":
+            scheme = "udpin"  # MAVSDK: udp://[host]:port listens
+        if not host:
+            host = "0.0.0.0" if scheme in ("udpin", "tcpin") else "127.0.0.1"
+        return _check_port(f"{scheme}:{host}:{port}", port)
+    m = re.fullmatch(r"serial://(/[^:]+)(?::(\d+))?", u)
+    if m:
+        dev, baud = m.groups()
+        return f"{dev},{baud}" if baud else dev
+    m = re.fullmatch(r"(udp|udpin|udpout|udpbcast|tcp|tcpin):([^:]*):" + _PORT, u)
+    if m:
+        scheme, host, port = m.groups()
+        if not host:
+            host = "0.0.0.0" if scheme in ("udp", "udpin", "tcpin") else "127.0.0.1"
+        return _check_port(f"{scheme}:{host}:{port}", port)
+    if re.fullmatch(r"(/|COM)[^,]*(,\d+)?", u):
+        return u
+    raise LinkError(
+        f"cannot read the connection URL {url!r}: use e.g. udpin:0.0.0.0:14540, "
+        "udpout:127.0.0.1:14580, tcp:127.0.0.1:5760, /dev/ttyACM0,57600 or udp://:14540"
+    )
+
+
+def _check_port(result: str, port: str) -> str:
+    if not 0 < int(port) < 65536:
+        raise LinkError(f"port {port} is out of range 1..65535")
+    return result
+
+
+def signing_key(key_file: str | None, passphrase: str | None) -> bytes | None:
+    """The 32-byte MAVLink 2 signing secret from a key file (32 raw bytes) or a passphrase.
+
+    The passphrase's key is its SHA-256, as MAVProxy derives it. LinkError on a bad file.
+    """
+    if key_file and passphrase:
+        raise LinkError("give --signing-key or --signing-passphrase, not both")
+    if passphrase is not None:
+        if not passphrase:
+            raise LinkError("--signing-passphrase is empty")
+        return hashlib.sha256(passphrase.encode("utf-8")).digest()
+    if key_file:
+        try:
+            key = Path(key_file).read_bytes()
+        except OSError as exc:
+            raise LinkError(f"cannot read the signing key {key_file}: {exc.strerror}") from None
+        if len(key) != 32:
+            raise LinkError(f"the signing key {key_file} must hold exactly 32 raw bytes, "
+                            f"it has {len(key)}")
+        return key
+    return None
+
+
+class Connection:
+    """A pymavlink connection with our identity, optional signing and a tlog."""
+
+    def __init__(
+        self,
+        url: str,
+        key: bytes | None = None,
+        tlog: TlogWriter | None = None,
+        source_system: int = convert.OWN_SYSTEM_ID,
+        source_component: int = convert.OWN_COMPONENT_ID,
+    ) -> None:
+        from pymavlink import mavutil
+
+        self.url = normalize_url(url)
+        self.tlog = tlog
+        self.sent = 0
+        self.received = 0
+        try:
+            self.conn = mavutil.mavlink_connection(
+                self.url, source_system=source_system, source_component=source_component,
+                autoreconnect=False,
+            )
+        except OSError as exc:
+            raise LinkError(f"cannot open {self.url}: {exc.strerror or exc}") from None
+        except Exception as exc:
+            raise LinkError(f"cannot open {self.url}: {exc}") from None
+        self.conn.mav.robust_parsing = True
+        if key is not None:
+            # sign what we send; accept only correctly signed packets
+            self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None,
+                                    initial_timestamp=None, link_id=0)
+
+    def fileno(self) -> int | None:
+        fd = getattr(self.conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
+    def wait(self, timeout_s: float) -> None:
+        """Sleep until data may be there or timeout_s passes."""
+        fd = self.fileno()
+        if fd is None:
+            time.sleep(max(0.0, min(timeout_s, 0.005)))
+            return
+        try:
+            select.select([fd], [], [], max(0.0, timeout_s))
+        except (OSError, ValueError):
+            time.sleep(max(0.0, min(timeout_s, 0.005)))
+
+    def receive(self) -> Any | None:
+        """The next decoded message (BAD_DATA included, for counting), or None."""
+        try:
+            msg = self.conn.recv_msg()
+        except ConnectionError:
+            return None  # e.g. udpout to a port nobody listens on yet (ICMP refused)
+        except OSError as exc:
+            raise LinkError(f"link {self.url} failed: {exc.strerror or exc}") from None
+        if msg is None:
+            return None
+        self.received += 1
+        if self.tlog is not None and msg.get_type() != "BAD_DATA":
+            self.tlog.write(msg.get_msgbuf())
+        return msg
+
+    def send(self, msg: Any) -> None:
+        """Pack (sign) and send one message; it goes to the tlog as sent."""
+        try:
+            self.conn.mav.send(msg)
+        except ConnectionError:
+            pass  # nobody listening (yet); the packet is still logged as sent
+        except OSError as exc:
+            raise LinkError(f"link {self.url} failed: {exc.strerror or exc}") from None
+        self.sent += 1
+        if self.tlog is not None:
+            self.tlog.write(msg.get_msgbuf())
+
+    def close(self) -> None:
+        try:
+            self.conn.close()
+        except Exception:
+            pass

@@ -1,0 +1,318 @@
+"""The one place that maps MAVLink fields, units and frames to ours, and back. No I/O.
+
+MAVLink's LOCAL_POSITION_NED is already local NED in metres and ATTITUDE is roll/pitch/yaw in rad
+with body FRD rates, which are our frames; what this module does is name and check them, turn
+milliseconds into seconds, build the outgoing messages (SET_ATTITUDE_TARGET, COMMAND_LONG,
+HEARTBEAT) and decode the autopilots' mode encodings (PX4 and ArduPilot).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from offboard.interfaces import Command, Observation
+
+# --- identities ------------------------------------------------------------------------------
+
+OWN_SYSTEM_ID = 245
+"""Our MAVLink system id (an onboard controller program, as MAVSDK's default is 245)."""
+OWN_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+AUTOPILOT_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+
+PX4 = "px4"
+ARDUPILOT = "ardupilot"
+
+# --- SET_ATTITUDE_TARGET type_mask bits --------------------------------------------------------
+
+IGNORE_ROLL_RATE = 1
+IGNORE_PITCH_RATE = 2
+IGNORE_YAW_RATE = 4
+IGNORE_THRUST = 64
+IGNORE_ATTITUDE = 128
+TYPE_MASK_RATES = IGNORE_ATTITUDE  # 128: thrust + body rates, q ignored (identity sent)
+TYPE_MASK_ATTITUDE = IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE  # 7: q + thrust
+
+# --- PX4 modes ------------------------------------------------------------------------------
+
+PX4_MAIN_MODES = {
+    1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
+    8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION",
+}
+PX4_AUTO_SUB_MODES = {
+    1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
+    9: "PRECLAND",
+}
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_AUTO = 4
+PX4_SUB_LOITER = 3
+PX4_SUB_LAND = 6
+
+# --- ArduPilot Copter modes --------------------------------------------------------------------
+
+ARDUPILOT_MODES = {
+    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
+    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE",
+    18: "THROW", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
+}
+ARDUPILOT_GUIDED_NOGPS = 20
+ARDUPILOT_LOITER = 5
+ARDUPILOT_LAND = 9
+ARDUPILOT_GUID_OPTIONS_REAL_THRUST = 8  # GUID_OPTIONS bit 3: thrust is thrust, not climb rate
+
+MAV_RESULT_NAMES = {
+    0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
+    5: "IN_PROGRESS", 6: "CANCELLED",
+}
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4's HEARTBEAT custom_mode: main mode in bits 16-23, sub mode in bits 24-31."""
+    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
+
+
+def px4_mode(custom_mode: int) -> tuple[int, int]:
+    """(main, sub) from PX4's custom_mode."""
+    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+def autopilot_kind(autopilot: int) -> str | None:
+    """PX4 or ArduPilot from HEARTBEAT.autopilot, None for anything else."""
+    if autopilot == mavlink.MAV_AUTOPILOT_PX4:
+        return PX4
+    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+        return ARDUPILOT
+    return None
+
+
+def mode_name(kind: str | None, custom_mode: int) -> str:
+    """A readable flight mode name, e.g. 'OFFBOARD', 'AUTO.LOITER', 'GUIDED_NOGPS'."""
+    if kind == PX4:
+        main, sub = px4_mode(custom_mode)
+        name = PX4_MAIN_MODES.get(main, f"MODE{main}")
+        if main == PX4_MAIN_AUTO:
+            name += "." + PX4_AUTO_SUB_MODES.get(sub, str(sub))
+        return name
+    if kind == ARDUPILOT:
+        return ARDUPILOT_MODES.get(custom_mode, f"MODE{custom_mode}")
+    return f"custom mode {custom_mode}"
+
+
+def is_offboard_mode(kind: str | None, custom_mode: int) -> bool:
+    """The mode in which the vehicle flies our SET_ATTITUDE_TARGET: OFFBOARD or GUIDED_NOGPS."""
+    if kind == PX4:
+        return px4_mode(custom_mode)[0] == PX4_MAIN_OFFBOARD
+    if kind == ARDUPILOT:
+        return custom_mode == ARDUPILOT_GUIDED_NOGPS
+    return False
+
+
+def is_armed(base_mode: int) -> bool:
+    return bool(base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def offboard_mode_params(kind: str) -> tuple[float, float, float]:
+    """DO_SET_MODE param1..3 for the offboard mode of this autopilot."""
+    if kind == ARDUPILOT:
+        return 1.0, float(ARDUPILOT_GUIDED_NOGPS), 0.0
+    return 1.0, float(PX4_MAIN_OFFBOARD), 0.0
+
+
+def hold_mode_params(kind: str, land: bool) -> tuple[float, float, float]:
+    """DO_SET_MODE param1..3 for hold (PX4 AUTO.LOITER / ArduPilot LOITER) or land."""
+    if kind == ARDUPILOT:
+        return 1.0, float(ARDUPILOT_LAND if land else ARDUPILOT_LOITER), 0.0
+    return 1.0, float(PX4_MAIN_AUTO), float(PX4_SUB_LAND if land else PX4_SUB_LOITER)
+
+
+def mode_from_params(kind: str, params: tuple[float, float, float]) -> int:
+    """The HEARTBEAT custom_mode that DO_SET_MODE with these params should produce."""
+    if kind == ARDUPILOT:
+        return int(params[1])
+    return px4_custom_mode(int(params[1]), int(params[2]))
+
+
+def offboard_label(kind: str | None) -> str:
+    return "GUIDED_NOGPS" if kind == ARDUPILOT else "OFFBOARD"
+
+
+# --- telemetry -> observation ----------------------------------------------------------------
+
+
+def _vec(*values: Any) -> np.ndarray:
+    return np.array([float(v) for v in values], dtype=float)
+
+
+def observation(lpn: Any, attitude: Any | None, max_attitude_age_s: float = 0.2) -> Observation:
+    """An Observation from LOCAL_POSITION_NED and the latest ATTITUDE (or None).
+
+    Time is lpn.time_boot_ms / 1000 (vehicle time, s). The attitude is used when its own
+    time_boot_ms is within max_attitude_age_s of the position sample (either side), else the
+    observation has no attitude. Non-finite attitude fields are dropped, not passed on.
+    """
+    t_s = lpn.time_boot_ms / 1000.0
+    pos = _vec(lpn.x, lpn.y, lpn.z)
+    vel = _vec(lpn.vx, lpn.vy, lpn.vz)
+    euler = rates = None
+    if attitude is not None and abs(attitude.time_boot_ms / 1000.0 - t_s) <= max_attitude_age_s:
+        euler = _vec(attitude.roll, attitude.pitch, attitude.yaw)
+        rates = _vec(attitude.rollspeed, attitude.pitchspeed, attitude.yawspeed)
+        if not np.all(np.isfinite(euler)):
+            euler = None
+        if not np.all(np.isfinite(rates)):
+            rates = None
+    return Observation(
+        t_s=t_s,
+        pos_ned_m=pos,
+        euler_rad=euler,
+        rates_frd_rad_s=rates,
+        vel_ned_m_s=vel if np.all(np.isfinite(vel)) else None,
+    )
+
+
+# --- command -> SET_ATTITUDE_TARGET ------------------------------------------------------------
+
+
+def clamp_command(cmd: Command, max_rate_rad_s: tuple[float, float, float]) -> Command:
+    """Thrust into 0..1 and each body rate into +-max_rate_rad_s (finite input assumed)."""
+    lim = np.asarray(max_rate_rad_s, dtype=float)
+    rates = np.clip(np.asarray(cmd.rates_frd_rad_s, dtype=float), -lim, lim)
+    return Command(cmd.t_s, float(min(max(cmd.thrust, 0.0), 1.0)), rates)
+
+
+def finalize_command(
+    cmd: Command, hover: Command, max_rate_rad_s: tuple[float, float, float], t_s: float
+) -> tuple[Command, bool]:
+    """What may be sent for ``cmd`` answering the sample at ``t_s``: non-finite -> ``hover``.
+
+    The result is clamped and carries t_s (the sample's vehicle time, which becomes the
+    time_boot_ms that pairs it with its sample). Returns (command, whether it was non-finite).
+    fly and replay both use this, so that a replayed command equals the one that went out.
+    """
+    rates = np.asarray(cmd.rates_frd_rad_s, dtype=float)
+    bad = rates.shape != (3,) or not cmd.is_finite()
+    chosen = Command(t_s, hover.thrust, hover.rates_frd_rad_s) if bad else Command(
+        t_s, float(cmd.thrust), rates)
+    return clamp_command(chosen, max_rate_rad_s), bad
+
+
+def time_boot_ms(t_s: float) -> int:
+    """Vehicle time s -> MAVLink's uint32 time_boot_ms (rounded, wrapped)."""
+    if not math.isfinite(t_s) or t_s < 0:
+        return 0
+    return round(t_s * 1000.0) & 0xFFFFFFFF
+
+
+def set_attitude_target(cmd: Command, target_system: int, target_component: int) -> Any:
+    """SET_ATTITUDE_TARGET, type_mask 128: thrust and body FRD rates, q identity.
+
+    time_boot_ms is the time of the observation the command answers (cmd.t_s), which is how a
+    replay pairs a recorded command with its telemetry sample.
+    """
+    p, q, r = (float(x) for x in cmd.rates_frd_rad_s)
+    return mavlink.MAVLink_set_attitude_target_message(
+        time_boot_ms(cmd.t_s), target_system, target_component, TYPE_MASK_RATES,
+        [1.0, 0.0, 0.0, 0.0], p, q, r, float(cmd.thrust),
+    )
+
+
+def level_attitude_target(
+    t_s: float, yaw_rad: float, thrust: float, target_system: int, target_component: int
+) -> Any:
+    """SET_ATTITUDE_TARGET with a level attitude (roll = pitch = 0, given yaw) and thrust.
+
+    type_mask 7 (rates ignored): the vehicle's attitude loop levels it; the stale-telemetry
+    failsafe sends this.
+    """
+    yaw = yaw_rad if math.isfinite(yaw_rad) else 0.0
+    q = [math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)]
+    return mavlink.MAVLink_set_attitude_target_message(
+        time_boot_ms(t_s), target_system, target_component, TYPE_MASK_ATTITUDE, q,
+        0.0, 0.0, 0.0, float(min(max(thrust, 0.0), 1.0)),
+    )
+
+
+def command_from_attitude_target(msg: Any) -> Command | None:
+    """The Command a recorded SET_ATTITUDE_TARGET with type_mask 128 carries (else None)."""
+    if msg.type_mask != TYPE_MASK_RATES:
+        return None
+    return Command(
+        msg.time_boot_ms / 1000.0,
+        float(msg.thrust),
+        _vec(msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate),
+    )
+
+
+def as_sent(cmd: Command) -> Command:
+    """The command as it reads back from the wire (fields rounded to float32)."""
+    return Command(
+        time_boot_ms(cmd.t_s) / 1000.0,
+        float(np.float32(cmd.thrust)),
+        np.asarray(cmd.rates_frd_rad_s, dtype=np.float32).astype(float),
+    )
+
+
+# --- other outgoing messages -------------------------------------------------------------------
+
+
+def heartbeat() -> Any:
+    """Our HEARTBEAT: an onboard controller, no autopilot of its own, active."""
+    return mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+        mavlink.MAV_STATE_ACTIVE, 3,
+    )
+
+
+@dataclass(frozen=True)
+class CommandLong:
+    """A COMMAND_LONG to send, before the target and the confirmation counter are filled in."""
+
+    command: int
+    params: tuple[float, float, float, float, float, float, float]
+    label: str  # what it asks for, in words, e.g. "switch to OFFBOARD"
+
+    def message(self, target_system: int, target_component: int, confirmation: int) -> Any:
+        return mavlink.MAVLink_command_long_message(
+            target_system, target_component, self.command, confirmation & 0xFF, *self.params
+        )
+
+
+def set_message_interval(msg_id: int, rate_hz: float, name: str) -> CommandLong:
+    interval_us = 1e6 / rate_hz
+    return CommandLong(
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), interval_us, 0, 0, 0, 0, 0),
+        f"stream {name} at {rate_hz:g} Hz",
+    )
+
+
+def set_mode(params: tuple[float, float, float], label: str) -> CommandLong:
+    return CommandLong(mavlink.MAV_CMD_DO_SET_MODE, (*params, 0.0, 0.0, 0.0, 0.0), label)
+
+
+def arm_disarm(arm: bool) -> CommandLong:
+    return CommandLong(
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0),
+        "arm" if arm else "disarm",
+    )
+
+
+def statustext(text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> Any:
+    """STATUSTEXT with text cut to MAVLink's 50 bytes."""
+    return mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0)
+
+
+def param_request_read(target_system: int, target_component: int, name: str) -> Any:
+    return mavlink.MAVLink_param_request_read_message(
+        target_system, target_component, name.encode("ascii"), -1
+    )
+
+
+def text_of(value: Any) -> str:
+    """A MAVLink char[] field as str (pymavlink gives bytes or str depending on version)."""
+    if isinstance(value, bytes):
+        value = value.decode("ascii", "replace")
+    return str(value).rstrip("\x00")

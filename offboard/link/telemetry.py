@@ -1,0 +1,155 @@
+"""Observation assembly: a pure function of the received message sequence. No I/O, no clock.
+
+``offboard fly`` feeds every received message here, in order; ``offboard replay`` feeds the
+messages of a tlog in the same order and gets the same observations and the same
+``control_active`` flags, which is what lets a replay reproduce a flight command for command.
+
+Rules (documented in docs/flying.md):
+- the autopilot is the first HEARTBEAT from component 1 with a non-zero system id and an
+  autopilot other than MAV_AUTOPILOT_INVALID (or the given system id); other systems are ignored;
+- each LOCAL_POSITION_NED from it with a time_boot_ms newer than the last one is a new sample,
+  paired with the latest ATTITUDE (when within 0.2 s of it); duplicates and older ones are skipped;
+- ``control_active`` is true while the latest autopilot HEARTBEAT reports the offboard mode
+  (PX4 OFFBOARD, ArduPilot GUIDED_NOGPS) and armed: the controller runs on the samples that
+  arrive while it is true, hover is sent otherwise.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from offboard.interfaces import Observation
+from offboard.link import convert
+
+_NOT_AUTOPILOTS = {
+    mavlink.MAV_TYPE_GCS,
+    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+    mavlink.MAV_TYPE_GIMBAL,
+    mavlink.MAV_TYPE_ADSB,
+}
+
+
+@dataclass
+class VehicleState:
+    """What the autopilot's HEARTBEAT and EXTENDED_SYS_STATE last said."""
+
+    system_id: int
+    component_id: int
+    autopilot: int
+    kind: str | None  # convert.PX4, convert.ARDUPILOT or None
+    vehicle_type: int = 0
+    base_mode: int = 0
+    custom_mode: int = 0
+    system_status: int = 0
+    landed_state: int | None = None
+    heartbeats: int = 0
+    signed: bool = False  # its packets carry a MAVLink 2 signature
+
+    @property
+    def armed(self) -> bool:
+        return convert.is_armed(self.base_mode)
+
+    @property
+    def offboard(self) -> bool:
+        return convert.is_offboard_mode(self.kind, self.custom_mode)
+
+    @property
+    def mode(self) -> str:
+        return convert.mode_name(self.kind, self.custom_mode)
+
+    @property
+    def autopilot_name(self) -> str:
+        return {convert.PX4: "PX4", convert.ARDUPILOT: "ArduPilot"}.get(
+            self.kind or "", f"autopilot type {self.autopilot}"
+        )
+
+
+def is_autopilot_heartbeat(msg: Any, system_id: int | None = None) -> bool:
+    """A HEARTBEAT that comes from an autopilot (compid 1, real autopilot, non-zero sysid)."""
+    if msg.get_type() != "HEARTBEAT":
+        return False
+    sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
+    if sysid == 0 or compid != convert.AUTOPILOT_COMPONENT_ID:
+        return False
+    if system_id is not None and sysid != system_id:
+        return False
+    return msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and msg.type not in _NOT_AUTOPILOTS
+
+
+class TelemetryAssembler:
+    """Turns the received message sequence into observations and the vehicle's state."""
+
+    def __init__(self, system_id: int | None = None, max_attitude_age_s: float = 0.2) -> None:
+        self.system_id = system_id
+        self.max_attitude_age_s = max_attitude_age_s
+        self.vehicle: VehicleState | None = None
+        self.attitude: Any | None = None
+        self.last_position: Any | None = None
+        self.last_observation: Observation | None = None
+        self.samples = 0
+        self.skipped_samples = 0  # duplicates or older than the last
+        self.last_statustext: str | None = None
+
+    @property
+    def control_active(self) -> bool:
+        v = self.vehicle
+        return v is not None and v.offboard and v.armed
+
+    def _from_vehicle(self, msg: Any) -> bool:
+        v = self.vehicle
+        return (
+            v is not None
+            and msg.get_srcSystem() == v.system_id
+            and msg.get_srcComponent() == v.component_id
+        )
+
+    def feed(self, msg: Any) -> Observation | None:
+        """Consume one decoded message; return the new Observation when it is a new sample."""
+        kind = msg.get_type()
+        if kind == "HEARTBEAT":
+            self._heartbeat(msg)
+            return None
+        if not self._from_vehicle(msg):
+            return None
+        if kind == "ATTITUDE":
+            self.attitude = msg
+        elif kind == "LOCAL_POSITION_NED":
+            last = self.last_position
+            if last is not None and msg.time_boot_ms <= last.time_boot_ms:
+                self.skipped_samples += 1
+                return None
+            self.last_position = msg
+            self.samples += 1
+            obs = convert.observation(msg, self.attitude, self.max_attitude_age_s)
+            self.last_observation = obs
+            return obs
+        elif kind == "EXTENDED_SYS_STATE":
+            assert self.vehicle is not None
+            self.vehicle.landed_state = msg.landed_state
+        elif kind == "STATUSTEXT":
+            self.last_statustext = convert.text_of(msg.text)
+        return None
+
+    def _heartbeat(self, msg: Any) -> None:
+        if self.vehicle is None:
+            if not is_autopilot_heartbeat(msg, self.system_id):
+                return
+            self.vehicle = VehicleState(
+                system_id=msg.get_srcSystem(),
+                component_id=msg.get_srcComponent(),
+                autopilot=msg.autopilot,
+                kind=convert.autopilot_kind(msg.autopilot),
+            )
+        elif not self._from_vehicle(msg):
+            return
+        v = self.vehicle
+        v.vehicle_type = msg.type
+        v.base_mode = msg.base_mode
+        v.custom_mode = msg.custom_mode
+        v.system_status = msg.system_status
+        v.heartbeats += 1
+        header = getattr(msg, "_header", None)
+        v.signed = bool(header is not None and header.incompat_flags & 1)
