@@ -147,3 +147,55 @@ def iter_messages(path: str | Path, stats: ScanStats | None = None) -> Iterator[
         for m in msgs:
             if m.get_type() != "BAD_DATA":
                 yield rec.t_s, m
+
+
+@dataclass
+class FlightSample:
+    """One telemetry sample of a flight log, with what ``offboard fly`` did with it.
+
+    controlled: the controller ran on it (a type_mask-128 SET_ATTITUDE_TARGET from us with its
+    time_boot_ms followed it while the vehicle was armed in offboard); recorded: that command as
+    it went out (float32 fields), else None.
+    """
+
+    t_unix_s: float
+    obs: Any  # offboard.interfaces.Observation
+    control_active: bool
+    controlled: bool = False
+    recorded: Any | None = None  # offboard.interfaces.Command
+
+
+def read_flight(path: str | Path, own_system: int | None = None, own_component: int | None = None,
+                system_id: int | None = None) -> list[FlightSample]:
+    """The telemetry samples of a tlog, each paired with our command that answered it.
+
+    Messages from the autopilot go through the same TelemetryAssembler as in ``offboard fly``;
+    packets from us (own_system/own_component, default ours) are the sent commands. A sample is
+    ``controlled`` when the first such command after it with its time_boot_ms has type_mask 128
+    and the vehicle was armed in offboard at the time. Samples fly skipped (it was behind) have
+    no command and are not controlled, so feeding the controlled ones to the same controller in
+    order reproduces the recorded commands.
+    """
+    from offboard.link import convert
+    from offboard.link.telemetry import TelemetryAssembler
+
+    own = (own_system if own_system is not None else convert.OWN_SYSTEM_ID,
+           own_component if own_component is not None else convert.OWN_COMPONENT_ID)
+    asm = TelemetryAssembler(system_id)
+    samples: list[FlightSample] = []
+    open_by_ms: dict[int, FlightSample] = {}
+    for t, msg in iter_messages(path):
+        if (msg.get_srcSystem(), msg.get_srcComponent()) == own:
+            if msg.get_type() == "SET_ATTITUDE_TARGET":
+                s = open_by_ms.pop(msg.time_boot_ms, None)
+                if s is not None and s.control_active:
+                    cmd = convert.command_from_attitude_target(msg)
+                    if cmd is not None:
+                        s.controlled, s.recorded = True, cmd
+            continue
+        obs = asm.feed(msg)
+        if obs is not None:
+            s = FlightSample(t, obs, asm.control_active)
+            samples.append(s)
+            open_by_ms[asm.last_position.time_boot_ms] = s
+    return samples
