@@ -1,0 +1,186 @@
+"""The ``sitl-stub`` command (also ``python -m sitl_stub``): a PX4-like stub vehicle over UDP."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import NoReturn
+
+from offboard.config import Config, ConfigError, load_config
+from sitl_stub.autopilot import AutopilotParams
+from sitl_stub.mavlink import key_from_passphrase
+from sitl_stub.server import ConnectError, Server, ServerOptions, parse_connect, print_line
+from sitl_stub.vehicle import VehicleOptions
+
+PROG = "sitl-stub"
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (exit 2) instead of the usage block."""
+
+    def error(self, message: str) -> NoReturn:
+        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
+def _number(kind: str, low: float | None = None, high: float | None = None,
+            low_open: bool = False):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}") from None
+        bad = not math.isfinite(value)
+        bad |= low is not None and (value <= low if low_open else value < low)
+        bad |= high is not None and value > high
+        if bad:
+            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _int(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
+def _vec3(text: str) -> tuple[float, float, float]:
+    parts = text.replace(" ", "").split(",")
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected three numbers N,E,D, got {text!r}") from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers N,E,D, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _connect(text: str) -> str:
+    try:
+        parse_connect(text)
+    except ConnectError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return text
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    positive = _number("a positive number", 0.0, low_open=True)
+    prob = _number("a probability in [0, 1]", 0.0, 1.0)
+    nonneg = _number("a non-negative number", 0.0)
+    p.add_argument("--connect", type=_connect, default="udpout:127.0.0.1:14540", metavar="URL",
+                   help="udpout:HOST:PORT (send there, default udpout:127.0.0.1:14540) or "
+                        "udpin:HOST:PORT (listen, answer whoever talks; port 0 = any free port)")
+    p.add_argument("--rate-hz", type=positive, default=100.0, metavar="HZ",
+                   help="LOCAL_POSITION_NED and ATTITUDE rate, and the lockstep frame (100)")
+    p.add_argument("--physics-hz", type=positive, default=1000.0, metavar="HZ",
+                   help="RK4 integration rate (1000)")
+    p.add_argument("--config", type=Path, metavar="FILE.toml",
+                   help="offboard config: [vehicle] = the TRUE parameters, [noise] = default noise")
+    p.add_argument("--seed", type=_int, default=0, metavar="INT", help="seed of all randomness (0)")
+    p.add_argument("--no-noise", action="store_true", help="no process and no measurement noise")
+    p.add_argument("--no-process-noise", action="store_true", help="no process noise")
+    p.add_argument("--no-measurement-noise", action="store_true", help="no measurement noise")
+    p.add_argument("--wind", type=_vec3, default=(0.0, 0.0, 0.0), metavar="N,E,D",
+                   help="steady wind, m/s NED")
+    p.add_argument("--gust", type=nonneg, default=0.0, metavar="M_S",
+                   help="gust standard deviation, m/s (Gauss-Markov, 2 s)")
+    p.add_argument("--drop", type=prob, default=0.0, metavar="P", help="packet loss probability")
+    p.add_argument("--latency-ms", type=nonneg, default=0.0, metavar="MS",
+                   help="one-way link latency each way, ms (simulated time)")
+    p.add_argument("--duplicate", type=prob, default=0.0, metavar="P",
+                   help="packet duplication probability")
+    p.add_argument("--offboard-loss-timeout", type=positive, default=1.0, metavar="S",
+                   help="no valid setpoint this long in OFFBOARD -> failsafe (1.0, COM_OF_LOSS_T)")
+    p.add_argument("--failsafe-hold-s", type=nonneg, default=3.0, metavar="S",
+                   help="failsafe: hold this long, then land and disarm (3.0)")
+    p.add_argument("--lockstep", action="store_true",
+                   help="simulated time advances one telemetry period per answering setpoint")
+    p.add_argument("--lockstep-timeout-s", type=positive, default=0.5, metavar="S",
+                   help="lockstep: wall time to wait for an answer before free-running (0.5)")
+    p.add_argument("--duration", type=positive, metavar="S", help="end after S simulated seconds")
+    p.add_argument("--log", type=Path, metavar="DIR",
+                   help="write DIR/vehicle.tlog and DIR/truth.csv")
+    p.add_argument("--json", type=Path, metavar="PATH", help="write counters as JSON on exit")
+    sign = p.add_mutually_exclusive_group()
+    sign.add_argument("--signing-key", type=Path, metavar="FILE",
+                      help="MAVLink 2 signing key file (32 raw bytes)")
+    sign.add_argument("--signing-passphrase", metavar="TEXT",
+                      help="MAVLink 2 signing, key = SHA-256 of TEXT")
+    return p
+
+
+def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, ServerOptions]:
+    cfg = Config()
+    if args.config is not None:
+        cfg = load_config(args.config)
+    if args.rate_hz > args.physics_hz:
+        raise ValueError(f"--rate-hz {args.rate_hz:g} exceeds --physics-hz {args.physics_hz:g}")
+    key = None
+    if args.signing_key is not None:
+        try:
+            key = args.signing_key.read_bytes()
+        except OSError as exc:
+            raise ValueError(
+                f"cannot read signing key {args.signing_key}: {exc.strerror}") from None
+        if len(key) != 32:
+            raise ValueError(f"signing key {args.signing_key} must be 32 bytes, got {len(key)}")
+    elif args.signing_passphrase is not None:
+        key = key_from_passphrase(args.signing_passphrase)
+    vopts = VehicleOptions(
+        config=cfg,
+        rate_hz=args.rate_hz,
+        physics_hz=args.physics_hz,
+        wind_ned_m_s=args.wind,
+        gust_m_s=args.gust,
+        process_noise=not (args.no_noise or args.no_process_noise),
+        measurement_noise=not (args.no_noise or args.no_measurement_noise),
+        autopilot=AutopilotParams(
+            offboard_loss_timeout_s=args.offboard_loss_timeout,
+            failsafe_hold_s=args.failsafe_hold_s,
+        ),
+    )
+    sopts = ServerOptions(
+        connect=args.connect,
+        lockstep=args.lockstep,
+        lockstep_timeout_s=args.lockstep_timeout_s,
+        duration_s=args.duration,
+        log_dir=args.log,
+        json_path=args.json,
+        signing_key=key,
+        seed=args.seed,
+        drop=args.drop,
+        latency_ms=args.latency_ms,
+        duplicate=args.duplicate,
+    )
+    return vopts, sopts
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        vopts, sopts = options_from_args(args)
+    except (ConfigError, ValueError) as exc:
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        return 2
+    try:
+        server = Server(vopts, sopts)
+    except (ConnectError, OSError) as exc:
+        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        return 1
+    print_line(server.describe())
+    try:
+        return server.run()
+    except KeyboardInterrupt:  # a second Ctrl-C during shutdown
+        server.finish()
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

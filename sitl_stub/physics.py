@@ -1,0 +1,277 @@
+"""The stub vehicle's true physics: rotors with a motor lag, eq. 2-9 allocation, eq. 3-4, RK4.
+
+The equations of motion come from ``offboard.model.dynamics`` (eq. 3 and 4 in NED/FRD); this
+module keeps its own state, integrator, motor model, mixer priorities and ground contact.
+
+The attitude is integrated as a unit quaternion (w, x, y, z), body FRD -> local NED, rather than
+as Euler angles, so that the plant stays finite at any attitude (the ZYX Euler kinematics are
+singular at pitch +-90 deg, which a fuzzed or broken controller can reach). Euler angles are
+derived from the quaternion when eq. 3 needs them and for the records.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from offboard.model import dynamics
+from offboard.model.params import VehicleParams
+
+# Layout of the integrated state vector (17,): pos NED m, vel NED m/s, quaternion (w, x, y, z),
+# body rates FRD rad/s, rotor speeds rad/s.
+POS = slice(0, 3)
+VEL = slice(3, 6)
+QUAT = slice(6, 10)
+RATE = slice(10, 13)
+ROTOR = slice(13, 17)
+NS = 17
+
+
+def quat_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of two quaternions (4,) (w, x, y, z)."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ]
+    )
+
+
+def quat_to_euler(q_wxyz: np.ndarray) -> np.ndarray:
+    """Quaternion (4,) -> roll, pitch, yaw (3,) rad (ZYX), as offboard.model.rotations."""
+    return np.array(_euler(*(float(v) for v in q_wxyz)))
+
+
+def _euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def mix_prioritized(wrench_cmd: np.ndarray, p: VehicleParams) -> np.ndarray:
+    """Eq. 9 with PX4-like saturation priorities: wrench (4,) [F N, tau N m] -> s^2 (4,).
+
+    Thrust is first limited to what the rotors can give; roll/pitch torque is scaled down until
+    it fits around that thrust; yaw torque (the weakest axis of this airframe) gets what is left.
+    Without saturation the result equals A^-1 wrench exactly. Output is in [0, s_max^2].
+    """
+    s2_max = p.max_rotor_speed_rad_s**2
+    a_inv = p.allocation_inv
+    w = np.asarray(wrench_cmd, dtype=float)
+    direct = a_inv @ w
+    if direct.min() >= 0.0 and direct.max() <= s2_max:
+        return direct
+    thrust = float(np.clip(w[0], 0.0, 4.0 * p.thrust_coeff_n_s2 * s2_max))
+    base = a_inv[:, 0] * thrust
+    rp = a_inv[:, 1:3] @ w[1:3]
+    scale_rp = _fit_scale(base, rp, s2_max)
+    base_rp = base + scale_rp * rp
+    yaw = a_inv[:, 3] * w[3]
+    scale_yaw = _fit_scale(base_rp, yaw, s2_max)
+    s2 = base_rp + scale_yaw * yaw
+    return np.clip(s2, 0.0, s2_max)
+
+
+def _fit_scale(base: np.ndarray, delta: np.ndarray, upper: float) -> float:
+    """Largest lam in [0, 1] with base + lam*delta inside [0, upper] (base assumed inside)."""
+    lam = 1.0
+    for b, d in zip(base, delta, strict=True):
+        if d > 0 and b + d > upper:
+            lam = min(lam, max(0.0, (upper - b) / d))
+        elif d < 0 and b + d < 0.0:
+            lam = min(lam, max(0.0, -b / d))
+    return lam
+
+
+@dataclass
+class Disturbance:
+    """What the environment adds during one physics step (held constant over it).
+
+    wind_ned_m_s (3,): air velocity NED, m/s (drag acts on the air-relative velocity).
+    accel_ned_m_s2 (3,), ang_accel_frd_rad_s2 (3,): process noise xi (eq. 15) as accelerations.
+    """
+
+    wind_ned_m_s: np.ndarray
+    accel_ned_m_s2: np.ndarray
+    ang_accel_frd_rad_s2: np.ndarray
+
+    @staticmethod
+    def none() -> Disturbance:
+        z = np.zeros(3)
+        return Disturbance(z, z, z)
+
+
+class _Coeffs:
+    """Scalar constants of eq. 2-7 for the fast derivative."""
+
+    def __init__(self, p: VehicleParams) -> None:
+        self.a = [tuple(float(v) for v in row) for row in p.allocation]
+        self.inv_m = 1.0 / p.mass_kg
+        self.g = p.gravity_m_s2
+        self.kx, self.ky, self.kz = (k / p.mass_kg for k in p.drag_n_s_m)
+        self.ke = tuple(float(v) for v in p.rot_drag_n_m_s)
+        self.j = tuple(float(v) for v in p.inertia_kg_m2)
+        self.inv_tau_m = 1.0 / p.motor_time_constant_s
+
+
+class Plant:
+    """The true quadcopter: state, RK4 integration at a fixed step, ground contact at d = 0.
+
+    ``s`` holds the state (17,) (see the module constants). Rotor speeds follow their command
+    with the first-order lag ``motor_time_constant_s``.
+    """
+
+    def __init__(self, p: VehicleParams, pos_ned_m: np.ndarray | None = None, yaw_rad: float = 0.0):
+        self.p = p
+        self.s = np.zeros(NS)
+        if pos_ned_m is not None:
+            self.s[POS] = pos_ned_m
+        self.s[QUAT] = [np.cos(0.5 * yaw_rad), 0.0, 0.0, np.sin(0.5 * yaw_rad)]
+        self.on_ground = bool(self.s[2] >= 0.0)
+        self.s[2] = min(self.s[2], 0.0)
+        self._c = _Coeffs(p)
+
+    # ---- views -------------------------------------------------------------------------
+    @property
+    def pos_ned_m(self) -> np.ndarray:
+        return self.s[POS].copy()
+
+    @property
+    def vel_ned_m_s(self) -> np.ndarray:
+        return self.s[VEL].copy()
+
+    @property
+    def quat_wxyz(self) -> np.ndarray:
+        return self.s[QUAT].copy()
+
+    @property
+    def euler_rad(self) -> np.ndarray:
+        return quat_to_euler(self.s[QUAT])
+
+    @property
+    def rates_frd_rad_s(self) -> np.ndarray:
+        return self.s[RATE].copy()
+
+    @property
+    def rotor_speed_rad_s(self) -> np.ndarray:
+        return self.s[ROTOR].copy()
+
+    def state12(self) -> np.ndarray:
+        """The model's state (12,): pos, vel, euler (roll, pitch, yaw), rates."""
+        return np.concatenate([self.s[POS], self.s[VEL], self.euler_rad, self.s[RATE]])
+
+    def wrench(self) -> np.ndarray:
+        """Wrench (4,) [F N, tau_x, tau_y, tau_z N m] the rotors produce now (eq. 2, 6)."""
+        return dynamics.wrench((self.s[ROTOR] ** 2).reshape(1, 4), self.p)[0]
+
+    # ---- dynamics ----------------------------------------------------------------------
+    def derivative(self, s: np.ndarray, rotor_cmd: np.ndarray, dist: Disturbance) -> np.ndarray:
+        """ds/dt (17,) for rotor speed command (4,) rad/s and a disturbance.
+
+        Eq. 2/6 (rotor wrench), eq. 3 (translation, thrust along body -z, drag on the
+        air-relative velocity) and eq. 4 (rotation) of offboard.model.dynamics, written on
+        scalars for speed; tests/test_stub_physics.py checks them against the model's functions.
+        """
+        c = self._c
+        _, _, _, vn, ve, vd, w, x, y, z, p_, q_, r_, s1, s2, s3, s4 = s.tolist()
+        wn, we, wd = dist.wind_ned_m_s.tolist()
+        sq = (s1 * s1, s2 * s2, s3 * s3, s4 * s4)
+        (a00, a01, a02, a03), (a10, a11, a12, a13), (a20, a21, a22, a23), (a30, a31, a32, a33) = c.a
+        q1, q2, q3, q4 = sq
+        f = a00 * q1 + a01 * q2 + a02 * q3 + a03 * q4
+        tx = a10 * q1 + a11 * q2 + a12 * q3 + a13 * q4
+        ty = a20 * q1 + a21 * q2 + a22 * q3 + a23 * q4
+        tz = a30 * q1 + a31 * q2 + a32 * q3 + a33 * q4
+        # Third column of R (body z axis in NED) from the quaternion.
+        zx = 2.0 * (x * z + w * y)
+        zy = 2.0 * (y * z - w * x)
+        zz = 1.0 - 2.0 * (x * x + y * y)
+        fm = f * c.inv_m
+        an = -fm * zx - c.kx * (vn - wn)
+        ae = -fm * zy - c.ky * (ve - we)
+        ad = -fm * zz + c.g - c.kz * (vd - wd)
+        jx, jy, jz = c.j
+        dp = (tx - (jz - jy) * q_ * r_ - c.ke[0] * p_) / jx
+        dq = (ty - (jx - jz) * r_ * p_ - c.ke[1] * q_) / jy
+        dr = (tz - (jy - jx) * p_ * q_ - c.ke[2] * r_) / jz
+        na, nb, nc = dist.accel_ned_m_s2.tolist()
+        ra, rb, rc = dist.ang_accel_frd_rad_s2.tolist()
+        inv_tm = c.inv_tau_m
+        c1, c2, c3, c4 = rotor_cmd.tolist()
+        return np.array(
+            [
+                vn,
+                ve,
+                vd,
+                an + na,
+                ae + nb,
+                ad + nc,
+                0.5 * (-x * p_ - y * q_ - z * r_),
+                0.5 * (w * p_ + y * r_ - z * q_),
+                0.5 * (w * q_ - x * r_ + z * p_),
+                0.5 * (w * r_ + x * q_ - y * p_),
+                dp + ra,
+                dq + rb,
+                dr + rc,
+                (c1 - s1) * inv_tm,
+                (c2 - s2) * inv_tm,
+                (c3 - s3) * inv_tm,
+                (c4 - s4) * inv_tm,
+            ]
+        )
+
+    def accel_ned_m_s2(self, dist: Disturbance | None = None) -> np.ndarray:
+        """Translational acceleration (3,) m/s^2 now (eq. 3), without process noise."""
+        d = dist or Disturbance.none()
+        nd = Disturbance(d.wind_ned_m_s, np.zeros(3), np.zeros(3))
+        return self.derivative(self.s, self.s[ROTOR], nd)[VEL]
+
+    def step(self, dt_s: float, rotor_cmd: np.ndarray, dist: Disturbance) -> None:
+        """Advance by dt_s with one classical RK4 step, then apply ground contact."""
+        s_max = self.p.max_rotor_speed_rad_s
+        cmd = np.array([min(max(v, 0.0), s_max) for v in np.asarray(rotor_cmd).tolist()])
+        s0 = self.s
+        k1 = self.derivative(s0, cmd, dist)
+        k2 = self.derivative(s0 + 0.5 * dt_s * k1, cmd, dist)
+        k3 = self.derivative(s0 + 0.5 * dt_s * k2, cmd, dist)
+        k4 = self.derivative(s0 + dt_s * k3, cmd, dist)
+        s1 = s0 + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        s1[QUAT] /= np.linalg.norm(s1[QUAT])
+        s1[ROTOR] = [min(max(v, 0.0), s_max) for v in s1[ROTOR].tolist()]
+        if not math.isfinite(float(s1.sum())):  # never expected; keep the plant alive regardless
+            s1 = s0.copy()
+        self.s = s1
+        self._ground_contact(dist, s0)
+
+    def _ground_contact(self, dist: Disturbance, before: np.ndarray) -> None:
+        """The ground at d = 0 stops the vehicle; resting on it, the vehicle sits level."""
+        s = self.s
+        if s[2] < 0.0:
+            self.on_ground = False
+            return
+        s[2] = 0.0
+        if s[5] > 0.0:
+            s[5] = 0.0
+        # Would the vehicle, at rest here, accelerate upwards? Then it lifts off.
+        rest = s.copy()
+        rest[VEL] = 0.0
+        nd = Disturbance(dist.wind_ned_m_s, np.zeros(3), np.zeros(3))
+        if self.derivative(rest, s[ROTOR], nd)[5] < 0.0:
+            self.on_ground = False
+            return
+        if self.on_ground:  # it was resting already: friction holds it in place
+            s[0:2] = before[0:2]
+        self.on_ground = True
+        yaw = self.euler_rad[2]
+        s[VEL] = 0.0
+        s[RATE] = 0.0
+        s[QUAT] = [np.cos(0.5 * yaw), 0.0, 0.0, np.sin(0.5 * yaw)]

@@ -1,0 +1,95 @@
+"""Records of a stub run: vehicle.tlog, truth.csv and the JSON counters."""
+
+from __future__ import annotations
+
+import json
+import struct
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+_TLOG_STAMP = struct.Struct(">Q")
+
+
+class TlogWriter:
+    """tlog: per packet an 8-byte big-endian Unix timestamp in microseconds, then the packet."""
+
+    def __init__(self, path: Path) -> None:
+        self._f = open(path, "wb")
+        self._last_us = 0
+
+    def write(self, unix_us: int, packet: bytes) -> None:
+        # Timestamps never go backwards, so that readers can rely on their order.
+        self._last_us = max(self._last_us, int(unix_us))
+        self._f.write(_TLOG_STAMP.pack(self._last_us) + packet)
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+class TruthWriter:
+    """truth.csv: a header, then one row per telemetry period."""
+
+    def __init__(self, path: Path, columns: list[str]) -> None:
+        self._f: TextIO = open(path, "w", encoding="utf-8", newline="")
+        self._f.write(",".join(columns) + "\n")
+
+    def write(self, row: list[str]) -> None:
+        self._f.write(",".join(row) + "\n")
+
+    def flush(self) -> None:
+        self._f.flush()
+
+    def close(self) -> None:
+        self._f.close()
+
+
+@dataclass
+class Stats:
+    """Counters of a run; ``to_json`` gives the --json document."""
+
+    packets_received: int = 0  # framed packets and rejected fragments reaching the vehicle
+    packets_accepted: int = 0
+    packets_rejected: dict[str, int] = field(default_factory=dict)
+    datagrams_received: int = 0
+    packets_sent: int = 0
+    link_dropped_in: int = 0
+    link_dropped_out: int = 0
+    link_duplicated_in: int = 0
+    link_duplicated_out: int = 0
+    lockstep_fallbacks: int = 0
+
+    def reject(self, reason: str) -> None:
+        self.packets_received += 1
+        self.packets_rejected[reason] = self.packets_rejected.get(reason, 0) + 1
+
+    def accept(self) -> None:
+        self.packets_received += 1
+        self.packets_accepted += 1
+
+    def to_json(self, extra: dict[str, Any]) -> dict[str, Any]:
+        doc: dict[str, Any] = {
+            "packets_received": self.packets_received,
+            "packets_rejected": dict(sorted(self.packets_rejected.items())),
+        }
+        doc.update(extra)
+        doc.update(
+            packets_accepted=self.packets_accepted,
+            datagrams_received=self.datagrams_received,
+            packets_sent=self.packets_sent,
+            link_dropped_in=self.link_dropped_in,
+            link_dropped_out=self.link_dropped_out,
+            link_duplicated_in=self.link_duplicated_in,
+            link_duplicated_out=self.link_duplicated_out,
+            lockstep_fallbacks=self.lockstep_fallbacks,
+        )
+        return doc
+
+
+def write_json(path: Path, doc: dict[str, Any]) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+    tmp.replace(path)
