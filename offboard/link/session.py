@@ -451,11 +451,14 @@ class Session:
             (mavlink.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", self.s.heartbeat_rate_hz),
         ):
             req = convert.set_message_interval(msg_id, hz, name)
-            self._request(req, lambda r, t, req=req: self._interval_done(req, r))
+            self._request(req, lambda r, t, req=req: self._interval_done(req, r, t))
         self._event("phase", f"streaming setpoints (hover thrust {self.hover_thrust:.3f})")
 
-    def _interval_done(self, req: convert.CommandLong, result: int | None) -> None:
+    def _interval_done(self, req: convert.CommandLong, result: int | None, now: float) -> None:
         if result == mavlink.MAV_RESULT_ACCEPTED:
+            return
+        if result is None and self._signing_hint():
+            self._fail(now, EXIT_REFUSED, self._refusal(req.label, result, ""))
             return
         what = "no answer" if result is None else convert.MAV_RESULT_NAMES.get(result, str(result))
         self._event("warning", f"the vehicle did not accept '{req.label}' ({what}); "
