@@ -180,10 +180,21 @@ class Autopilot:
         return self._last_sp
 
     def offboard_alive(self, now_us: int) -> bool:
-        """Proof of life: at least min_count valid setpoints within the last window."""
+        """Proof of life: a stream of at least min_count per window over the last window.
+
+        With the defaults (2 in 1 s): at least 2 valid setpoints in the last second, none of the
+        gaps between them (nor the time since the last) longer than 0.5 s.
+        """
         self._prune(now_us)
-        recent = len(self._sp_times) >= self.p.proof_of_life_min_count
-        return recent and not self._stream_lost(now_us)
+        if len(self._sp_times) < self.p.proof_of_life_min_count or self._stream_lost(now_us):
+            return False
+        max_gap = _us(self.p.proof_of_life_window_s) // self.p.proof_of_life_min_count
+        prev = self._sp_times[0]
+        for t in self._sp_times:
+            if t - prev > max_gap:
+                return False
+            prev = t
+        return now_us - prev <= max_gap
 
     # ---- inputs ---------------------------------------------------------------------------
     def on_setpoint(self, sp: Setpoint) -> None:

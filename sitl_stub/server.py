@@ -49,6 +49,8 @@ from sitl_stub.vehicle import (
 MAX_WAIT_S = 0.05  # longest sleep in the loop (signals, stop requests)
 MAX_TICKS_PER_CALL = 2000  # keep the socket serviced when the clock runs ahead
 REALTIME_SLIP_S = 0.25
+MAX_PEERS = 8  # udpin: answer up to this many recent peers (a GCS and an offboard program)
+PEER_TIMEOUT_S = 10.0
 
 
 class ConnectError(ValueError):
@@ -127,6 +129,7 @@ class Server:
             raise ConnectError(f"cannot bind {sopts.connect}: {exc}") from None
         self.sock.setblocking(False)
         self.local_address: tuple[str, int] = self.sock.getsockname()
+        self._peer_seen: dict[tuple[str, int], float] = {}
         self._stop = threading.Event()
         self._latency_us = round(sopts.latency_ms * 1000)
         self._out_q: list[tuple[int, int, bytes, bytes, bool, int]] = []
@@ -354,18 +357,39 @@ class Server:
             self._wire_out(wire, clean, primary, t_ms)
 
     def _wire_out(self, wire: bytes, clean: bytes, primary: bool, t_ms: int) -> None:
-        if self.peer is None:
+        peers = self._peers()
+        if not peers:
             return
-        try:
-            self.sock.sendto(wire, self.peer)
-        except OSError:
-            return  # nobody listening yet (ICMP port unreachable) or a full buffer: UDP loses it
+        sent = False
+        for peer in peers:
+            try:
+                self.sock.sendto(wire, peer)
+                sent = True
+            except OSError:
+                pass  # nobody listening (ICMP port unreachable) or a full buffer: UDP loses it
+        if not sent:
+            return
         self.stats.packets_sent += 1
         if self._tlog is not None:
             self._tlog.write(self._log_us(), clean)
         if primary:
             self._unanswered = True
             self._frames.append(t_ms)
+
+    def _heard_from(self, addr: tuple[str, int]) -> None:
+        """udpin: remember who talks to us; the latest is ``peer``."""
+        self._peer_seen.pop(addr, None)
+        self._peer_seen[addr] = time.monotonic()
+        while len(self._peer_seen) > MAX_PEERS:
+            self._peer_seen.pop(next(iter(self._peer_seen)))
+        self.peer = addr
+
+    def _peers(self) -> list[tuple[str, int]]:
+        """Where to send: the fixed udpout peer, or every udpin peer heard from recently."""
+        if self.kind == "udpout":
+            return [self.peer] if self.peer is not None else []
+        now = time.monotonic()
+        return [a for a, seen in self._peer_seen.items() if now - seen <= PEER_TIMEOUT_S]
 
     def _log_us(self) -> int:
         if self.sopts.lockstep:
@@ -465,7 +489,7 @@ class Server:
                 continue
             self.stats.accept()
             if self.kind == "udpin":
-                self.peer = addr
+                self._heard_from(addr)
             if self._tlog is not None:
                 self._tlog.write(self._log_us(), strip_signature(piece.data))
             if not self._clock_started:
