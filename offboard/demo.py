@@ -125,7 +125,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    args.connect = "udpin:127.0.0.1:0"  # replaced below by the free port
+    args.connect = "udpin:127.0.0.1:14540"  # replaced below by a free port
     opts = options_from_args(args)
     opts.target_ned_m = PAPER_TARGET_NED_M
     opts.connect_timeout_s = 30.0  # the stub process needs a moment to start
