@@ -286,7 +286,31 @@ def test_third_party_mode_switch_stops_commanding_within_half_a_second(tmp_path)
     assert "left OFFBOARD" in f.stderr
     assert "left OFFBOARD (now AUTO.LOITER)" in summary(tmp_path)["failsafe"]
     times = sent_setpoint_times(tmp_path / "log" / "offboard.tlog")
+    print(f"last setpoint {times[-1] - t_switch:.3f} s after the switch")
     assert times and times[-1] - t_switch < 0.5, times[-1] - t_switch
+
+
+def test_ctrl_c_leaves_offboard_and_exits_130(tmp_path):
+    port = free_udp_port()
+    stub = Stub(port, "--lockstep")
+    f = fly(port, tmp_path)  # no --duration: until Ctrl-C
+    try:
+        f.wait_for(r"distance", 60)
+        f.p.send_signal(signal.SIGINT)
+        code = f.wait(60)
+    finally:
+        stub.stop()
+        f.stop()
+    assert code == 130, f.stderr
+    assert re.search(r"^holding \(AUTO.LOITER\)", f.stdout, re.M), f.stdout
+    s = summary(tmp_path)
+    assert s["steps"] > 0 and s["failsafe"] is None
+    conn = mavutil.mavlink_connection(str(tmp_path / "log" / "offboard.tlog"))
+    modes = []
+    while (m := conn.recv_match(type="COMMAND_LONG")) is not None:
+        if m.command == 176:
+            modes.append((m.param2, m.param3))
+    assert modes[-1] == (4.0, 3.0)  # asked for AUTO.LOITER on the way out
 
 
 # --- signing --------------------------------------------------------------------------------------

@@ -99,3 +99,20 @@ def test_deadline_misses_counts_unanswered_periods():
     assert deadline_misses([], 0.01) == 0
     assert deadline_misses([1.00, 1.01, 1.02], 0.01) == 0
     assert deadline_misses([1.00, 1.03, 1.04], 0.01) == 2
+
+
+def test_land_at_the_end_lands_and_disarms(tmp_path):
+    port = free_udp_port()
+    stub = Stub(port, "--lockstep")
+    try:
+        opts = FlyOptions(cfg=Config(), url=f"udpin:127.0.0.1:{port}",
+                          target_ned_m=(0.0, 0.0, -1.0), log_dir=tmp_path / "log",
+                          connect_timeout_s=30.0,
+                          controller_factory=Cascade, duration_s=2.0, land=True)
+        out = io.StringIO()
+        result = fly(opts, Output(1, out, io.StringIO()))
+    finally:
+        stub.stop()
+    assert result.exit_code == 0, out.getvalue()
+    assert "landing (AUTO.LAND)" in out.getvalue()
+    assert "landed and disarmed" in out.getvalue()
