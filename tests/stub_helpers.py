@@ -17,10 +17,10 @@ from typing import Any
 
 os.environ["MAVLINK20"] = "1"
 
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from sitl_stub.__main__ import build_parser, options_from_args  # noqa: E402
-from sitl_stub.server import Server  # noqa: E402
+from sitl_stub.__main__ import build_parser, options_from_args
+from sitl_stub.server import Server
 
 mav = mavutil.mavlink
 
@@ -106,7 +106,8 @@ class Client:
     def recv(self, types: str | list[str] | None = None, timeout: float = 3.0) -> Any:
         return self.conn.recv_match(type=types, blocking=True, timeout=timeout)
 
-    def wait_heartbeat(self, timeout: float = 5.0, pred: Callable[[Any], bool] | None = None) -> Any:
+    def wait_heartbeat(self, timeout: float = 5.0,
+                       pred: Callable[[Any], bool] | None = None) -> Any:
         """The first vehicle HEARTBEAT (from sysid 1) that satisfies pred."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -134,9 +135,9 @@ class Client:
         self.mav.set_attitude_target_send(t_ms, target[0], target[1], mask, list(q), *rates,
                                           thrust)
 
-    def arm(self, arm: bool = True, force: bool = False) -> int | None:
+    def arm(self, arm: bool = True, force: bool = False, **kw: Any) -> int | None:
         return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
-                            21196.0 if force else 0.0)
+                            21196.0 if force else 0.0, **kw)
 
     def set_mode(self, main: int, sub: int = 0) -> int | None:
         return self.command(mav.MAV_CMD_DO_SET_MODE, 1.0, float(main), float(sub))

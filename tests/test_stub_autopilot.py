@@ -138,7 +138,7 @@ def cmd_msg(command: int, *p: float) -> mavlink2.MAVLink_message:
 
 def run(v: Vehicle, seconds: float, thrust: float | None = None, mask: int = 128,
         q: list[float] | None = None) -> None:
-    for i in range(int(round(seconds * 1000))):
+    for i in range(round(seconds * 1000)):
         if thrust is not None and i % 20 == 0:
             assert v.handle(sp_msg(thrust, mask, q))[1] is None
         v.step()

@@ -91,7 +91,7 @@ def test_rotor_saturation() -> None:
 def test_motor_time_constant() -> None:
     pl = Plant(P, pos_ned_m=np.array([0.0, 0.0, -50.0]))
     tau = P.motor_time_constant_s
-    for _ in range(int(round(tau / DT))):
+    for _ in range(round(tau / DT)):
         pl.step(DT, np.full(4, 800.0), Disturbance.none())
     assert pl.s[ROTOR][0] == pytest.approx(800.0 * (1 - np.exp(-1.0)), rel=1e-4)
 

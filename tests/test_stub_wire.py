@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import statistics
 import threading
 import time
@@ -136,7 +137,7 @@ def _spacing_ms(client: Client, kind: str, count: int = 40) -> float:
         if m is not None:
             stamps.append(m.time_boot_ms)
     assert len(stamps) == count, f"only {len(stamps)} {kind}"
-    return statistics.median(b - a for a, b in zip(stamps, stamps[1:], strict=False))
+    return statistics.median(b - a for a, b in itertools.pairwise(stamps))
 
 
 def test_message_interval_changes_are_measured(stub: Server, client: Client) -> None:
@@ -155,7 +156,7 @@ def test_message_interval_changes_are_measured(stub: Server, client: Client) -> 
         lpn = client.recv("LOCAL_POSITION_NED")
         stamps.append(lpn.time_boot_ms)
         assert hb is not None
-    assert max(b - a for a, b in zip(stamps, stamps[1:], strict=False)) <= 260
+    assert max(b - a for a, b in itertools.pairwise(stamps)) <= 260
     client.command(mav.MAV_CMD_GET_MESSAGE_INTERVAL, 30)
     mi = client.recv("MESSAGE_INTERVAL")
     assert mi is not None and mi.message_id == 30 and mi.interval_us == 4000
