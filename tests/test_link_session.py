@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from offboard.interfaces import Command
@@ -384,3 +386,62 @@ def test_messages_of_other_systems_are_ignored():
     s.receive(other.heartbeat(), clock.now)
     assert s.phase == Phase.ACTIVE
     assert s.receive(other.position(), clock.now) is None
+
+
+# --- fuzz: any message sequence, any timing: no exception, only sendable setpoints --------------
+
+_floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
+_modes = st.sampled_from([OFFBOARD, POSCTL, LOITER, LAND, 20, 0, 5])
+_events = st.one_of(
+    st.tuples(st.just("hb"), _modes, st.sampled_from([ARMED, DISARMED]),
+              st.sampled_from([mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA])),
+    st.tuples(st.just("pos"), st.integers(0, 2**32 - 1), _floats, _floats, _floats),
+    st.tuples(st.just("att"), st.integers(0, 2**32 - 1), _floats, _floats, _floats),
+    st.tuples(st.just("ack"), st.sampled_from([176, 400, 511, 1]), st.integers(0, 6)),
+    st.tuples(st.just("landed"), st.integers(0, 4)),
+    st.tuples(st.just("tick"), st.floats(0.0, 2.0)),
+    st.tuples(st.just("stop"), st.booleans()),
+)
+
+
+@settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(_events, max_size=60), st.booleans())
+def test_fuzzed_sessions_never_raise_and_send_only_finite_setpoints(events, land):
+    s = Session(0.5, SessionSettings(land=land))
+    v = Vehicle()
+    now = 0.0
+    s.start(now)
+    out = []
+    for ev in events:
+        kind = ev[0]
+        msg = None
+        if kind == "hb":
+            v.custom_mode, v.base_mode, v.autopilot = ev[1], ev[2], ev[3]
+            msg = v.heartbeat()
+        elif kind == "pos":
+            msg = v.wire(mavlink.MAVLink_local_position_ned_message(ev[1], ev[2], ev[3], ev[4],
+                                                                     0, 0, 0))
+        elif kind == "att":
+            msg = v.wire(mavlink.MAVLink_attitude_message(ev[1], ev[2], ev[3], ev[4], 0, 0, 0))
+        elif kind == "ack":
+            msg = v.ack(ev[1], ev[2])
+        elif kind == "landed":
+            msg = v.landed(ev[1])
+        elif kind == "tick":
+            now += ev[1]
+        elif kind == "stop":
+            s.stop(now, interrupted=ev[1])
+        if msg is not None:
+            obs = s.receive(msg, now)
+            if obs is not None:
+                r = s.answer(obs, now)
+                if r is None and s.controlling:
+                    r = s.command(Command(obs.t_s, 0.5, np.zeros(3)), now)
+                if r is not None:
+                    out.append(r)
+        out += s.poll(now)
+    for m in setpoints(out):
+        assert np.isfinite(m.thrust) and 0.0 <= m.thrust <= 1.0
+        assert np.all(np.isfinite(m.q)) and np.isfinite(m.body_roll_rate)
+    if s.finished:
+        assert s.exit_code is not None

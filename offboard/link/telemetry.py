@@ -7,8 +7,9 @@ messages of a tlog in the same order and gets the same observations and the same
 Rules (documented in docs/flying.md):
 - the autopilot is the first HEARTBEAT from component 1 with a non-zero system id and an
   autopilot other than MAV_AUTOPILOT_INVALID (or the given system id); other systems are ignored;
-- each LOCAL_POSITION_NED from it with a time_boot_ms newer than the last one is a new sample,
-  paired with the latest ATTITUDE (when within 0.2 s of it); duplicates and older ones are skipped;
+- each LOCAL_POSITION_NED from it with a time_boot_ms newer than the last one and a finite
+  position is a new sample, paired with the latest ATTITUDE (when within 0.2 s of it);
+  duplicates, older ones and non-finite ones are skipped;
 - ``control_active`` is true while the latest autopilot HEARTBEAT reports the offboard mode
   (PX4 OFFBOARD, ArduPilot GUIDED_NOGPS) and armed: the controller runs on the samples that
   arrive while it is true, hover is sent otherwise.
@@ -16,6 +17,7 @@ Rules (documented in docs/flying.md):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -91,6 +93,7 @@ class TelemetryAssembler:
         self.last_observation: Observation | None = None
         self.samples = 0
         self.skipped_samples = 0  # duplicates or older than the last
+        self.bad_samples = 0  # non-finite position: not a sample
         self.last_statustext: str | None = None
 
     @property
@@ -120,6 +123,9 @@ class TelemetryAssembler:
             last = self.last_position
             if last is not None and msg.time_boot_ms <= last.time_boot_ms:
                 self.skipped_samples += 1
+                return None
+            if not all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
+                self.bad_samples += 1
                 return None
             self.last_position = msg
             self.samples += 1
