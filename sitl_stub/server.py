@@ -133,7 +133,7 @@ class Server:
         self._stop = threading.Event()
         self._latency_us = round(sopts.latency_ms * 1000)
         self._out_q: list[tuple[int, int, bytes, bytes, bool, int]] = []
-        self._in_q: list[tuple[int, int, bytes, tuple[str, int]]] = []
+        self._in_q: list[tuple[int, int, bytes, tuple[str, int], bool]] = []
         self._seq = 0
         # lockstep state
         self._clock_started = not sopts.lockstep
@@ -186,7 +186,7 @@ class Server:
             while not self._stop.is_set() and not self._duration_reached():
                 self._poll(self._timeout())
                 now = time.monotonic()
-                self._release_in(now)
+                self._release_in()
                 self._advance(now)
                 self._wall_heartbeat(now)
                 if now - self._last_flush > 1.0:
@@ -291,6 +291,7 @@ class Server:
 
     def _tick(self) -> bool:
         msgs, boundary = self.vehicle.step()
+        self._release_in()
         self._send_all(msgs)
         self._release_out()
         if boundary:
@@ -322,11 +323,15 @@ class Server:
         iv = self.vehicle.streams.intervals
         return LOCAL_POSITION_NED if iv.get(LOCAL_POSITION_NED) is not None else ATTITUDE
 
-    def _send_all(self, msgs: list[mavlink2.MAVLink_message]) -> None:
+    def _send_all(self, msgs: list[mavlink2.MAVLink_message], reply: bool = False) -> None:
         for m in msgs:
-            self._send(m)
+            self._send(m, reply=reply)
 
-    def _send(self, msg: mavlink2.MAVLink_message, rng: np.random.Generator | None = None) -> None:
+    def _send(self, msg: mavlink2.MAVLink_message, rng: np.random.Generator | None = None,
+              reply: bool = False) -> None:
+        """Through the simulated link faults onto the wire. In lockstep, replies (ACKs and
+        requested messages) and wall-clock heartbeats skip the latency: the simulated clock
+        stands still while the vehicle waits for an answer, so they would never arrive."""
         rng = rng or self._rng_out
         wire, clean = self.codec.pack(msg)
         mid = msg.get_msgId()
@@ -343,7 +348,9 @@ class Server:
             copies = 2
             self.stats.link_duplicated_out += 1
         for _ in range(copies):
-            if self._latency_us > 0:
+            delayed = self._latency_us > 0 and not (
+                self.sopts.lockstep and (reply or rng is self._rng_wall))
+            if delayed:
                 self._seq += 1
                 release = self.vehicle.t_us + self._latency_us
                 heapq.heappush(self._out_q, (release, self._seq, wire, clean, primary, t_ms))
@@ -426,6 +433,19 @@ class Server:
 
     def _datagram_arrived(self, data: bytes, addr: tuple[str, int]) -> None:
         s = self.sopts
+        if not (s.drop > 0.0 or s.duplicate > 0.0 or self._latency_us > 0):
+            self._process_datagram(data, addr, answer=True)
+            return
+        stale = False
+        t_ms = None
+        if s.lockstep:
+            # The controller answered, whatever the simulated link does with its answer next:
+            # the clock is released now (and staleness judged now), so that the faults stay
+            # deterministic.
+            t_ms = self._peek_setpoint(data)
+            if t_ms is not None:
+                stale = self._stale(t_ms)
+                self._answered(t_ms)
         if s.drop > 0.0 and self._rng_in.random() < s.drop:
             self.stats.link_dropped_in += 1
             return
@@ -433,23 +453,21 @@ class Server:
         if s.duplicate > 0.0 and self._rng_in.random() < s.duplicate:
             copies = 2
             self.stats.link_duplicated_in += 1
-        if self._latency_us > 0:
-            t_ms = self._peek_setpoint(data) if s.lockstep else None
-            if t_ms is not None:
-                self._answered(t_ms)
+        # In lockstep only setpoints are delayed (commands would wait for a clock that waits).
+        if self._latency_us > 0 and (not s.lockstep or t_ms is not None):
             for _ in range(copies):
                 self._seq += 1
                 release = self.vehicle.t_us + self._latency_us
-                heapq.heappush(self._in_q, (release, self._seq, data, addr))
+                heapq.heappush(self._in_q, (release, self._seq, data, addr, stale))
             return
         for _ in range(copies):
-            self._process_datagram(data, addr, answer=True)
+            self._process_datagram(data, addr, answer=False, stale=stale)
 
-    def _release_in(self, now: float) -> None:
+    def _release_in(self) -> None:
         t = self.vehicle.t_us
         while self._in_q and self._in_q[0][0] <= t:
-            _, _, data, addr = heapq.heappop(self._in_q)
-            self._process_datagram(data, addr, answer=False)
+            _, _, data, addr, stale = heapq.heappop(self._in_q)
+            self._process_datagram(data, addr, answer=False, stale=stale)
 
     def _peek_setpoint(self, data: bytes) -> int | None:
         """time_boot_ms of a valid-looking SET_ATTITUDE_TARGET in data (for lockstep), else None."""
@@ -463,8 +481,13 @@ class Server:
                     return int(msg.time_boot_ms)
         return None
 
-    def _process_datagram(self, data: bytes, addr: tuple[str, int], answer: bool) -> None:
-        """Frame, check, decode and apply one datagram; every piece is counted, none raises."""
+    def _process_datagram(self, data: bytes, addr: tuple[str, int], answer: bool,
+                          stale: bool | None = None) -> None:
+        """Frame, check, decode and apply one datagram; every piece is counted, none raises.
+
+        answer: a valid setpoint in it may release the lockstep clock. stale: whether its
+        setpoint was judged stale on arrival (None: judge now).
+        """
         self.stats.datagrams_received += 1
         for piece in split_datagram(data):
             if piece.reason is not None:
@@ -475,7 +498,7 @@ class Server:
                 self.stats.reject(reason or "bad_packet")
                 continue
             is_sp = msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
-            if is_sp and self._stale(int(msg.time_boot_ms)):
+            if is_sp and (self._stale(int(msg.time_boot_ms)) if stale is None else stale):
                 # lockstep: an answer to an earlier frame (a duplicate, a slow client); applying
                 # it now would make the trajectory depend on arrival order
                 self.stats.reject("stale_lockstep")
@@ -494,7 +517,7 @@ class Server:
                 self._tlog.write(self._log_us(), strip_signature(piece.data))
             if not self._clock_started:
                 self._start_clock()
-            self._send_all(replies)
+            self._send_all(replies, reply=True)
             if answer and is_sp:
                 self._answered(int(msg.time_boot_ms))
 

@@ -147,18 +147,22 @@ Policy = Callable[[int, Any, Client], "tuple[float, tuple[float, float, float]] 
 
 
 def fly_lockstep(client: Client, policy: Policy, until_ms: int, timeout_s: float = 60.0,
-                 on_message: Callable[[Any], None] | None = None) -> int:
+                 on_message: Callable[[Any], None] | None = None,
+                 end_when_quiet: bool = False) -> int:
     """Answer every LOCAL_POSITION_NED with policy(t_ms, msg, client) -> (thrust, rates).
 
-    The setpoint carries the telemetry's time_boot_ms. Stops after answering until_ms (or when
-    policy returns None). Returns the time_boot_ms of the last answered frame.
+    The setpoint carries the telemetry's time_boot_ms. Stops after answering until_ms, when
+    policy returns None, or (end_when_quiet) when the vehicle has gone quiet for 1 s (it ended
+    its --duration). Returns the time_boot_ms of the last answered frame.
     """
     client.heartbeat()
     end = time.monotonic() + timeout_s
     last = -1
     while time.monotonic() < end:
-        m = client.recv(None, timeout=2.0)
+        m = client.recv(None, timeout=1.0 if end_when_quiet else 2.0)
         if m is None:
+            if end_when_quiet and last >= 0:
+                return last
             continue
         if on_message is not None:
             on_message(m)
@@ -183,11 +187,15 @@ def takeoff_policy(climb_thrust: float, climb_until_ms: int, then_thrust: float,
     state = {"armed": False, "offboard": False}
 
     def policy(t_ms: int, msg: Any, c: Client) -> tuple[float, tuple[float, float, float]]:
+        # A short retry: in lockstep the vehicle waits (up to its lockstep timeout) for our
+        # setpoint while we wait for the ACK, so a lost command must be resent before that.
         if t_ms >= arm_at_ms and not state["armed"]:
-            assert c.arm() == mav.MAV_RESULT_ACCEPTED
+            result = c.arm(timeout=0.15, retries=6)
+            assert result == mav.MAV_RESULT_ACCEPTED, f"arm: {result}"
             state["armed"] = True
         if t_ms >= offboard_at_ms and not state["offboard"]:
-            assert c.set_mode(6) == mav.MAV_RESULT_ACCEPTED
+            result = c.command(mav.MAV_CMD_DO_SET_MODE, 1.0, 6.0, timeout=0.15, retries=6)
+            assert result == mav.MAV_RESULT_ACCEPTED, f"offboard: {result}"
             state["offboard"] = True
         if t_ms < offboard_at_ms:
             return 0.0, (0.0, 0.0, 0.0)

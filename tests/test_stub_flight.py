@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -107,7 +108,7 @@ def _scripted_run(tmp: Path, extra: list[str]) -> list[tuple[Any, ...]]:
 
     with StubProcess("--lockstep", "--duration", "2.5", "--log", str(tmp), *extra) as stub:
         c = Client(stub.port)
-        fly_lockstep(c, policy, until_ms=2490, on_message=record)
+        fly_lockstep(c, policy, until_ms=2490, on_message=record, end_when_quiet=True)
         code, err = stub.wait(30)
         assert code == 0, err
         c.close()
@@ -128,3 +129,19 @@ def test_lockstep_is_deterministic(tmp_path: Path) -> None:
     c = _scripted_run(tmp_path / "c", ["--seed", "8", "--wind", "1,-0.5,0", "--gust", "0.5"])
     assert (tmp_path / "c" / "truth.csv").read_text() != truth_a
     assert c != a
+
+
+def test_lockstep_is_deterministic_with_link_faults(tmp_path: Path) -> None:
+    """Loss, duplication and latency are seeded and paced by the simulated clock too."""
+    extra = ["--seed", "7", "--drop", "0.05", "--duplicate", "0.05", "--latency-ms", "20",
+             "--json"]
+    a = _scripted_run(tmp_path / "a", [*extra, str(tmp_path / "a.json")])
+    b = _scripted_run(tmp_path / "b", [*extra, str(tmp_path / "b.json")])
+    assert (tmp_path / "a" / "truth.csv").read_text() == (tmp_path / "b" / "truth.csv").read_text()
+    assert a == b
+    doc = json.loads((tmp_path / "a.json").read_text())
+    assert doc["lockstep_fallbacks"] == 0
+    for key in ("link_dropped_in", "link_dropped_out", "link_duplicated_in",
+                "link_duplicated_out"):
+        assert doc[key] > 0, key
+    assert doc == json.loads((tmp_path / "b.json").read_text())
