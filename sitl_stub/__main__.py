@@ -180,6 +180,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:  # a second Ctrl-C during shutdown
         server.finish()
         return 130
+    except Exception as exc:  # a bug, not an input: one line, records already flushed
+        sys.stderr.write(f"{PROG}: internal error: {type(exc).__name__}: {exc}\n")
+        return 1
 
 
 if __name__ == "__main__":

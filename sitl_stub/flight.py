@@ -119,9 +119,10 @@ class PositionGains:
     pos_1_s: float = 0.8  # position error -> velocity setpoint
     vel_1_s: float = 2.0  # velocity error -> acceleration setpoint
     vel_i_1_s2: float = 0.4  # integral of velocity error (wind, mass mismatch)
+    max_i_m_s2: float = 10.0  # its clamp (the paper's drag makes wind a large force)
     max_vel_xy_m_s: float = 1.0
     max_vel_z_m_s: float = 1.0
-    max_tilt_rad: float = 0.5
+    max_tilt_rad: float = 0.7
     min_thrust: float = 0.05  # normalized, airborne
     att_gain_1_s: float = 4.0
 
@@ -156,7 +157,8 @@ class PositionController:
         if descend_m_s is not None:
             vel_sp[2] = descend_m_s
         err = vel_sp - vel
-        self.vel_int = np.clip(self.vel_int + g.vel_i_1_s2 * err * dt_s, -3.0, 3.0)
+        self.vel_int = np.clip(
+            self.vel_int + g.vel_i_1_s2 * err * dt_s, -g.max_i_m_s2, g.max_i_m_s2)
         acc_sp = g.vel_1_s * err + self.vel_int
         p = self.p
         drag = np.asarray(p.drag_n_s_m, dtype=float)

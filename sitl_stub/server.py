@@ -249,8 +249,13 @@ class Server:
         if not self._clock_started:
             return MAX_WAIT_S
         if self._free_run:
-            ahead_us = self.vehicle.t_us + self.vehicle.tick_us - self._anchor_us
-            nxt = self._anchor_wall + ahead_us / 1e6
+            # sleep until something is due on the wire (packets wake us up earlier)
+            event_us = self.vehicle.next_event_us()
+            for q in (self._out_q, self._in_q):
+                if q:
+                    event_us = min(event_us, q[0][0])
+            event_us = max(event_us, self.vehicle.t_us + self.vehicle.tick_us)
+            nxt = self._anchor_wall + (event_us - self._anchor_us) / 1e6
             return min(MAX_WAIT_S, max(0.0, nxt - now))
         if self._waiting:
             return min(MAX_WAIT_S, max(0.0, self._wait_deadline - now))

@@ -173,6 +173,12 @@ class Vehicle:
         self._update_autopilot()
         return self._emit(), self._frame_boundary()
 
+    def next_event_us(self) -> int:
+        """Simulated time of the next message or frame (when a real-time pacer must wake)."""
+        due = [self.streams.next_due[m] for m, iv in self.streams.intervals.items()
+               if iv is not None]
+        return min([self.next_frame_us, *due])
+
     def _frame_boundary(self) -> bool:
         if self.t_us >= self.next_frame_us:
             while self.next_frame_us <= self.t_us:
