@@ -41,10 +41,19 @@ def test_hover_holds_altitude_and_more_thrust_climbs(tmp_path: Path) -> None:
         return thrust, rates
 
     base = takeoff_policy(0.65, 2200, HOVER)
+    targets: list[Any] = []
+
+    def keep(m: Any) -> None:
+        if m.get_type() == "ATTITUDE_TARGET":
+            targets.append(m)
+
     with stub_thread("--lockstep", "--seed", "11", "--log", str(tmp_path)) as srv:
         c = Client(srv.local_address[1])
-        fly_lockstep(c, policy, until_ms=15_500)
+        fly_lockstep(c, policy, until_ms=15_500, on_message=keep)
         assert srv.stats.lockstep_fallbacks == 0
+    # ATTITUDE_TARGET echoes the applied setpoint (10 Hz)
+    assert 140 <= len(targets) <= 160
+    assert targets[-1].type_mask == 128 and abs(targets[-1].thrust - 0.4) < 1e-6
     rows = read_truth(tmp_path / "truth.csv")
     t, d = column(rows, "t_s"), column(rows, "pos_d_m")
     assert np.allclose(np.diff(t), 0.01)  # one row per telemetry period
