@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from offboard.model import dynamics
 from offboard.model.params import VehicleParams
 from sitl_stub import autopilot as ap
 from sitl_stub.mavlink import mavlink2
@@ -186,3 +187,43 @@ def test_vehicle_rejects_bad_setpoints_without_applying_them() -> None:
     assert reason == "non_finite" and replies[0].result == ap.DENIED
     replies, reason = v.handle(cmd_msg(31337))
     assert reason is None and replies[0].result == ap.UNSUPPORTED
+
+
+def test_the_controllers_model_is_a_fair_approximation_of_the_stub() -> None:
+    """Same thrust + body-rate inputs for 3 s: offboard.model.dynamics.step (the controller's
+    predictor at 100 Hz) and the stub (1 kHz RK4, motor lag, rate PID) stay close."""
+    p = VehicleParams()
+    v = make_vehicle(process_noise=False, measurement_noise=False)
+    v.start()
+    v.plant.s[2] = -10.0  # in the air, rotors at hover
+    v.plant.on_ground = False
+    v.plant.s[13:17] = math.sqrt(p.mass_kg * p.gravity_m_s2 / (4 * p.thrust_coeff_n_s2))
+    v.step()
+    assert v.handle(cmd_msg(ARM, 1))[0][0].result == ap.DENIED  # not in the air...
+    assert v.handle(cmd_msg(ARM, 1, 21196))[0][0].result == ap.ACCEPTED  # ...unless forced
+    for _ in range(60):  # holding (AUTO.LOITER) while the setpoint stream starts
+        v.handle(sp_msg(p.hover_thrust))
+        for _ in range(10):
+            v.step()
+    assert abs(v.plant.pos_ned_m[2] + 10.0) < 0.1
+    assert v.handle(cmd_msg(SET_MODE, 1, 6))[0][0].result == ap.ACCEPTED
+    x = v.plant.state12().reshape(1, 12)
+    n = 300
+    k = np.arange(n)
+    u = np.zeros((n, 4))
+    u[:, 0] = p.hover_thrust + 0.05 * np.sin(k / 30)
+    u[:, 1] = 0.3 * np.sin(k / 40)
+    u[:, 2] = 0.3 * np.sin(k / 31)
+    model, stub = [], []
+    for i in range(n):
+        v.handle(sp_msg(u[i, 0], rates=(u[i, 1], u[i, 2], 0.0)))
+        for _ in range(10):
+            v.step()
+        x = dynamics.step(x, u[i : i + 1], p, 0.01)
+        model.append(x[0].copy())
+        stub.append(v.plant.state12())
+    model_a, stub_a = np.array(model), np.array(stub)
+    assert np.abs(model_a[:, :3] - stub_a[:, :3]).max() < 0.3  # m
+    assert np.degrees(np.abs(model_a[:, 6:8] - stub_a[:, 6:8]).max()) < 1.0  # roll, pitch
+    assert np.abs(model_a[:, 9:11] - stub_a[:, 9:11]).max() < 0.1  # rad/s
+    assert np.ptp(stub_a[:, 6]) > np.radians(5)  # and it did move
