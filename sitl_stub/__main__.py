@@ -70,7 +70,8 @@ def _connect(text: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    p = _Parser(prog=PROG, description="A PX4-like stub quadcopter (the paper's dynamics) "
+                "speaking MAVLink 2 over UDP, for testing offboard controllers without PX4.")
     positive = _number("a positive number", 0.0, low_open=True)
     prob = _number("a probability in [0, 1]", 0.0, 1.0)
     nonneg = _number("a non-negative number", 0.0)
