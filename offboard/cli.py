@@ -17,7 +17,6 @@ from offboard import __version__
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("offboard.simulate", "fly the controller core headless against the model"),
-    "bench": ("offboard.bench", "time one controller step for several particle counts"),
     "fly": ("offboard.fly", "take a vehicle into offboard control and fly it to a target"),
     "demo": ("offboard.demo", "fly the paper's scenario against the bundled stub vehicle"),
 }
@@ -33,9 +32,6 @@ class OneLineParser(argparse.ArgumentParser):
     def error(self, message: str) -> NoReturn:
         sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
         raise SystemExit(2)
-
-
-
 
 
 def parse_vec3(text: str) -> tuple[float, float, float]:

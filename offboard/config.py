@@ -99,9 +99,14 @@ class Config:
             raise ConfigError(f"filter.particles must be at least 1, got {f.particles}")
         if pl.horizon < 1:
             raise ConfigError(f"planner.horizon must be at least 1, got {pl.horizon}")
-        for name, scheme in (("filter.resampling", f.resampling), ("planner.resampling", pl.resampling)):
+        for name, scheme in (
+            ("filter.resampling", f.resampling),
+            ("planner.resampling", pl.resampling),
+        ):
             if scheme not in RESAMPLING_SCHEMES:
-                raise ConfigError(f"{name} must be one of {', '.join(RESAMPLING_SCHEMES)}, got {scheme!r}")
+                raise ConfigError(
+                    f"{name} must be one of {', '.join(RESAMPLING_SCHEMES)}, got {scheme!r}"
+                )
         for name, value in (
             ("filter.resample_threshold", f.resample_threshold),
             ("planner.resample_threshold", pl.resample_threshold),
@@ -111,7 +116,9 @@ class Config:
                 raise ConfigError(f"{name} must be within [0, 1], got {value}")
         _check_positive("planner.sigma_d2", pl.sigma_d2)
         _check_positive("planner.reference_ts_m", pl.reference_ts_m)
-        _check_positive("planner.reference_ts_max_fraction", pl.reference_ts_max_fraction, allow_inf=True)
+        _check_positive(
+            "planner.reference_ts_max_fraction", pl.reference_ts_max_fraction, allow_inf=True
+        )
         _check_positive("filter.max_gap_s", f.max_gap_s, allow_inf=True)
         for name, values in (
             ("noise.process_var", self.noise.process_var),
@@ -224,7 +231,9 @@ def _coerce(name: str, hint: Any, raw: Any) -> Any:
         args = typing.get_args(hint)
         if not isinstance(raw, list | tuple) or len(raw) != len(args):
             raise ConfigError(f"{name} must be a list of {len(args)} numbers, got {raw!r}")
-        return tuple(_coerce(f"{name}[{i}]", a, v) for i, (a, v) in enumerate(zip(args, raw, strict=True)))
+        return tuple(
+            _coerce(f"{name}[{i}]", a, v) for i, (a, v) in enumerate(zip(args, raw, strict=True))
+        )
     if origin in (typing.Union, types.UnionType):
         raise ConfigError(f"{name}: unsupported type")
     if hint is bool:

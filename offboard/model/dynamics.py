@@ -25,31 +25,26 @@ RATE = slice(9, 12)
 
 
 def mix(wrench_cmd: np.ndarray, p: VehicleParams) -> np.ndarray:
-    """Eq. 9 with rotor saturation: wrench (M, 4) [F N, torque N m] -> s^2 (M, 4) in [0, s_max^2]."""
+    """Eq. 9 with rotor saturation: wrench (M, 4) [F N, torque N m] -> s^2 (M, 4), [0, s_max^2]."""
     return _mix_t(np.ascontiguousarray(wrench_cmd.T), _consts(p)).T
 
 
 def wrench(s2: np.ndarray, p: VehicleParams) -> np.ndarray:
-    """Eq. 6: rotor speeds squared (M, 4) (rad/s)^2 -> wrench (M, 4) [F N, tau_x, tau_y, tau_z N m]."""
+    """Eq. 6: rotor speeds squared (M, 4) (rad/s)^2 -> wrench (M, 4) [F N, tau_xyz N m]."""
     return s2 @ p.allocation.T
 
 
-def rate_loop_torque(rates: np.ndarray, rates_cmd: np.ndarray, p: VehicleParams) -> np.ndarray:
-    """Torque demand (M, 3) N m of the modelled inner rate loop.
+def command_wrench(x: np.ndarray, u: np.ndarray, p: VehicleParams, dt_s: float) -> np.ndarray:
+    """Wrench (M, 4) [F N, torque N m] the rotors produce over a step of dt_s for input u (M, 4).
 
-    It cancels the gyroscopic and drag terms of eq. 4 so that, unsaturated, the body rates follow
-    the command with a first-order lag: d(omega)/dt = (omega_cmd - omega) / tau.
+    The modelled rate loop asks for the torque that brings the body rates to the first-order
+    response omega_c + (omega - omega_c) exp(-dt/tau) by the end of the step; eq. 9 allocates it
+    to the rotors with saturation and eq. 6 gives what they actually produce.
     """
     c = _consts(p)
-    rt = np.ascontiguousarray(rates.T)
-    return ((rates_cmd.T - rt) * c.j_over_tau + _damping_t(rt, c)).T
-
-
-def command_wrench(x: np.ndarray, u: np.ndarray, p: VehicleParams) -> np.ndarray:
-    """Wrench (M, 4) the rotors actually produce for input u (M, 4): rate loop, eq. 9, eq. 6."""
-    c = _consts(p)
-    xt = np.ascontiguousarray(x.T)
-    w, _ = _command_wrench_t(xt, np.ascontiguousarray(u.T), c)
+    w, _ = _command_wrench_t(
+        np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), c, _step_consts(c, dt_s)
+    )
     return w.T
 
 
@@ -64,7 +59,7 @@ def accelerations(
     xt = np.ascontiguousarray(x.T)
     s, co = np.sin(xt[ATT]), np.cos(xt[ATT])
     accel = _linear_accel_t(xt, s, co, np.asarray(thrust_n) * c.inv_m, c)
-    ang = (np.asarray(torque_n_m).T - _damping_t(xt[RATE], c)) * c.inv_j
+    ang = (np.asarray(torque_n_m).T - _gyroscopic_t(xt[RATE], c) - c.ke * xt[RATE]) * c.inv_j
     return accel.T, ang.T
 
 
@@ -92,15 +87,20 @@ def step(
 
     x (M, 12), u (M, 4) -> x_next (M, 12). ``noise`` (M, 6) is the system noise xi of eq. 15,
     added to the accelerations [a NED m/s^2, alpha FRD rad/s^2] and so entering through Gamma
-    (eq. 14). Position and attitude get the second-order Taylor term dt^2/2; the Euler angles
-    follow the exact ZYX kinematics, of which the paper's theta' = omega is the small-angle case.
+    (eq. 14). Position and velocity follow eq. 15 as printed. The body rates integrate the linear
+    drag -Ke omega of eq. 4 exactly over the step (with the paper's Ke = 1, Ke/I = 195 1/s puts the
+    explicit step at its stability limit at dt = 0.01 s); unsaturated they follow the first-order
+    rate loop exactly. The attitude advances by dt times the mean of the old and new rates (the
+    paper's dt*omega + dt^2/2*alpha) through the exact ZYX kinematics, of which the paper's
+    theta' = omega is the small-angle case.
 
     The result is a transposed view of a (12, M) buffer: chained calls then need no copies.
     """
     xt = np.ascontiguousarray(x.T)
     ut = np.ascontiguousarray(u.T)
     nt = None if noise is None else np.ascontiguousarray(noise.T)
-    return _step_t(xt, ut, _consts(p), float(dt_s), nt).T
+    c = _consts(p)
+    return _step_t(xt, ut, c, _step_consts(c, float(dt_s)), float(dt_s), nt).T
 
 
 class _Consts:
@@ -115,14 +115,37 @@ class _Consts:
         self.drag_over_m = col(p.drag_n_s_m) / p.mass_kg
         self.ke = col(p.rot_drag_n_m_s)
         self.inv_j = 1.0 / col(j)
-        self.j_over_tau = col(j) / p.rate_time_constant_s
+        self.j = col(j)
+        self.decay_rate = col(p.rot_drag_n_m_s) / col(j)  # Ke / I, 1/s
+        self.tau = p.rate_time_constant_s
+        self.by_dt: dict[float, _StepConsts] = {}
         self.gyro = col([j[2] - j[1], j[0] - j[2], j[1] - j[0]])
         self.a = p.allocation
         self.a_inv = p.allocation_inv
         self.s2_max = p.max_rotor_speed_rad_s**2
 
 
+class _StepConsts:
+    """Per-step-size factors of the exact rate integration, shaped (3, 1)."""
+
+    def __init__(self, c: _Consts, dt: float) -> None:
+        k = c.decay_rate * dt
+        self.decay = np.exp(-k)  # E = exp(-Ke dt / I)
+        # G = (1 - E) I / Ke: rate gained over the step per unit constant angular accel.
+        safe = np.where(k > 1e-9, k, 1.0)
+        self.gain = np.where(k > 1e-9, -np.expm1(-k) / safe * dt, dt)
+        self.inv_gain = 1.0 / self.gain
+        self.lag = float(np.exp(-dt / c.tau))  # first-order rate loop over one step
+
+
 _CONSTS: dict[VehicleParams, _Consts] = {}
+
+
+def _step_consts(c: _Consts, dt: float) -> _StepConsts:
+    s = c.by_dt.get(dt)
+    if s is None:
+        s = c.by_dt[dt] = _StepConsts(c, dt)
+    return s
 
 
 def _consts(p: VehicleParams) -> _Consts:
@@ -132,14 +155,13 @@ def _consts(p: VehicleParams) -> _Consts:
     return c
 
 
-def _damping_t(rt: np.ndarray, c: _Consts) -> np.ndarray:
-    """omega x J omega + Ke omega (eq. 4), rows (3, M) -> (3, M) N m."""
+def _gyroscopic_t(rt: np.ndarray, c: _Consts) -> np.ndarray:
+    """omega x J omega (eq. 4), rows (3, M) -> (3, M) N m."""
     out = np.empty_like(rt)
     np.multiply(rt[1], rt[2], out=out[0])
     np.multiply(rt[2], rt[0], out=out[1])
     np.multiply(rt[0], rt[1], out=out[2])
     out *= c.gyro
-    out += c.ke * rt
     return out
 
 
@@ -150,16 +172,24 @@ def _mix_t(wt: np.ndarray, c: _Consts) -> np.ndarray:
     return s2
 
 
-def _command_wrench_t(xt: np.ndarray, ut: np.ndarray, c: _Consts) -> tuple[np.ndarray, np.ndarray]:
-    """Rate loop + eq. 9 + eq. 6 on rows: -> (wrench (4, M), damping (3, M))."""
+def _command_wrench_t(
+    xt: np.ndarray, ut: np.ndarray, c: _Consts, sc: _StepConsts
+) -> tuple[np.ndarray, np.ndarray]:
+    """Rate loop + eq. 9 + eq. 6 on rows: -> (wrench (4, M), gyroscopic torque (3, M))."""
     rt = xt[RATE]
-    damp = _damping_t(rt, c)
+    gyro = _gyroscopic_t(rt, c)
     demand = np.empty_like(ut)
     np.multiply(ut[0], c.fmax, out=demand[0])
-    np.subtract(ut[1:], rt, out=demand[1:])
-    demand[1:] *= c.j_over_tau
-    demand[1:] += damp
-    return c.a @ _mix_t(demand, c), damp
+    # Target rates omega_c + (omega - omega_c) lag, reached with a constant angular accel a:
+    # omega_next = E omega + G a (exact under the drag), so a = (target - E omega) / G.
+    tq = demand[1:]
+    np.subtract(rt, ut[1:], out=tq)
+    tq *= sc.lag
+    tq += ut[1:]
+    tq -= sc.decay * rt
+    tq *= sc.inv_gain * c.j
+    tq += gyro
+    return c.a @ _mix_t(demand, c), gyro
 
 
 def _linear_accel_t(
@@ -181,32 +211,38 @@ def _linear_accel_t(
 
 
 def _step_t(
-    xt: np.ndarray, ut: np.ndarray, c: _Consts, dt: float, nt: np.ndarray | None
+    xt: np.ndarray,
+    ut: np.ndarray,
+    c: _Consts,
+    sc: _StepConsts,
+    dt: float,
+    nt: np.ndarray | None,
 ) -> np.ndarray:
     att = xt[ATT]
     rt = xt[RATE]
     s = np.sin(att)
     co = np.cos(att)
-    w, damp = _command_wrench_t(xt, ut, c)
+    w, gyro = _command_wrench_t(xt, ut, c, sc)
     accel = _linear_accel_t(xt, s, co, w[0] * c.inv_m, c)
-    ang = w[1:] - damp
+    ang = w[1:] - gyro  # eq. 4 without the drag term, which the exact update carries
     ang *= c.inv_j
     if nt is not None:
         accel += nt[:3]
         ang += nt[3:]
-    h = 0.5 * dt * dt
     out = np.empty_like(xt)
-    # Position, velocity, rates: eq. 15 as printed.
-    np.multiply(accel, h, out=out[POS])
+    # Position and velocity: eq. 15 as printed.
+    np.multiply(accel, 0.5 * dt * dt, out=out[POS])
     out[POS] += xt[POS]
     out[POS] += dt * xt[VEL]
     np.multiply(accel, dt, out=out[VEL])
     out[VEL] += xt[VEL]
-    np.multiply(ang, dt, out=out[RATE])
-    out[RATE] += rt
-    # Attitude: the increment dt*omega + dt^2/2*alpha mapped through the ZYX kinematics W(theta).
-    inc = ang * h
-    inc += dt * rt
+    # Rates: omega_next = E omega + G a, exact for the linear drag of eq. 4.
+    rn = out[RATE]
+    np.multiply(ang, sc.gain, out=rn)
+    rn += sc.decay * rt
+    # Attitude: dt * (omega + omega_next) / 2 mapped through the ZYX kinematics W(theta).
+    inc = rt + rn
+    inc *= 0.5 * dt
     a = inc[1] * s[0] + inc[2] * co[0]
     np.multiply(a, s[1] / co[1], out=out[6])
     out[6] += inc[0]

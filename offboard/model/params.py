@@ -70,7 +70,7 @@ class VehicleParams:
 
     @cached_property
     def allocation(self) -> np.ndarray:
-        """A of eq. 7, shape (4, 4): rotor speeds squared (rad/s)^2 -> [F N, tau_x, tau_y, tau_z N m]."""
+        """A of eq. 7 (4, 4): rotor speeds squared (rad/s)^2 -> [F N, tau_x, tau_y, tau_z N m]."""
         b, k, d = self.thrust_coeff_n_s2, self.torque_coeff_n_m_s2, self.arm_length_m
         return np.array(
             [

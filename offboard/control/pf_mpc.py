@@ -1,0 +1,169 @@
+"""PF-MPC planner (eq. 21-29): random-walk input sequences, weighted against the reference,
+resampled inside the horizon with their ancestry, and the input chosen by the cost of eq. 29.
+
+Inputs are (thrust 0..1, p, q, r rad/s). The paper's Sigma_u is over its input [a; alpha]
+(m/s^2, rad/s^2); it maps onto ours as thrust std = sqrt(Sigma_u[a_z]) * m / F_max and rate
+std = sqrt(Sigma_u[alpha_i]) * tau_rate (docs/paper.md).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from offboard.config import PlannerParams
+from offboard.control.reference import Reference
+from offboard.estimation.resampling import ess, normalized_weights, resampler
+from offboard.model import dynamics
+from offboard.model.params import VehicleParams
+
+
+def input_std(vehicle: VehicleParams, params: PlannerParams) -> np.ndarray:
+    """Per-step random-walk std (4,) of (thrust, p, q, r) from the paper's Sigma_u."""
+    var = np.asarray(params.input_var, dtype=float)
+    return np.array(
+        [
+            math.sqrt(var[2]) * vehicle.mass_kg / vehicle.max_thrust_n,
+            math.sqrt(var[3]) * vehicle.rate_time_constant_s,
+            math.sqrt(var[4]) * vehicle.rate_time_constant_s,
+            math.sqrt(var[5]) * vehicle.rate_time_constant_s,
+        ]
+    )
+
+
+@dataclass
+class Plan:
+    """The outcome of one planning step.
+
+    u (4,): the input to apply now, first input of the chosen surviving path.
+    sequence (N_P, 4): that path's whole input sequence. cost (M,): eq. 29 per final particle.
+    best: index of the chosen final particle. states: list of N_P + 1 arrays (M, 12): the
+    filter particles, then the prediction after each horizon step j, stored before that step's
+    resampling. ancestors: per step the resampling indices (M,), or None when it did not
+    resample. inputs (N_P, M, 4): the input each slot applied at step j.
+    """
+
+    u: np.ndarray
+    sequence: np.ndarray
+    cost: np.ndarray
+    best: int
+    states: list[np.ndarray]
+    ancestors: list[np.ndarray | None]
+    inputs: np.ndarray
+    resamples: int
+
+    def path_slots(self, final: np.ndarray) -> np.ndarray:
+        """Slot index (N_P + 1, K) at every horizon step of the ancestors of final slots (K,)."""
+        n = len(self.ancestors)
+        slots = np.empty((n + 1, len(final)), dtype=int)
+        s = np.asarray(final)
+        slots[n] = s
+        for j in range(n - 1, -1, -1):
+            anc = self.ancestors[j]
+            if anc is not None:
+                s = anc[s]
+            slots[j] = s
+        return slots
+
+    def trajectories(self) -> np.ndarray:
+        """Predicted positions (M, N_P + 1, 3) of every surviving path, along its ancestry."""
+        m = self.states[0].shape[0]
+        slots = self.path_slots(np.arange(m))
+        # states[0] is indexed like step 0's slots; states[j + 1] was stored before step j's
+        # resampling, so it is indexed by step j's slots.
+        pos = [self.states[0][slots[0], :3]]
+        pos += [self.states[j + 1][slots[j], :3] for j in range(len(self.ancestors))]
+        return np.stack(pos, axis=1)
+
+
+class PfMpcPlanner:
+    """The paper's planner. ``plan`` is called once per control step."""
+
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        params: PlannerParams,
+        dt_s: float,
+        process_var: np.ndarray,
+        rng: np.random.Generator,
+    ) -> None:
+        self.vehicle = vehicle
+        self.params = params
+        self.dt_s = dt_s
+        self.rng = rng
+        self._u_std = input_std(vehicle, params)
+        self._xi_std = np.sqrt(np.asarray(process_var, dtype=float))
+        self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))
+        self._u_lo = np.array([0.0, *(-np.asarray(vehicle.max_rate_rad_s))])
+        self._u_hi = np.array([1.0, *vehicle.max_rate_rad_s])
+        self._resample = resampler(params.resampling)
+
+    def plan(
+        self,
+        particles: np.ndarray,
+        logw: np.ndarray,
+        u_prev: np.ndarray,
+        reference: Reference,
+    ) -> Plan:
+        """Eq. 21-29 from filter particles (M, 12), log-weights (M,), last applied input (4,)."""
+        p = self.params
+        m = particles.shape[0]
+        n = p.horizon
+        lam = p.lam
+        inv_2s2 = 1.0 / (2.0 * p.sigma_d2)
+        threshold = p.resample_threshold * m
+        # All randomness of the horizon drawn at once: input increments (eq. 21-22) and xi (eq. 23).
+        du = self.rng.standard_normal((n, m, 4)) * self._u_std
+        xi = self.rng.standard_normal((n, m, 6)) * self._xi_std if self._use_xi else None
+
+        x = particles
+        lw = logw - np.max(logw)
+        d0 = reference.distance(x[:, :3])
+        cost = lam * d0
+        u_last = np.broadcast_to(u_prev, (m, 4))
+        inputs = np.empty((n, m, 4))
+        states = [x]
+        ancestors: list[np.ndarray | None] = []
+        resamples = 0
+        for j in range(n):
+            u = inputs[j]
+            np.add(u_last, du[j], out=u)
+            np.maximum(u, self._u_lo, out=u)
+            np.minimum(u, self._u_hi, out=u)
+            x = dynamics.step(x, u, self.vehicle, self.dt_s, None if xi is None else xi[j])
+            states.append(x)
+            d = reference.distance(x[:, :3])
+            cost = cost + lam * d  # eq. 29, first term, accumulated along each path
+            lw = lw - d * inv_2s2  # eq. 24 with h_p of eq. 28, in log space
+            w = normalized_weights(lw)  # eq. 25
+            if ess(w) < threshold:
+                idx = self._resample(w, self.rng)
+                x = x[idx]
+                u_last = u[idx]
+                cost = cost[idx]
+                lw = np.zeros(m)
+                ancestors.append(idx)
+                resamples += 1
+            else:
+                u_last = u
+                lw = np.log(np.maximum(w, 1e-300))
+                ancestors.append(None)
+        err = reference.target_ned_m - x[:, :3]
+        cost = cost + (1.0 - lam) * np.sqrt(np.einsum("ij,ij->i", err, err))
+        best = int(np.argmin(cost))
+        plan = Plan(
+            u=np.empty(4),
+            sequence=np.empty((n, 4)),
+            cost=cost,
+            best=best,
+            states=states,
+            ancestors=ancestors,
+            inputs=inputs,
+            resamples=resamples,
+        )
+        slots = plan.path_slots(np.array([best]))[:, 0]
+        plan.sequence = inputs[np.arange(n), slots[:n]]
+        plan.u = plan.sequence[0].copy()
+        return plan

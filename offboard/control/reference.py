@@ -1,0 +1,65 @@
+"""The reference curve of eq. 27 and the distance d of eq. 28, generalized to 3-D NED.
+
+The paper flies in the x-z plane: the reference altitude s(x) rises from the measured altitude to
+the target's as the vehicle moves forward by x - y_x, with length scale T_s. Here "forward" is the
+horizontal line from the measured position y to the target r, and the distance d of a predicted
+position from the curve counts the vertical offset, the lateral offset from that line and any
+distance behind the start. In the paper's plane (east = 0) d is exactly eq. 28's |z - s(x)|.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Reference:
+    """Eq. 27 frozen at one measurement.
+
+    start_ned_m (3,): the measured position y_k. target_ned_m (3,): r. ts_m: T_s in use, m.
+    direction (2,): horizontal unit vector from y to r (zero when r is straight above or below).
+    """
+
+    start_ned_m: np.ndarray
+    target_ned_m: np.ndarray
+    ts_m: float
+    direction: np.ndarray
+
+    @classmethod
+    def build(
+        cls,
+        start_ned_m: np.ndarray,
+        target_ned_m: np.ndarray,
+        ts_m: float,
+        ts_max_fraction: float = np.inf,
+    ) -> Reference:
+        """Reference from y to r; T_s is capped at ts_max_fraction * horizontal distance."""
+        start = np.asarray(start_ned_m, dtype=float)
+        target = np.asarray(target_ned_m, dtype=float)
+        horiz = target[:2] - start[:2]
+        dist = float(np.hypot(horiz[0], horiz[1]))
+        direction = horiz / dist if dist > 1e-6 else np.zeros(2)
+        ts = min(ts_m, ts_max_fraction * dist) if np.isfinite(ts_max_fraction) else ts_m
+        return cls(start, target, max(ts, 1e-6), direction)
+
+    def altitude_down_m(self, progress_m: np.ndarray) -> np.ndarray:
+        """Eq. 27 in NED: reference down-coordinate (M,) at horizontal progress (M,) m >= 0."""
+        y_d, r_d = self.start_ned_m[2], self.target_ned_m[2]
+        return (r_d - y_d) * (1.0 - np.exp(-progress_m / self.ts_m)) + y_d
+
+    def distance(self, pos_ned_m: np.ndarray) -> np.ndarray:
+        """d of eq. 28 for positions (M, 3) NED m -> (M,) m."""
+        dn = pos_ned_m[:, 0] - self.start_ned_m[0]
+        de = pos_ned_m[:, 1] - self.start_ned_m[1]
+        if not self.direction.any():
+            # Target straight above or below: the curve is the target altitude (T_s -> 0).
+            vert = pos_ned_m[:, 2] - self.target_ned_m[2]
+            return np.sqrt(vert * vert + dn * dn + de * de)
+        c, s = self.direction
+        along = dn * c + de * s
+        lateral = de * c - dn * s
+        behind = np.minimum(along, 0.0)
+        vert = pos_ned_m[:, 2] - self.altitude_down_m(along - behind)
+        return np.sqrt(vert * vert + lateral * lateral + behind * behind)

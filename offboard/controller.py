@@ -1,0 +1,118 @@
+"""The controller core: ``update(observation) -> command``, particle filter + PF-MPC, no I/O.
+
+Time comes only from the observations; randomness only from the Generator it is given. Fed the
+same observations with the same seed it returns the same commands, which is what makes replay
+of a recorded flight reproduce it exactly.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from offboard.config import Config
+from offboard.control.pf_mpc import PfMpcPlanner, Plan
+from offboard.control.reference import Reference
+from offboard.estimation.particle_filter import ParticleFilter
+from offboard.interfaces import Command, Observation
+
+
+class PfMpcController:
+    """The paper's PF-MPC (sec. III-IV) on MAVLink-shaped observations and commands.
+
+    Counters: ``rejected_observations`` (non-finite or not newer than the last), ``nan_commands``
+    (non-finite plans replaced by hover), ``filter_resets`` (gaps longer than max_gap_s).
+    """
+
+    def __init__(self, cfg: Config, target_ned_m: np.ndarray, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.target_ned_m = _finite_vec3(target_ned_m, "target")
+        self.rng = rng
+        v = cfg.vehicle
+        self.filter = ParticleFilter(v, cfg.filter, cfg.dt_s, rng)
+        self.planner = PfMpcPlanner(v, cfg.planner, cfg.dt_s, cfg.filter.process_var, rng)
+        self._hover = np.array([v.hover_thrust, 0.0, 0.0, 0.0])
+        self._lo = np.array([0.0, *(-np.asarray(v.max_rate_rad_s))])
+        self._hi = np.array([1.0, *v.max_rate_rad_s])
+        self.u_prev = self._hover.copy()
+        self.last_plan: Plan | None = None
+        self.last_command: Command | None = None
+        self.steps = 0
+        self.rejected_observations = 0
+        self.nan_commands = 0
+        self.filter_resets = 0
+
+    def set_target(self, target_ned_m: np.ndarray) -> None:
+        self.target_ned_m = _finite_vec3(target_ned_m, "target")
+
+    def hover_command(self, t_s: float) -> Command:
+        return Command(t_s, float(self._hover[0]), np.zeros(3))
+
+    def update(self, obs: Observation) -> Command:
+        obs = _sanitized(obs)
+        if not _valid(obs) or (self.filter.t_s is not None and obs.t_s <= self.filter.t_s):
+            self.rejected_observations += 1
+            return (
+                self.last_command
+                if self.last_command is not None
+                else self.hover_command(obs.t_s if math.isfinite(obs.t_s) else 0.0)
+            )
+        pf = self.filter
+        if not pf.initialized:
+            pf.initialize(obs)
+        elif obs.t_s - pf.t_s > self.cfg.filter.max_gap_s:
+            self.filter_resets += 1
+            pf.initialize(obs)
+        else:
+            pf.predict(self.u_prev, obs.t_s - pf.t_s)
+            pf.update(obs)
+        ref = Reference.build(
+            obs.pos_ned_m,
+            self.target_ned_m,
+            self.cfg.planner.reference_ts_m,
+            self.cfg.planner.reference_ts_max_fraction,
+        )
+        plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref)
+        u = plan.u
+        if not np.all(np.isfinite(u)):
+            self.nan_commands += 1
+            u = self._hover.copy()
+        u = np.minimum(np.maximum(u, self._lo), self._hi)
+        self.u_prev = u
+        self.last_plan = plan
+        self.steps += 1
+        cmd = Command(obs.t_s, float(u[0]), u[1:].copy())
+        self.last_command = cmd
+        return cmd
+
+    def estimate(self) -> np.ndarray:
+        """Weighted mean state (12,) of the filter."""
+        return self.filter.estimate()
+
+
+def make_controller(cfg: Config, target_ned_m: np.ndarray, seed: int) -> PfMpcController:
+    """The controller the CLI flies, with its own Generator seeded by ``seed``."""
+    return PfMpcController(cfg, np.asarray(target_ned_m, dtype=float), np.random.default_rng(seed))
+
+
+def _finite_vec3(v: np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float).reshape(-1)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be three finite numbers (N, E, D metres), got {v!r}")
+    return a
+
+
+def _valid(obs: Observation) -> bool:
+    return math.isfinite(obs.t_s) and bool(np.all(np.isfinite(obs.pos_ned_m)))
+
+
+def _sanitized(obs: Observation) -> Observation:
+    """Drop optional measurements that are not finite (the position alone still serves)."""
+    bad = [
+        name
+        for name in ("euler_rad", "rates_frd_rad_s", "vel_ned_m_s")
+        if getattr(obs, name) is not None and not np.all(np.isfinite(getattr(obs, name)))
+    ]
+    return dataclasses.replace(obs, **dict.fromkeys(bad)) if bad else obs

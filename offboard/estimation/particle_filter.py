@@ -1,0 +1,135 @@
+"""Particle filter of the vehicle state (eq. 17-20) in log space.
+
+Particles are states (M, 12) of ``offboard.model.dynamics``; log-weights (M,). Propagation runs
+the model over the actual elapsed time between samples in steps of dt_s (plus one shorter step
+for the remainder), so irregular and sparse telemetry is handled.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from offboard.config import FilterParams
+from offboard.estimation.resampling import ess, normalized_weights, resampler
+from offboard.interfaces import Observation
+from offboard.model import dynamics
+from offboard.model.params import VehicleParams
+from offboard.model.rotations import wrap_angle
+
+
+class ParticleFilter:
+    """Bootstrap particle filter over the paper's model.
+
+    Attributes: ``particles`` (M, 12), ``logw`` (M,), ``t_s`` time of the last sample (s).
+    """
+
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        params: FilterParams,
+        dt_s: float,
+        rng: np.random.Generator,
+        particles: int | None = None,
+    ) -> None:
+        self.vehicle = vehicle
+        self.params = params
+        self.dt_s = dt_s
+        self.rng = rng
+        self.m = particles or params.particles
+        self._process_std = np.sqrt(np.asarray(params.process_var, dtype=float))
+        self._has_process_noise = bool(np.any(self._process_std > 0))
+        self._resample = resampler(params.resampling)
+        self.particles = np.zeros((self.m, dynamics.NX))
+        self.logw = np.full(self.m, -math.log(self.m))
+        self.t_s: float | None = None
+        self.ess = float(self.m)
+        self.resample_count = 0
+        self.reinit_count = 0
+
+    @property
+    def initialized(self) -> bool:
+        return self.t_s is not None
+
+    def initialize(self, obs: Observation, vel_ned_m_s: np.ndarray | None = None) -> None:
+        """Spread particles around the measurement (uniform weights)."""
+        p = self.params
+        m = self.m
+        x = np.zeros((m, dynamics.NX))
+        x[:, dynamics.POS] = obs.pos_ned_m + self.rng.normal(0.0, p.init_pos_std_m, (m, 3))
+        v0 = np.zeros(3) if vel_ned_m_s is None else vel_ned_m_s
+        x[:, dynamics.VEL] = v0 + self.rng.normal(0.0, p.init_vel_std_m_s, (m, 3))
+        att = np.zeros(3) if obs.euler_rad is None else obs.euler_rad
+        x[:, dynamics.ATT] = att + self.rng.normal(0.0, p.init_att_std_rad, (m, 3))
+        rates = np.zeros(3) if obs.rates_frd_rad_s is None else obs.rates_frd_rad_s
+        x[:, dynamics.RATE] = rates + self.rng.normal(0.0, p.init_rate_std_rad_s, (m, 3))
+        self.particles = x
+        self.logw = np.full(m, -math.log(m))
+        self.ess = float(m)
+        self.t_s = obs.t_s
+
+    def predict(self, u: np.ndarray, elapsed_s: float) -> None:
+        """Eq. 17: propagate every particle over elapsed_s with the applied input u (4,)."""
+        if elapsed_s <= 0.0:
+            return
+        n_full = int(elapsed_s / self.dt_s + 1e-9)
+        rest = elapsed_s - n_full * self.dt_s
+        uu = np.broadcast_to(u, (self.m, dynamics.NU))
+        x = self.particles
+        for h in [self.dt_s] * n_full + ([rest] if rest > 1e-9 else []):
+            x = dynamics.step(x, uu, self.vehicle, h, self._process_noise())
+        self.particles = x
+
+    def _process_noise(self) -> np.ndarray | None:
+        if not self._has_process_noise:
+            return None
+        return self.rng.standard_normal((self.m, 6)) * self._process_std
+
+    def log_likelihood(self, obs: Observation) -> np.ndarray:
+        """log h(y | x^(m)) (M,) up to a constant: Gaussian in position, attitude, rates."""
+        p = self.params
+        x = self.particles
+        r = x[:, dynamics.POS] - obs.pos_ned_m
+        ll = -0.5 * (r * r) @ (1.0 / np.asarray(p.position_var))
+        if obs.euler_rad is not None:
+            ra = wrap_angle(x[:, dynamics.ATT] - obs.euler_rad)
+            ll -= 0.5 * (ra * ra) @ (1.0 / np.asarray(p.attitude_var))
+        if obs.rates_frd_rad_s is not None:
+            rr = x[:, dynamics.RATE] - obs.rates_frd_rad_s
+            ll -= 0.5 * (rr * rr) @ (1.0 / np.asarray(p.rate_var))
+        return ll
+
+    def update(self, obs: Observation) -> float:
+        """Eq. 18-20: weigh by the likelihood, normalize, resample if N_eff < N_T. Returns N_eff."""
+        ll = self.log_likelihood(obs)
+        logw = self.logw + ll
+        if not np.any(np.isfinite(logw)):
+            # Every particle is impossible (e.g. a non-finite state): start again from the data.
+            self.reinit_count += 1
+            self.initialize(obs)
+            return self.ess
+        logw[~np.isfinite(logw)] = -np.inf
+        w = normalized_weights(logw)
+        self.logw = np.log(np.maximum(w, 1e-300))
+        self.ess = ess(w)
+        self.t_s = obs.t_s
+        if self.ess < self.params.resample_threshold * self.m:
+            idx = self._resample(w, self.rng)
+            self.particles = self.particles[idx]
+            self.logw = np.full(self.m, -math.log(self.m))
+            self.resample_count += 1
+        return self.ess
+
+    def weights(self) -> np.ndarray:
+        """Normalized weights (M,)."""
+        return normalized_weights(self.logw)
+
+    def estimate(self) -> np.ndarray:
+        """Weighted mean state (12,); angles averaged on the circle."""
+        w = self.weights()
+        x = self.particles
+        mean = w @ x
+        ang = x[:, dynamics.ATT]
+        mean[dynamics.ATT] = np.arctan2(w @ np.sin(ang), w @ np.cos(ang))
+        return mean

@@ -1,0 +1,225 @@
+"""Headless closed loop: the controller core against the paper's model used as truth.
+
+The truth advances with ``offboard.model.dynamics.step`` and the paper's process noise Sigma_v;
+the controller sees the true position (and attitude, rates) plus the measurement noise Sigma_w,
+one sample per dt_s. No ground: the vehicle starts at rest, hovering, at the start position.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from offboard.config import Config, ConfigError, load_config, with_overrides
+from offboard.controller import make_controller
+from offboard.interfaces import Observation
+from offboard.metrics import percentiles_ms, target_stay
+from offboard.model import dynamics
+
+PAPER_TARGET_NED_M = (20.0, 0.0, -5.0)
+CSV_COLUMNS = (
+    "t_s",
+    "true_n_m", "true_e_m", "true_d_m",
+    "est_n_m", "est_e_m", "est_d_m",
+    "meas_n_m", "meas_e_m", "meas_d_m",
+    "est_vel_n_m_s", "est_vel_e_m_s", "est_vel_d_m_s",
+    "thrust", "p_rad_s", "q_rad_s", "r_rad_s",
+    "ess",
+)  # fmt: skip
+
+
+@dataclass
+class SimResult:
+    """Time series (T rows) and the summary of one headless flight."""
+
+    summary: dict[str, Any]
+    t_s: np.ndarray
+    true_ned_m: np.ndarray  # (T, 3)
+    true_state: np.ndarray  # (T, 12)
+    est_ned_m: np.ndarray  # (T, 3)
+    meas_ned_m: np.ndarray  # (T, 3)
+    est_vel_ned_m_s: np.ndarray  # (T, 3)
+    commands: np.ndarray  # (T, 4) thrust, p, q, r
+    ess: np.ndarray  # (T,)
+    plans: dict[int, Any] = field(default_factory=dict)
+
+
+def simulate(
+    cfg: Config,
+    target_ned_m: tuple[float, float, float] = PAPER_TARGET_NED_M,
+    seed: int = 0,
+    duration_s: float = 20.0,
+    start_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    keep_plans: tuple[int, ...] = (),
+) -> SimResult:
+    """Fly from rest at start_ned_m towards target_ned_m for duration_s of simulated time.
+
+    The truth and the controller draw from independent streams spawned from ``seed``.
+    ``keep_plans`` lists step indices whose full Plan (predicted particles) is kept.
+    """
+    truth_seq, ctrl_seq = np.random.SeedSequence(seed).spawn(2)
+    truth_rng = np.random.default_rng(truth_seq)
+    target = np.asarray(target_ned_m, dtype=float)
+    ctrl = make_controller(cfg, target, int(ctrl_seq.generate_state(1)[0]))
+    v = cfg.vehicle
+    dt = cfg.dt_s
+    steps = round(duration_s / dt)
+    xi_std = np.sqrt(np.asarray(cfg.noise.process_var))
+    eta_std = np.sqrt(np.asarray(cfg.noise.measurement_var))
+    x = dynamics.hover_state(np.asarray(start_ned_m, dtype=float))
+    t_s = np.arange(steps) * dt
+    true = np.empty((steps, 3))
+    true_state = np.empty((steps, dynamics.NX))
+    est = np.empty((steps, 3))
+    meas = np.empty((steps, 3))
+    est_vel = np.empty((steps, 3))
+    cmds = np.empty((steps, 4))
+    ess = np.empty(steps)
+    step_ms = np.empty(steps)
+    plans: dict[int, Any] = {}
+    nonfinite = 0
+    for k in range(steps):
+        eta = truth_rng.standard_normal(6) * eta_std
+        obs = Observation(
+            t_s=float(t_s[k]),
+            pos_ned_m=x[0, :3] + eta[:3],
+            euler_rad=x[0, 6:9] + eta[3:],
+            rates_frd_rad_s=x[0, 9:12].copy(),
+        )
+        t0 = time.perf_counter()
+        cmd = ctrl.update(obs)
+        step_ms[k] = (time.perf_counter() - t0) * 1e3
+        u = np.array([[cmd.thrust, *cmd.rates_frd_rad_s]])
+        if not np.all(np.isfinite(u)):
+            nonfinite += 1
+        if k in keep_plans:
+            plans[k] = ctrl.last_plan
+        e = ctrl.estimate()
+        true[k], meas[k], est[k], est_vel[k] = x[0, :3], obs.pos_ned_m, e[:3], e[3:6]
+        true_state[k] = x[0]
+        cmds[k] = u[0]
+        ess[k] = ctrl.filter.ess
+        xi = (truth_rng.standard_normal(6) * xi_std)[None, :]
+        x = dynamics.step(x, u, v, dt, xi)
+    dist = np.linalg.norm(true - target, axis=1)
+    reached, t_enter = target_stay(t_s, dist, radius_m=0.5, hold_s=1.0, dt_s=dt)
+    all_finite = bool(np.all(np.isfinite(true)) and np.all(np.isfinite(est)))
+    summary = {
+        "reached": reached,
+        "time_to_target_s": t_enter,
+        "final_distance_m": float(dist[-1]) if steps else None,
+        "max_thrust": float(np.max(cmds[:, 0])) if steps else None,
+        "min_thrust": float(np.min(cmds[:, 0])) if steps else None,
+        "nan_commands": int(nonfinite + ctrl.nan_commands),
+        "seed": seed,
+        "steps": steps,
+        "controller_step_ms": percentiles_ms(step_ms),
+        "target_ned_m": [float(c) for c in target],
+        "duration_s": steps * dt,
+        "particles": cfg.filter.particles,
+        "horizon": cfg.planner.horizon,
+        "states_finite": all_finite,
+        "filter_resamples": ctrl.filter.resample_count,
+    }
+    return SimResult(summary, t_s, true, true_state, est, meas, est_vel, cmds, ess, plans)
+
+
+def write_csv(result: SimResult, path: str | Path) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(CSV_COLUMNS)
+        cols = np.column_stack(
+            [
+                result.t_s,
+                result.true_ned_m,
+                result.est_ned_m,
+                result.meas_ned_m,
+                result.est_vel_ned_m_s,
+                result.commands,
+                result.ess,
+            ]
+        )
+        for row in cols:
+            w.writerow([f"{v:.6g}" for v in row])
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    """The Config of --config plus --particles / --horizon overrides."""
+    try:
+        cfg = load_config(args.config) if args.config else Config()
+        overrides: dict[str, Any] = {}
+        if getattr(args, "particles", None) is not None:
+            overrides["filter.particles"] = args.particles
+        if getattr(args, "horizon", None) is not None:
+            overrides["planner.horizon"] = args.horizon
+        return with_overrides(cfg, **overrides) if overrides else cfg
+    except ConfigError as exc:
+        from offboard.cli import UsageError
+
+        raise UsageError(str(exc)) from None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from offboard.cli import parse_vec3, positive_float, positive_int
+
+    p.add_argument(
+        "--target",
+        type=parse_vec3,
+        default=PAPER_TARGET_NED_M,
+        metavar="N,E,D",
+        help="target in local NED metres (default: the paper's 20,0,-5)",
+    )
+    p.add_argument(
+        "--start",
+        type=parse_vec3,
+        default=(0.0, 0.0, 0.0),
+        metavar="N,E,D",
+        help="start position in local NED metres (default: the origin)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of truth and controller (default 0)")
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        default=20.0,
+        metavar="SECONDS",
+        help="simulated seconds to fly (default 20)",
+    )
+    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
+    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
+    p.add_argument("--config", metavar="FILE.toml", help="configuration file")
+    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--csv", metavar="PATH", help="write the time series as CSV")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = config_from_args(args)
+    result = simulate(cfg, args.target, args.seed, args.duration, args.start)
+    s = result.summary
+    try:
+        if args.json:
+            Path(args.json).write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
+        if args.csv:
+            write_csv(result, args.csv)
+    except OSError as exc:
+        sys.stderr.write(f"offboard simulate: error: cannot write output: {exc}\n")
+        return 1
+    if not args.quiet:
+        tt = s["time_to_target_s"]
+        print(
+            f"target {tuple(s['target_ned_m'])} NED m, seed {s['seed']}, M={s['particles']}, "
+            f"N_P={s['horizon']}: {'reached' if s['reached'] else 'NOT reached'}"
+            + (f" at {tt:.2f} s" if tt is not None else "")
+            + f", final distance {s['final_distance_m']:.3f} m, thrust "
+            f"[{s['min_thrust']:.3f}, {s['max_thrust']:.3f}], step p50 "
+            f"{s['controller_step_ms']['p50']:.2f} ms p99 {s['controller_step_ms']['p99']:.2f} ms"
+        )
+    return 0
