@@ -1,7 +1,7 @@
 """Configuration: frozen dataclasses with the paper's values as defaults, loadable from TOML.
 
-A TOML file mirrors the dataclasses: top-level ``dt_s`` and the tables ``[vehicle]``, ``[noise]``,
-``[filter]`` and ``[planner]``. Any key may be left out (the default stays); an unknown key is an
+A TOML file mirrors the dataclasses: top-level ``dt_s`` and ``controller``, and the tables
+``[vehicle]``, ``[noise]``, ``[filter]``, ``[planner]`` and ``[improved]``. Any key may be left out (the default stays); an unknown key is an
 error that names it.
 """
 
@@ -22,6 +22,7 @@ Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
 
 RESAMPLING_SCHEMES = ("systematic", "stratified", "multinomial")
+CONTROLLERS = ("paper", "improved")
 
 
 class ConfigError(ValueError):
@@ -52,7 +53,7 @@ class FilterParams:
     resampling: str = "systematic"
     # The filter's own model of the noise; defaults follow Sigma_v, Sigma_w plus what the paper
     # leaves at zero (angular process noise, attitude and rate measurement), see docs/paper.md.
-    process_var: Vec6 = (0.03, 0.03, 0.03, 1.0, 1.0, 1.0)
+    process_var: Vec6 = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
     position_var: Vec3 = (0.001, 0.001, 0.001)  # m^2
     attitude_var: Vec3 = (1e-3, 1e-3, 1e-3)  # rad^2, used when the attitude is measured
     rate_var: Vec3 = (1e-2, 1e-2, 1e-2)  # (rad/s)^2, used when body rates are measured
@@ -61,6 +62,7 @@ class FilterParams:
     init_att_std_rad: float = 0.02
     init_rate_std_rad_s: float = 0.02
     max_gap_s: float = 5.0  # a longer gap between samples re-initializes the filter
+    regularization: float = 0.2  # Liu-West kernel width h after resampling (0: plain bootstrap)
 
 
 @dataclass(frozen=True)
@@ -83,17 +85,46 @@ class PlannerParams:
 
 
 @dataclass(frozen=True)
+class ImprovedParams:
+    """The improved PF-MPC (docs/controllers.md): same filter, cost of eq. 29, but a longer
+    prediction step, smooth noise around the previous plan shifted in time, and the inputs
+    averaged with weights exp(-cost / temperature) instead of taking one particle."""
+
+    step_s: float = 0.05  # prediction step; horizon = planner.horizon * step_s
+    temperature: float = 0.3  # in units of the eq. 29 cost
+    noise_std: tuple[float, float, float, float] = (0.05, 0.15, 0.15, 0.02)  # thrust, p, q, r
+    noise_smoothing: float = 0.9  # AR(1) coefficient of the noise along the horizon
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything the controller and the headless simulation need."""
 
     dt_s: float = 0.01  # Delta, the model's sampling time
+    controller: str = "improved"  # "paper" (sec. III as written) or "improved"
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     noise: NoiseParams = field(default_factory=NoiseParams)
     filter: FilterParams = field(default_factory=FilterParams)
     planner: PlannerParams = field(default_factory=PlannerParams)
+    improved: ImprovedParams = field(default_factory=ImprovedParams)
 
     def __post_init__(self) -> None:
         _check_positive("dt_s", self.dt_s)
+        if self.controller not in CONTROLLERS:
+            raise ConfigError(
+                f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
+            )
+        im = self.improved
+        _check_positive("improved.step_s", im.step_s)
+        _check_positive("improved.temperature", im.temperature)
+        if not 0.0 <= im.noise_smoothing < 1.0:
+            raise ConfigError(
+                f"improved.noise_smoothing must be within [0, 1), got {im.noise_smoothing}"
+            )
+        if not all(math.isfinite(v) and v >= 0 for v in im.noise_std):
+            raise ConfigError(
+                f"improved.noise_std must be non-negative numbers, got {im.noise_std}"
+            )
         f, pl = self.filter, self.planner
         if f.particles < 1:
             raise ConfigError(f"filter.particles must be at least 1, got {f.particles}")
@@ -120,6 +151,10 @@ class Config:
             "planner.reference_ts_max_fraction", pl.reference_ts_max_fraction, allow_inf=True
         )
         _check_positive("filter.max_gap_s", f.max_gap_s, allow_inf=True)
+        if not 0.0 <= f.regularization < 1.0:
+            raise ConfigError(
+                f"filter.regularization must be within [0, 1), got {f.regularization}"
+            )
         for name, values in (
             ("noise.process_var", self.noise.process_var),
             ("noise.measurement_var", self.noise.measurement_var),
@@ -179,7 +214,7 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
 def to_toml(cfg: Config) -> str:
     """Serialize a Config as TOML that load_config reads back to an equal Config."""
     data = config_to_dict(cfg)
-    lines = [f"dt_s = {_toml_value(data.pop('dt_s'))}"]
+    lines = [f"{k} = {_toml_value(data.pop(k))}" for k in ("dt_s", "controller")]
     for section, values in data.items():
         lines.append(f"\n[{section}]")
         lines.extend(f"{k} = {_toml_value(v)}" for k, v in values.items())

@@ -13,6 +13,7 @@ import math
 import numpy as np
 
 from offboard.config import Config
+from offboard.control.improved_mpc import ImprovedPfMpcPlanner
 from offboard.control.pf_mpc import PfMpcPlanner, Plan
 from offboard.control.reference import Reference
 from offboard.estimation.particle_filter import ParticleFilter
@@ -20,7 +21,8 @@ from offboard.interfaces import Command, Observation
 
 
 class PfMpcController:
-    """The paper's PF-MPC (sec. III-IV) on MAVLink-shaped observations and commands.
+    """PF-MPC (sec. III-IV; cfg.controller picks the paper's planner or the improved one) on
+    MAVLink-shaped observations and commands.
 
     Counters: ``rejected_observations`` (non-finite or not newer than the last), ``nan_commands``
     (non-finite plans replaced by hover), ``filter_resets`` (gaps longer than max_gap_s).
@@ -32,7 +34,13 @@ class PfMpcController:
         self.rng = rng
         v = cfg.vehicle
         self.filter = ParticleFilter(v, cfg.filter, cfg.dt_s, rng)
-        self.planner = PfMpcPlanner(v, cfg.planner, cfg.dt_s, cfg.filter.process_var, rng)
+        self.planner: PfMpcPlanner | ImprovedPfMpcPlanner
+        if cfg.controller == "improved":
+            self.planner = ImprovedPfMpcPlanner(
+                v, cfg.planner, cfg.improved, cfg.dt_s, cfg.filter.process_var, rng
+            )
+        else:
+            self.planner = PfMpcPlanner(v, cfg.planner, cfg.dt_s, cfg.filter.process_var, rng)
         self._hover = np.array([v.hover_thrust, 0.0, 0.0, 0.0])
         self._lo = np.array([0.0, *(-np.asarray(v.max_rate_rad_s))])
         self._hi = np.array([1.0, *v.max_rate_rad_s])
@@ -74,7 +82,7 @@ class PfMpcController:
             self.cfg.planner.reference_ts_m,
             self.cfg.planner.reference_ts_max_fraction,
         )
-        plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref)
+        plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref, obs.t_s)
         u = plan.u
         if not np.all(np.isfinite(u)):
             self.nan_commands += 1

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from offboard.config import Config, ConfigError, load_config, with_overrides
+from offboard.config import CONTROLLERS, Config, ConfigError, load_config, with_overrides
 from offboard.controller import make_controller
 from offboard.interfaces import Observation
 from offboard.metrics import percentiles_ms, target_stay
@@ -126,6 +126,7 @@ def simulate(
         "duration_s": steps * dt,
         "particles": cfg.filter.particles,
         "horizon": cfg.planner.horizon,
+        "controller": cfg.controller,
         "states_finite": all_finite,
         "filter_resamples": ctrl.filter.resample_count,
     }
@@ -160,6 +161,8 @@ def config_from_args(args: argparse.Namespace) -> Config:
             overrides["filter.particles"] = args.particles
         if getattr(args, "horizon", None) is not None:
             overrides["planner.horizon"] = args.horizon
+        if getattr(args, "controller", None) is not None:
+            overrides["controller"] = args.controller
         return with_overrides(cfg, **overrides) if overrides else cfg
     except ConfigError as exc:
         from offboard.cli import UsageError
@@ -195,6 +198,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="configuration file")
+    p.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        help="planner: the paper's PF-MPC as written or the improved one (default improved)",
+    )
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--csv", metavar="PATH", help="write the time series as CSV")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")  # fmt: skip
@@ -215,7 +223,8 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         tt = s["time_to_target_s"]
         print(
-            f"target {tuple(s['target_ned_m'])} NED m, seed {s['seed']}, M={s['particles']}, "
+            f"{s['controller']} PF-MPC, target {tuple(s['target_ned_m'])} NED m, seed {s['seed']}, "
+            f"M={s['particles']}, "
             f"N_P={s['horizon']}: {'reached' if s['reached'] else 'NOT reached'}"
             + (f" at {tt:.2f} s" if tt is not None else "")
             + f", final distance {s['final_distance_m']:.3f} m, thrust "

@@ -106,6 +106,7 @@ class PfMpcPlanner:
         logw: np.ndarray,
         u_prev: np.ndarray,
         reference: Reference,
+        t_s: float = 0.0,
     ) -> Plan:
         """Eq. 21-29 from filter particles (M, 12), log-weights (M,), last applied input (4,)."""
         p = self.params

@@ -115,11 +115,29 @@ class ParticleFilter:
         self.ess = ess(w)
         self.t_s = obs.t_s
         if self.ess < self.params.resample_threshold * self.m:
-            idx = self._resample(w, self.rng)
-            self.particles = self.particles[idx]
-            self.logw = np.full(self.m, -math.log(self.m))
-            self.resample_count += 1
+            self._resample_regularized(w)
         return self.ess
+
+    def _resample_regularized(self, w: np.ndarray) -> None:
+        """Resample, then move copies apart with the Liu-West kernel: shrink towards the weighted
+        mean by a and add N(0, (1 - a^2) V), which keeps the weighted mean and covariance V while
+        giving duplicated particles distinct states (against sample impoverishment)."""
+        x = self.particles
+        mean = w @ x
+        d = x - mean
+        cov = (d * w[:, None]).T @ d
+        idx = self._resample(w, self.rng)
+        x = x[idx]
+        h2 = self.params.regularization**2
+        if h2 > 0.0:
+            vals, vecs = np.linalg.eigh(cov)
+            root = vecs * np.sqrt(np.maximum(vals, 0.0))
+            a = math.sqrt(1.0 - h2)
+            x = a * x + (1.0 - a) * mean
+            x += math.sqrt(h2) * (self.rng.standard_normal(x.shape) @ root.T)
+        self.particles = x
+        self.logw = np.full(self.m, -math.log(self.m))
+        self.resample_count += 1
 
     def weights(self) -> np.ndarray:
         """Normalized weights (M,)."""

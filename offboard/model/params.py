@@ -30,7 +30,8 @@ class VehicleParams:
     max_rotor_speed_rad_s: float = 1000.0  # s_max (not in the paper)
     rate_time_constant_s: float = 0.05  # first-order inner rate loop (not in the paper)
     motor_time_constant_s: float = 0.02  # rotor speed lag; the stub vehicle flies it
-    max_rate_rad_s: Vec3 = (3.84, 3.84, 3.49)  # command limits (PX4 MC_*RATE_MAX defaults)
+    # Command limits: the rates this airframe sustains at hover against Ke (docs/paper.md).
+    max_rate_rad_s: Vec3 = (0.4, 0.4, 0.05)
 
     def __post_init__(self) -> None:
         positive = {

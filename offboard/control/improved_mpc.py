@@ -1,0 +1,114 @@
+"""Improved PF-MPC: the paper's planner with what sampling MPC shows helps at small M.
+
+Same particle filter, same model, same cost (eq. 29 against the reference of eq. 27), but:
+1. a longer prediction step (``improved.step_s``), so the N_P-step horizon spans seconds, not 0.4 s;
+2. a warm start: the sampled sequences perturb the previous plan, shifted by the elapsed time;
+3. temporally smooth (AR(1)) perturbations instead of a per-step random walk;
+4. the input sequence is the average of all sampled sequences weighted by
+   w_m * exp(-cost_m / temperature) (MPPI), not the sequence of the single best particle.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from offboard.config import ImprovedParams, PlannerParams
+from offboard.control.pf_mpc import Plan
+from offboard.control.reference import Reference
+from offboard.model import dynamics
+from offboard.model.params import VehicleParams
+
+
+class ImprovedPfMpcPlanner:
+    """Warm-started, smoothed, importance-averaged PF-MPC. Keeps its plan between calls."""
+
+    def __init__(
+        self,
+        vehicle: VehicleParams,
+        params: PlannerParams,
+        improved: ImprovedParams,
+        dt_s: float,
+        process_var: np.ndarray,
+        rng: np.random.Generator,
+    ) -> None:
+        self.vehicle = vehicle
+        self.params = params
+        self.improved = improved
+        self.rng = rng
+        self.step_s = improved.step_s
+        self._std = np.asarray(improved.noise_std, dtype=float)
+        # xi is specified per dt_s; averaged over a longer step its std shrinks by sqrt(dt/step).
+        self._xi_std = np.sqrt(np.asarray(process_var, dtype=float) * min(1.0, dt_s / self.step_s))
+        self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))
+        self._u_lo = np.array([0.0, *(-np.asarray(vehicle.max_rate_rad_s))])
+        self._u_hi = np.array([1.0, *vehicle.max_rate_rad_s])
+        n = params.horizon
+        self.nominal = np.tile([vehicle.hover_thrust, 0.0, 0.0, 0.0], (n, 1))
+        self.nominal_t_s: float | None = None
+
+    def _shift_nominal(self, t_s: float) -> np.ndarray:
+        """The previous plan (N_P, 4) resampled on the new horizon's times (hold at the end)."""
+        if self.nominal_t_s is None:
+            return self.nominal
+        n = self.params.horizon
+        t_old = self.nominal_t_s + self.step_s * np.arange(n)
+        t_new = t_s + self.step_s * np.arange(n)
+        return np.stack([np.interp(t_new, t_old, self.nominal[:, i]) for i in range(4)], axis=1)
+
+    def plan(
+        self,
+        particles: np.ndarray,
+        logw: np.ndarray,
+        u_prev: np.ndarray,
+        reference: Reference,
+        t_s: float = 0.0,
+    ) -> Plan:
+        """One MPPI-style update from filter particles (M, 12) and log-weights (M,)."""
+        p = self.params
+        m = particles.shape[0]
+        n = p.horizon
+        lam = p.lam
+        beta = self.improved.noise_smoothing
+        nominal = self._shift_nominal(t_s)
+        z = self.rng.standard_normal((n, m, 4)) * self._std
+        eps = np.empty_like(z)
+        eps[0] = z[0]
+        c = math.sqrt(1.0 - beta * beta)
+        for j in range(1, n):
+            np.multiply(eps[j - 1], beta, out=eps[j])
+            eps[j] += c * z[j]
+        eps[:, 0] = 0.0  # slot 0 replays the nominal plan itself
+        inputs = nominal[:, None, :] + eps
+        np.maximum(inputs, self._u_lo, out=inputs)
+        np.minimum(inputs, self._u_hi, out=inputs)
+        xi = self.rng.standard_normal((n, m, 6)) * self._xi_std if self._use_xi else None
+
+        x = particles
+        cost = lam * reference.distance(x[:, :3])
+        states = [x]
+        for j in range(n):
+            x = dynamics.step(
+                x, inputs[j], self.vehicle, self.step_s, None if xi is None else xi[j]
+            )
+            states.append(x)
+            cost = cost + lam * reference.distance(x[:, :3])
+        err = reference.target_ned_m - x[:, :3]
+        cost = cost + (1.0 - lam) * np.sqrt(np.einsum("ij,ij->i", err, err))
+        logq = (logw - np.max(logw)) - (cost - np.min(cost)) / self.improved.temperature
+        q = np.exp(logq - np.max(logq))
+        q /= q.sum()
+        sequence = np.einsum("m,nmk->nk", q, inputs)
+        self.nominal = sequence
+        self.nominal_t_s = t_s
+        return Plan(
+            u=sequence[0].copy(),
+            sequence=sequence,
+            cost=cost,
+            best=int(np.argmin(cost)),
+            states=states,
+            ancestors=[None] * n,
+            inputs=inputs,
+            resamples=0,
+        )

@@ -1,0 +1,125 @@
+"""The headless closed loop on the paper's scenario, and the simulate command's contract."""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offboard.config import Config, with_overrides
+from offboard.simulate import simulate
+
+SEEDS = range(10)
+
+
+def _fly(controller: str, seed: int) -> dict:
+    cfg = with_overrides(
+        Config(), controller=controller, **{"filter.particles": 20, "planner.horizon": 40}
+    )
+    return simulate(cfg, (20.0, 0.0, -5.0), seed=seed, duration_s=15.0).summary
+
+
+def _check_sane(s: dict) -> None:
+    assert 0.0 <= s["min_thrust"] <= s["max_thrust"] <= 1.0
+    assert s["nan_commands"] == 0
+    assert s["states_finite"]
+
+
+def test_improved_pf_mpc_reaches_paper_target_within_15_s() -> None:
+    results = [_fly("improved", seed) for seed in SEEDS]
+    for s in results:
+        _check_sane(s)
+    reached = [s["reached"] and s["time_to_target_s"] <= 15.0 for s in results]
+    assert sum(reached) >= 9, [
+        (s["seed"], s["time_to_target_s"], s["final_distance_m"]) for s in results
+    ]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="the paper's planner as written (one best particle, random walk around the last "
+    "input, 0.4 s horizon) does not steer this thrust-and-rate vehicle to the target in 15 s; "
+    "see docs/paper.md, 'What the paper's planner achieves'",
+)
+def test_paper_pf_mpc_as_written_reaches_paper_target_within_15_s() -> None:
+    results = [_fly("paper", seed) for seed in SEEDS]
+    for s in results:
+        _check_sane(s)  # sanity holds even where the target is not reached
+    assert sum(s["reached"] and s["time_to_target_s"] <= 15.0 for s in results) >= 9
+
+
+def test_simulate_is_deterministic_for_a_seed() -> None:
+    cfg = Config()
+    a = simulate(cfg, seed=3, duration_s=0.5)
+    b = simulate(cfg, seed=3, duration_s=0.5)
+    c = simulate(cfg, seed=4, duration_s=0.5)
+    np.testing.assert_array_equal(a.commands, b.commands)
+    assert not np.array_equal(a.commands, c.commands)
+
+
+def _run(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "offboard", *args], capture_output=True, text=True, timeout=300
+    )
+
+
+def test_simulate_command_writes_the_json_contract_and_csv(tmp_path: Path) -> None:
+    j, c = tmp_path / "s.json", tmp_path / "s.csv"
+    r = _run("simulate", "--duration", "1", "--seed", "5", "--particles", "30", "--horizon", "10",
+             "--json", str(j), "--csv", str(c), "--quiet")  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    s = json.loads(j.read_text())
+    for key in ("reached", "time_to_target_s", "final_distance_m", "max_thrust", "min_thrust",
+                "nan_commands", "seed", "steps"):  # fmt: skip
+        assert key in s
+    assert set(s["controller_step_ms"]) >= {"p50", "p99"}
+    assert s["seed"] == 5 and s["steps"] == 100 and s["particles"] == 30 and s["horizon"] == 10
+    assert s["reached"] is False and s["time_to_target_s"] is None  # 1 s is too short for 20 m
+    rows = list(csv.DictReader(c.open()))
+    assert len(rows) == 100
+    for col in (
+        "t_s",
+        "true_n_m",
+        "est_n_m",
+        "meas_n_m",
+        "thrust",
+        "p_rad_s",
+        "q_rad_s",
+        "r_rad_s",
+    ):
+        assert col in rows[0]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["simulate", "--target", "20,0"],
+        ["simulate", "--target", "nan,0,0"],
+        ["simulate", "--particles", "0"],
+        ["simulate", "--duration", "-1"],
+        ["simulate", "--bogus"],
+        ["simulate", "--controller", "magic"],
+    ],
+)
+def test_bad_flags_are_one_line_usage_errors(args: list[str]) -> None:
+    r = _run(*args)
+    assert r.returncode == 2
+    assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+
+
+def test_bad_config_file_is_one_line_error_naming_the_key(tmp_path: Path) -> None:
+    f = tmp_path / "c.toml"
+    f.write_text("[planner]\nhorizn = 3\n")
+    r = _run("simulate", "--config", str(f))
+    assert r.returncode == 2 and "planner.horizn" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+    f.write_text("this is = = not toml")
+    r = _run("simulate", "--config", str(f))
+    assert r.returncode == 2 and "not valid TOML" in r.stderr
+    r = _run("simulate", "--config", str(tmp_path / "missing.toml"))
+    assert r.returncode == 2 and "not found" in r.stderr
