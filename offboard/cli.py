@@ -17,6 +17,7 @@ from offboard import __version__
 
 COMMANDS: dict[str, tuple[str, str]] = {
     "simulate": ("offboard.simulate", "fly the controller core headless against the model"),
+    "bench": ("offboard.bench", "time one controller step for several particle counts"),
     "fly": ("offboard.fly", "take a vehicle into offboard control and fly it to a target"),
     "demo": ("offboard.demo", "fly the paper's scenario against the bundled stub vehicle"),
 }

@@ -38,12 +38,13 @@ class ImprovedPfMpcPlanner:
         self.improved = improved
         self.rng = rng
         self.step_s = improved.step_s
+        self._step = dynamics.Stepper(vehicle, self.step_s)
         self._std = np.asarray(improved.noise_std, dtype=float)
         # xi is specified per dt_s; averaged over a longer step its std shrinks by sqrt(dt/step).
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float) * min(1.0, dt_s / self.step_s))
         self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))
-        self._u_lo = np.array([0.0, *(-np.asarray(vehicle.max_rate_rad_s))])
-        self._u_hi = np.array([1.0, *vehicle.max_rate_rad_s])
+        self._u_lo = np.array([0.0, *(-np.asarray(vehicle.max_rate_rad_s))])[:, None]
+        self._u_hi = np.array([1.0, *vehicle.max_rate_rad_s])[:, None]
         n = params.horizon
         self.nominal = np.tile([vehicle.hover_thrust, 0.0, 0.0, 0.0], (n, 1))
         self.nominal_t_s: float | None = None
@@ -72,34 +73,37 @@ class ImprovedPfMpcPlanner:
         lam = p.lam
         beta = self.improved.noise_smoothing
         nominal = self._shift_nominal(t_s)
-        z = self.rng.standard_normal((n, m, 4)) * self._std
+        # Component-major inside the loop: states (12, M), perturbations and inputs (N_P, 4, M).
+        z = self.rng.standard_normal((n, 4, m))
+        z *= self._std[:, None]
         eps = np.empty_like(z)
         eps[0] = z[0]
         c = math.sqrt(1.0 - beta * beta)
         for j in range(1, n):
             np.multiply(eps[j - 1], beta, out=eps[j])
             eps[j] += c * z[j]
-        eps[:, 0] = 0.0  # slot 0 replays the nominal plan itself
-        inputs = nominal[:, None, :] + eps
+        eps[:, :, 0] = 0.0  # slot 0 replays the nominal plan itself
+        inputs = nominal[:, :, None] + eps
         np.maximum(inputs, self._u_lo, out=inputs)
         np.minimum(inputs, self._u_hi, out=inputs)
-        xi = self.rng.standard_normal((n, m, 6)) * self._xi_std if self._use_xi else None
+        xi = None
+        if self._use_xi:
+            xi = self.rng.standard_normal((n, 6, m))
+            xi *= self._xi_std[:, None]
 
-        x = particles
-        cost = lam * reference.distance(x[:, :3])
-        states = [x]
+        xt = np.ascontiguousarray(particles.T)
+        cost = lam * reference.distance_rows(xt[:3])
+        states = [particles]
         for j in range(n):
-            x = dynamics.step(
-                x, inputs[j], self.vehicle, self.step_s, None if xi is None else xi[j]
-            )
-            states.append(x)
-            cost = cost + lam * reference.distance(x[:, :3])
-        err = reference.target_ned_m - x[:, :3]
-        cost = cost + (1.0 - lam) * np.sqrt(np.einsum("ij,ij->i", err, err))
+            xt = self._step(xt, inputs[j], None if xi is None else xi[j])
+            states.append(xt.T)
+            cost += lam * reference.distance_rows(xt)
+        err = reference.target_ned_m[:, None] - xt[:3]
+        cost += (1.0 - lam) * np.sqrt(np.einsum("ij,ij->j", err, err))
         logq = (logw - np.max(logw)) - (cost - np.min(cost)) / self.improved.temperature
         q = np.exp(logq - np.max(logq))
         q /= q.sum()
-        sequence = np.einsum("m,nmk->nk", q, inputs)
+        sequence = inputs @ q  # (N_P, 4)
         self.nominal = sequence
         self.nominal_t_s = t_s
         return Plan(
@@ -109,6 +113,6 @@ class ImprovedPfMpcPlanner:
             best=int(np.argmin(cost)),
             states=states,
             ancestors=[None] * n,
-            inputs=inputs,
+            inputs=inputs.transpose(0, 2, 1),
             resamples=0,
         )

@@ -15,7 +15,7 @@ import numpy as np
 
 from offboard.config import PlannerParams
 from offboard.control.reference import Reference
-from offboard.estimation.resampling import ess, normalized_weights, resampler
+from offboard.estimation.resampling import resampler
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
 
@@ -93,11 +93,12 @@ class PfMpcPlanner:
         self.params = params
         self.dt_s = dt_s
         self.rng = rng
-        self._u_std = input_std(vehicle, params)
-        self._xi_std = np.sqrt(np.asarray(process_var, dtype=float))
+        self._step = dynamics.Stepper(vehicle, dt_s)
+        self._u_std = input_std(vehicle, params)[:, None]
+        self._xi_std = np.sqrt(np.asarray(process_var, dtype=float))[:, None]
         self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))
-        self._u_lo = np.array([0.0, *(-np.asarray(vehicle.max_rate_rad_s))])
-        self._u_hi = np.array([1.0, *vehicle.max_rate_rad_s])
+        self._u_lo = np.array([0.0, *(-np.asarray(vehicle.max_rate_rad_s))])[:, None]
+        self._u_hi = np.array([1.0, *vehicle.max_rate_rad_s])[:, None]
         self._resample = resampler(params.resampling)
 
     def plan(
@@ -116,16 +117,19 @@ class PfMpcPlanner:
         inv_2s2 = 1.0 / (2.0 * p.sigma_d2)
         threshold = p.resample_threshold * m
         # All randomness of the horizon drawn at once: input increments (eq. 21-22) and xi (eq. 23).
-        du = self.rng.standard_normal((n, m, 4)) * self._u_std
-        xi = self.rng.standard_normal((n, m, 6)) * self._xi_std if self._use_xi else None
-
-        x = particles
+        # Arrays are component-major inside the loop: states (12, M), inputs (N_P, 4, M).
+        du = self.rng.standard_normal((n, 4, m))
+        du *= self._u_std
+        xi = None
+        if self._use_xi:
+            xi = self.rng.standard_normal((n, 6, m))
+            xi *= self._xi_std
+        xt = np.ascontiguousarray(particles.T)
         lw = logw - np.max(logw)
-        d0 = reference.distance(x[:, :3])
-        cost = lam * d0
-        u_last = np.broadcast_to(u_prev, (m, 4))
-        inputs = np.empty((n, m, 4))
-        states = [x]
+        cost = lam * reference.distance_rows(xt[:3])
+        u_last = np.broadcast_to(np.asarray(u_prev, dtype=float)[:, None], (4, m))
+        inputs = np.empty((n, 4, m))
+        states = [particles]
         ancestors: list[np.ndarray | None] = []
         resamples = 0
         for j in range(n):
@@ -133,27 +137,28 @@ class PfMpcPlanner:
             np.add(u_last, du[j], out=u)
             np.maximum(u, self._u_lo, out=u)
             np.minimum(u, self._u_hi, out=u)
-            x = dynamics.step(x, u, self.vehicle, self.dt_s, None if xi is None else xi[j])
-            states.append(x)
-            d = reference.distance(x[:, :3])
-            cost = cost + lam * d  # eq. 29, first term, accumulated along each path
-            lw = lw - d * inv_2s2  # eq. 24 with h_p of eq. 28, in log space
-            w = normalized_weights(lw)  # eq. 25
-            if ess(w) < threshold:
+            xt = self._step(xt, u, None if xi is None else xi[j])
+            states.append(xt.T)
+            d = reference.distance_rows(xt)
+            cost += lam * d  # eq. 29, first term, accumulated along each path
+            lw -= d * inv_2s2  # eq. 24 with h_p of eq. 28, in log space
+            w = np.exp(lw - lw.max())  # eq. 25
+            w /= w.sum()
+            if 1.0 / np.dot(w, w) < threshold:  # eq. 20 on the predicted weights
                 idx = self._resample(w, self.rng)
-                x = x[idx]
-                u_last = u[idx]
+                xt = xt[:, idx]
+                u_last = u[:, idx]
                 cost = cost[idx]
                 lw = np.zeros(m)
                 ancestors.append(idx)
                 resamples += 1
             else:
                 u_last = u
-                lw = np.log(np.maximum(w, 1e-300))
                 ancestors.append(None)
-        err = reference.target_ned_m - x[:, :3]
-        cost = cost + (1.0 - lam) * np.sqrt(np.einsum("ij,ij->i", err, err))
+        err = reference.target_ned_m[:, None] - xt[:3]
+        cost += (1.0 - lam) * np.sqrt(np.einsum("ij,ij->j", err, err))
         best = int(np.argmin(cost))
+        inputs_m = inputs.transpose(0, 2, 1)  # (N_P, M, 4) view
         plan = Plan(
             u=np.empty(4),
             sequence=np.empty((n, 4)),
@@ -161,10 +166,10 @@ class PfMpcPlanner:
             best=best,
             states=states,
             ancestors=ancestors,
-            inputs=inputs,
+            inputs=inputs_m,
             resamples=resamples,
         )
         slots = plan.path_slots(np.array([best]))[:, 0]
-        plan.sequence = inputs[np.arange(n), slots[:n]]
+        plan.sequence = inputs_m[np.arange(n), slots[:n]]
         plan.u = plan.sequence[0].copy()
         return plan

@@ -51,15 +51,25 @@ class Reference:
 
     def distance(self, pos_ned_m: np.ndarray) -> np.ndarray:
         """d of eq. 28 for positions (M, 3) NED m -> (M,) m."""
-        dn = pos_ned_m[:, 0] - self.start_ned_m[0]
-        de = pos_ned_m[:, 1] - self.start_ned_m[1]
+        return self.distance_rows(pos_ned_m.T)
+
+    def distance_rows(self, pos_rows: np.ndarray) -> np.ndarray:
+        """d of eq. 28 for positions given as rows (3, M) [north, east, down] m -> (M,) m."""
+        y_n, y_e, y_d = self.start_ned_m
+        dn = pos_rows[0] - y_n
+        de = pos_rows[1] - y_e
         if not self.direction.any():
             # Target straight above or below: the curve is the target altitude (T_s -> 0).
-            vert = pos_ned_m[:, 2] - self.target_ned_m[2]
+            vert = pos_rows[2] - self.target_ned_m[2]
             return np.sqrt(vert * vert + dn * dn + de * de)
         c, s = self.direction
         along = dn * c + de * s
         lateral = de * c - dn * s
         behind = np.minimum(along, 0.0)
-        vert = pos_ned_m[:, 2] - self.altitude_down_m(along - behind)
-        return np.sqrt(vert * vert + lateral * lateral + behind * behind)
+        # Eq. 27 at the progress along the line (clamped at the start), in NED.
+        rise = np.exp((behind - along) * (1.0 / self.ts_m))
+        vert = pos_rows[2] - (self.target_ned_m[2] - y_d) * (1.0 - rise) - y_d
+        total = vert * vert
+        total += lateral * lateral
+        total += behind * behind
+        return np.sqrt(total, out=total)

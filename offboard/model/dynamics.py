@@ -103,6 +103,22 @@ def step(
     return _step_t(xt, ut, c, _step_consts(c, float(dt_s)), float(dt_s), nt).T
 
 
+class Stepper:
+    """``step`` for one vehicle and step size on component-major arrays, for hot loops.
+
+    ``stepper(xt, ut, nt)`` takes xt (12, M), ut (4, M) and noise nt (6, M) or None, all
+    C-contiguous, and returns the next state (12, M); ``step`` is this on transposed views.
+    """
+
+    def __init__(self, p: VehicleParams, dt_s: float) -> None:
+        self.dt_s = float(dt_s)
+        self._c = _consts(p)
+        self._sc = _step_consts(self._c, self.dt_s)
+
+    def __call__(self, xt: np.ndarray, ut: np.ndarray, nt: np.ndarray | None = None) -> np.ndarray:
+        return _step_t(xt, ut, self._c, self._sc, self.dt_s, nt)
+
+
 class _Consts:
     """Per-parameter constants shaped (3, 1) to broadcast over component-major (3, M) rows."""
 
@@ -134,7 +150,7 @@ class _StepConsts:
         # G = (1 - E) I / Ke: rate gained over the step per unit constant angular accel.
         safe = np.where(k > 1e-9, k, 1.0)
         self.gain = np.where(k > 1e-9, -np.expm1(-k) / safe * dt, dt)
-        self.inv_gain = 1.0 / self.gain
+        self.inv_gain_j = c.j / self.gain  # I / G: angular accel -> torque over the step
         self.lag = float(np.exp(-dt / c.tau))  # first-order rate loop over one step
 
 
@@ -187,7 +203,7 @@ def _command_wrench_t(
     tq *= sc.lag
     tq += ut[1:]
     tq -= sc.decay * rt
-    tq *= sc.inv_gain * c.j
+    tq *= sc.inv_gain_j
     tq += gyro
     return c.a @ _mix_t(demand, c), gyro
 
