@@ -142,10 +142,10 @@ class PfMpcPlanner:
             d = reference.distance_rows(xt)
             cost += lam * d  # eq. 29, first term, accumulated along each path
             lw -= d * inv_2s2  # eq. 24 with h_p of eq. 28, in log space
-            w = np.exp(lw - lw.max())  # eq. 25
-            w /= w.sum()
-            if 1.0 / np.dot(w, w) < threshold:  # eq. 20 on the predicted weights
-                idx = self._resample(w, self.rng)
+            w = np.exp(lw - lw.max())  # eq. 25, normalized below only when resampling
+            total = w.sum()
+            if total * total < threshold * np.dot(w, w):  # eq. 20: N_eff < N-bar_T
+                idx = self._resample(w / total, self.rng)
                 xt = xt[:, idx]
                 u_last = u[:, idx]
                 cost = cost[idx]

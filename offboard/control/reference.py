@@ -10,6 +10,7 @@ distance behind the start. In the paper's plane (east = 0) d is exactly eq. 28's
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -26,6 +27,12 @@ class Reference:
     target_ned_m: np.ndarray
     ts_m: float
     direction: np.ndarray
+
+    @cached_property
+    def _frame(self) -> np.ndarray:
+        """(2, 2) rotation of horizontal offsets into [along; lateral] of the line to r."""
+        c, s = self.direction
+        return np.array([[c, s], [-s, c]])
 
     @classmethod
     def build(
@@ -55,21 +62,27 @@ class Reference:
 
     def distance_rows(self, pos_rows: np.ndarray) -> np.ndarray:
         """d of eq. 28 for positions given as rows (3, M) [north, east, down] m -> (M,) m."""
-        y_n, y_e, y_d = self.start_ned_m
-        dn = pos_rows[0] - y_n
-        de = pos_rows[1] - y_e
+        y = self.start_ned_m
         if not self.direction.any():
             # Target straight above or below: the curve is the target altitude (T_s -> 0).
+            dn = pos_rows[0] - y[0]
+            de = pos_rows[1] - y[1]
             vert = pos_rows[2] - self.target_ned_m[2]
             return np.sqrt(vert * vert + dn * dn + de * de)
-        c, s = self.direction
-        along = dn * c + de * s
-        lateral = de * c - dn * s
-        behind = np.minimum(along, 0.0)
-        # Eq. 27 at the progress along the line (clamped at the start), in NED.
-        rise = np.exp((behind - along) * (1.0 / self.ts_m))
-        vert = pos_rows[2] - (self.target_ned_m[2] - y_d) * (1.0 - rise) - y_d
-        total = vert * vert
-        total += lateral * lateral
-        total += behind * behind
-        return np.sqrt(total, out=total)
+        # [along; lateral] of the horizontal offset from y, in the frame of the line to r.
+        al = self._frame @ (pos_rows[:2] - y[:2, None])
+        behind = np.minimum(al[0], 0.0)
+        # Eq. 27 at the progress along the line, clamped at the start, in NED:
+        # s_d = r_d + (y_d - r_d) exp(-progress / T_s).
+        rise = np.maximum(al[0], 0.0)
+        rise *= -1.0 / self.ts_m
+        np.exp(rise, out=rise)
+        rise *= y[2] - self.target_ned_m[2]
+        vert = pos_rows[2] - self.target_ned_m[2]
+        vert -= rise
+        vert *= vert
+        al *= al
+        vert += al[1]
+        behind *= behind
+        vert += behind
+        return np.sqrt(vert, out=vert)

@@ -58,7 +58,7 @@ def accelerations(
     c = _consts(p)
     xt = np.ascontiguousarray(x.T)
     s, co = np.sin(xt[ATT]), np.cos(xt[ATT])
-    accel = _linear_accel_t(xt, s, co, np.asarray(thrust_n) * c.inv_m, c)
+    accel = _linear_accel_t(xt, s, co, np.asarray(thrust_n) * -c.inv_m, c)
     ang = (np.asarray(torque_n_m).T - _gyroscopic_t(xt[RATE], c) - c.ke * xt[RATE]) * c.inv_j
     return accel.T, ang.T
 
@@ -151,7 +151,9 @@ class _StepConsts:
         safe = np.where(k > 1e-9, k, 1.0)
         self.gain = np.where(k > 1e-9, -np.expm1(-k) / safe * dt, dt)
         self.inv_gain_j = c.j / self.gain  # I / G: angular accel -> torque over the step
-        self.lag = float(np.exp(-dt / c.tau))  # first-order rate loop over one step
+        lag = float(np.exp(-dt / c.tau))  # first-order rate loop over one step
+        self.lag_minus_decay = lag - self.decay
+        self.one_minus_lag = 1.0 - lag
 
 
 _CONSTS: dict[VehicleParams, _Consts] = {}
@@ -198,20 +200,19 @@ def _command_wrench_t(
     np.multiply(ut[0], c.fmax, out=demand[0])
     # Target rates omega_c + (omega - omega_c) lag, reached with a constant angular accel a:
     # omega_next = E omega + G a (exact under the drag), so a = (target - E omega) / G.
+    # (omega - omega_c) lag + omega_c - E omega = omega (lag - E) + omega_c (1 - lag).
     tq = demand[1:]
-    np.subtract(rt, ut[1:], out=tq)
-    tq *= sc.lag
-    tq += ut[1:]
-    tq -= sc.decay * rt
+    np.multiply(rt, sc.lag_minus_decay, out=tq)
+    tq += sc.one_minus_lag * ut[1:]
     tq *= sc.inv_gain_j
     tq += gyro
     return c.a @ _mix_t(demand, c), gyro
 
 
 def _linear_accel_t(
-    xt: np.ndarray, s: np.ndarray, co: np.ndarray, f: np.ndarray, c: _Consts
+    xt: np.ndarray, s: np.ndarray, co: np.ndarray, neg_f: np.ndarray, c: _Consts
 ) -> np.ndarray:
-    """Eq. 3 on rows: specific thrust f (M,) m/s^2 along body -z -> accel NED (3, M)."""
+    """Eq. 3 on rows: minus the specific thrust (M,) m/s^2, along body -z -> accel NED (3, M)."""
     # Body z axis in NED is the third column of R (eq. 1).
     spcr = s[1] * co[0]
     accel = np.empty_like(s)
@@ -220,7 +221,7 @@ def _linear_accel_t(
     np.multiply(s[2], spcr, out=accel[1])
     accel[1] -= co[2] * s[0]
     np.multiply(co[1], co[0], out=accel[2])
-    accel *= -f
+    accel *= neg_f
     accel[2] += c.g
     accel -= c.drag_over_m * xt[VEL]
     return accel
@@ -239,7 +240,7 @@ def _step_t(
     s = np.sin(att)
     co = np.cos(att)
     w, gyro = _command_wrench_t(xt, ut, c, sc)
-    accel = _linear_accel_t(xt, s, co, w[0] * c.inv_m, c)
+    accel = _linear_accel_t(xt, s, co, w[0] * -c.inv_m, c)
     ang = w[1:] - gyro  # eq. 4 without the drag term, which the exact update carries
     ang *= c.inv_j
     if nt is not None:
