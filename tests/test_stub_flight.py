@@ -153,4 +153,8 @@ def test_lockstep_is_deterministic_with_link_faults(tmp_path: Path) -> None:
     for key in ("link_dropped_in", "link_dropped_out", "link_duplicated_in",
                 "link_duplicated_out"):
         assert doc[key] > 0, key
-    assert doc == json.loads((tmp_path / "b.json").read_text())
+    # Everything but packets_sent is paced by simulated time; before the first setpoint the
+    # vehicle heartbeats on the wall clock, so a loaded machine may send one more.
+    other = json.loads((tmp_path / "b.json").read_text())
+    assert abs(doc.pop("packets_sent") - other.pop("packets_sent")) <= 3
+    assert doc == other
