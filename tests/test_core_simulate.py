@@ -123,3 +123,12 @@ def test_bad_config_file_is_one_line_error_naming_the_key(tmp_path: Path) -> Non
     assert r.returncode == 2 and "not valid TOML" in r.stderr
     r = _run("simulate", "--config", str(tmp_path / "missing.toml"))
     assert r.returncode == 2 and "not found" in r.stderr
+
+
+@pytest.mark.parametrize("target", [(10.0, -8.0, -3.0), (0.0, 0.0, -5.0), (-6.0, 6.0, 2.0)])
+def test_improved_reaches_3d_targets(target: tuple[float, float, float]) -> None:
+    # The reference of eq. 27 generalized along the horizontal line to the target, including the
+    # degenerate straight-up case and a target below the start.
+    s = simulate(Config(), target, seed=1, duration_s=15.0).summary
+    _check_sane(s)
+    assert s["reached"], s
