@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("offboard.bench", "time one controller step for several particle counts"),
     "fly": ("offboard.fly", "take a vehicle into offboard control and fly it to a target"),
     "demo": ("offboard.demo", "fly the paper's scenario against the bundled stub vehicle"),
+    "replay": ("offboard.replay", "run the controller over a recorded tlog (or only scan it)"),
 }
 
 
