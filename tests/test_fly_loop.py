@@ -54,10 +54,12 @@ def _fly(tmp_path: Path, port: int, **kw) -> tuple:
     return result, out.getvalue(), err.getvalue()
 
 
-@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime"])
-def test_loop_flies_a_simple_controller_to_the_target(tmp_path, lockstep):
+@pytest.mark.parametrize("stub_args", [["--lockstep"], [], ["--drop", "0.2", "--latency-ms", "30"]],
+                         ids=["lockstep", "realtime", "lossy"])
+def test_loop_flies_a_simple_controller_to_the_target(tmp_path, stub_args):
+    lockstep = "--lockstep" in stub_args
     port = free_udp_port()
-    stub = Stub(port, *(["--lockstep"] if lockstep else []))
+    stub = Stub(port, *stub_args)
     try:
         result, out, err = _fly(tmp_path, port, duration_s=8.0)
     finally:
