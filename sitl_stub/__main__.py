@@ -109,6 +109,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log", type=Path, metavar="DIR",
                    help="write DIR/vehicle.tlog and DIR/truth.csv")
     p.add_argument("--json", type=Path, metavar="PATH", help="write counters as JSON on exit")
+    p.add_argument("--replay", type=Path, metavar="FILE.tlog",
+                   help="play this tlog's vehicle telemetry at the recorded timing instead of "
+                        "flying (commands are ACKed, setpoints only counted)")
+    p.add_argument("--speed", type=positive, metavar="X",
+                   help="--replay: play X times faster (default 1)")
+    p.add_argument("--system", type=_int, metavar="ID",
+                   help="--replay: the system to play (default: the first autopilot that "
+                        "sends LOCAL_POSITION_NED)")
     sign = p.add_mutually_exclusive_group()
     sign.add_argument("--signing-key", type=Path, metavar="FILE",
                       help="MAVLink 2 signing key file (32 raw bytes)")
@@ -165,6 +173,14 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, ServerO
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.replay is not None:
+        from sitl_stub.replay import run_replay
+
+        return run_replay(args.replay, args.connect, args.speed or 1.0, args.system, args.json,
+                          print_line)
+    if args.speed is not None or args.system is not None:
+        sys.stderr.write(f"{PROG}: error: --speed and --system need --replay FILE.tlog\n")
+        return 2
     try:
         vopts, sopts = options_from_args(args)
     except (ConfigError, ValueError) as exc:
