@@ -241,7 +241,7 @@ class Setup:
 
 
 def find_run_record(path: Path) -> dict[str, Any] | None:
-    """``run.json`` beside the tlog when it names this file (as fly writes it), else None."""
+    """``run.json`` of ``offboard fly`` beside the tlog, else None (see ``run_record_applies``)."""
     rp = path.parent / "run.json"
     try:
         run = json.loads(rp.read_text(encoding="utf-8"))
@@ -249,9 +249,21 @@ def find_run_record(path: Path) -> dict[str, Any] | None:
         return None
     if not isinstance(run, dict) or run.get("program") != "offboard fly":
         return None
-    if run.get("tlog") not in (path.name, None):
-        return None
     return run
+
+
+def run_record_applies(run: dict[str, Any], path: Path, banner: str | None) -> bool:
+    """run.json describes this log: it names the file, or the log's banner has its seed and
+    target (the stub's own vehicle.tlog of the same flight, say)."""
+    if run.get("tlog") == path.name:
+        return True
+    parsed = parse_banner(banner) if banner else None
+    if parsed is None:
+        return False
+    try:
+        return parsed == (int(run["seed"]), tuple(float(x) for x in run["target_ned_m"]))
+    except (KeyError, TypeError, ValueError):
+        return False
 
 
 def parse_banner(text: str) -> tuple[int, tuple[float, float, float]] | None:
@@ -629,6 +641,8 @@ def run(args: argparse.Namespace) -> int:
         own = (int(run_rec.get("source_system", own[0])),
                int(run_rec.get("source_component", own[1])))
     log = flight_samples(decode_messages(scan.index, sysid, own), sysid, own)
+    if run_rec is not None and not run_record_applies(run_rec, path, log.banner):
+        run_rec = None
     setup = build_setup(run_rec, log.banner, args)
     ours = log.own_setpoints > 0
     samples = log.samples

@@ -6,12 +6,13 @@ timestamp; that is 3 µs at most and is ignored here.
 
 The walk reads only the start byte and the length (and the signed flag) of each packet, so it
 runs at several hundred thousand records per second in plain Python; sysid, compid, msgid and
-the CRCs are then taken for all records at once with numpy. Resynchronization after garbage:
-a record is accepted where the candidate's start byte and length fit, the record after it also
-starts with a MAVLink start byte (or the file ends) and its timestamp is within a day of the
-last good one. A record cut short at the end of the file is reported as truncated.
+the CRCs are then taken for all records at once with numpy. A record is accepted when its start
+byte and length fit and either the record after it lines up (starts with a MAVLink start byte,
+or the file ends) with its timestamp within a day of the last good one, or its own CRC is
+right; after garbage (resynchronizing) the timestamp must fit in both cases. A record cut short
+at the end of the file is reported as truncated.
 
-Pure: bytes in, a ``TlogIndex`` out (no files, no clock). ``scan_file`` is the I/O wrapper.
+Pure: bytes in, a ``TlogIndex`` out (no files, no clock).
 """
 
 from __future__ import annotations
@@ -155,10 +156,13 @@ def _walk(data: bytes) -> tuple[list[int], list[int], int, int, int]:
         if in_sync:
             if length > 0 and end <= n:
                 nxt = end + TS_LEN
-                if nxt >= n or data[nxt] == V2 or data[nxt] == V1 or packet_crc_ok(
-                        data[j:end]):
+                ts = int.from_bytes(data[i:j], "big")
+                if ((nxt >= n or data[nxt] == V2 or data[nxt] == V1)
+                        and (last_ts < 0 or abs(ts - last_ts) <= MAX_TS_JUMP_US)
+                        ) or packet_crc_ok(data[j:end]):
                     add_off(j)
                     add_len(length)
+                    last_ts = ts
                     i = end
                     continue
             elif length != 0:  # a start byte whose packet runs past the end: cut short
@@ -166,16 +170,16 @@ def _walk(data: bytes) -> tuple[list[int], list[int], int, int, int]:
                 return offs, lens, garbage, runs, truncated
             in_sync = False
             runs += 1
-            last_ts = int.from_bytes(data[offs[-1] - TS_LEN : offs[-1]], "big") if offs else -1
-        # resynchronizing: stricter, the next record must also line up
+        # resynchronizing: the timestamp must fit, and the next record line up or the CRC too
         if length > 0 and end <= n:
             nxt = end + TS_LEN
-            chain = nxt >= n or data[nxt] == V2 or data[nxt] == V1
-            if chain and last_ts >= 0:
-                ts = int.from_bytes(data[i:j], "big")
-                chain = abs(ts - last_ts) <= MAX_TS_JUMP_US
-            if chain:
+            ts = int.from_bytes(data[i:j], "big")
+            ok = last_ts < 0 or abs(ts - last_ts) <= MAX_TS_JUMP_US
+            if ok and not (nxt >= n or data[nxt] == V2 or data[nxt] == V1):
+                ok = packet_crc_ok(data[j:end])  # followed by garbage: its CRC must be right
+            if ok:
                 in_sync = True
+                last_ts = ts
                 add_off(j)
                 add_len(length)
                 i = end
