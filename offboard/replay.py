@@ -661,6 +661,10 @@ def run(args: argparse.Namespace) -> int:
     if log.assembler.skipped_samples:
         warnings.append(f"{log.assembler.skipped_samples} LOCAL_POSITION_NED not newer than "
                         "the previous one skipped (duplicates, or time_boot_ms went back)")
+    no_att = sum(1 for s in samples if s.obs.euler_rad is None)
+    if no_att:
+        warnings.append(f"{no_att} of {len(samples)} samples have no ATTITUDE within "
+                        f"{log.assembler.max_attitude_age_s:g} s: position only")
     if log.assembler.bad_samples:
         warnings.append(f"{log.assembler.bad_samples} LOCAL_POSITION_NED with a non-finite "
                         "position skipped")
