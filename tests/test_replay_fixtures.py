@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import sys
 from pathlib import Path
@@ -60,7 +61,7 @@ def test_arducopter_full_replay_steps_the_controller_on_every_sample(tmp_path):
         rows = list(csv.DictReader(fh))
     assert len(rows) == 1_161
     t = [float(x["t_s"]) for x in rows]
-    assert all(b > a for a, b in zip(t, t[1:], strict=False))
+    assert all(b > a for a, b in itertools.pairwise(t))
     for x in rows:
         assert 0.0 <= float(x["thrust"]) <= 1.0 and x["est_n_m"] != ""
     sys.stderr.write(f"\n[arducopter replay: {r['controller_steps']} steps, step p50 "
