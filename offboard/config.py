@@ -53,7 +53,7 @@ class FilterParams:
     resampling: str = "systematic"
     # The filter's own model of the noise; defaults follow Sigma_v, Sigma_w plus what the paper
     # leaves at zero (angular process noise, attitude and rate measurement), see docs/paper.md.
-    process_var: Vec6 = (1.0, 1.0, 1.0, 1.0, 1.0, 1.0)
+    process_var: Vec6 = (10.0, 10.0, 10.0, 100.0, 100.0, 100.0)
     position_var: Vec3 = (0.001, 0.001, 0.001)  # m^2
     attitude_var: Vec3 = (1e-3, 1e-3, 1e-3)  # rad^2, used when the attitude is measured
     rate_var: Vec3 = (1e-2, 1e-2, 1e-2)  # (rad/s)^2, used when body rates are measured
@@ -63,6 +63,7 @@ class FilterParams:
     init_rate_std_rad_s: float = 0.02
     max_gap_s: float = 5.0  # a longer gap between samples re-initializes the filter
     regularization: float = 0.2  # Liu-West kernel width h after resampling (0: plain bootstrap)
+    reinit_sigma: float = 30.0  # re-initialize when every particle is this many sigma off
 
 
 @dataclass(frozen=True)
@@ -151,6 +152,7 @@ class Config:
             "planner.reference_ts_max_fraction", pl.reference_ts_max_fraction, allow_inf=True
         )
         _check_positive("filter.max_gap_s", f.max_gap_s, allow_inf=True)
+        _check_positive("filter.reinit_sigma", f.reinit_sigma, allow_inf=True)
         if not 0.0 <= f.regularization < 1.0:
             raise ConfigError(
                 f"filter.regularization must be within [0, 1), got {f.regularization}"

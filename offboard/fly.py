@@ -23,7 +23,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from offboard import __version__
-from offboard.config import Config, config_to_dict, to_toml
+from offboard.config import CONTROLLERS, Config, config_to_dict, to_toml
 from offboard.interfaces import Command, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError, normalize_url, signing_key
@@ -444,6 +444,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
+    p.add_argument("--controller", choices=CONTROLLERS,
+                   help="the paper's PF-MPC as written or the improved one (default improved)")
     p.add_argument("--log", metavar="DIR", help="log directory (default runs/<timestamp>/)")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--land", action="store_true", help="land and disarm at the end")

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
+from offboard.cli import parse_vec3
 from offboard.config import Config, ConfigError, load_config
 from sitl_stub.autopilot import AutopilotParams
 from sitl_stub.mavlink import key_from_passphrase
@@ -50,17 +51,6 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
-def _vec3(text: str) -> tuple[float, float, float]:
-    parts = text.replace(" ", "").split(",")
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected three numbers N,E,D, got {text!r}") from None
-    if len(values) != 3 or not all(math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f"expected three finite numbers N,E,D, got {text!r}")
-    return values  # type: ignore[return-value]
-
-
 def _connect(text: str) -> str:
     try:
         parse_connect(text)
@@ -88,7 +78,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-noise", action="store_true", help="no process and no measurement noise")
     p.add_argument("--no-process-noise", action="store_true", help="no process noise")
     p.add_argument("--no-measurement-noise", action="store_true", help="no measurement noise")
-    p.add_argument("--wind", type=_vec3, default=(0.0, 0.0, 0.0), metavar="N,E,D",
+    p.add_argument("--wind", type=parse_vec3, default=(0.0, 0.0, 0.0), metavar="N,E,D",
                    help="steady wind, m/s NED")
     p.add_argument("--gust", type=nonneg, default=0.0, metavar="M_S",
                    help="gust standard deviation, m/s (Gauss-Markov, 2 s)")

@@ -100,9 +100,11 @@ def test_filter_resamples_only_below_threshold_and_survives_impossible_data() ->
     pf.update(Observation(DT, np.zeros(3)))
     if pf.ess >= 0.5 * 50:
         assert pf.resample_count == before
-    # A sample 1 km away drives every log-weight far down; the weights stay finite and normalized.
+    # A sample 1 km away: no particle can explain it, so the filter starts again at the data
+    # instead of keeping a cloud that weights can no longer move.
     pf.predict(dynamics.hover_input(P)[0], DT)
     pf.update(Observation(2 * DT, np.array([1000.0, 0.0, 0.0])))
+    assert pf.reinit_count == 1
     w = pf.weights()
     assert np.all(np.isfinite(w)) and abs(w.sum() - 1) < 1e-12
-    assert np.all(np.isfinite(pf.estimate()))
+    assert abs(pf.estimate()[0] - 1000.0) < 0.1

@@ -88,10 +88,17 @@ class ParticleFilter:
 
     def log_likelihood(self, obs: Observation) -> np.ndarray:
         """log h(y | x^(m)) (M,) up to a constant: Gaussian in position, attitude, rates."""
+        return self._log_likelihood(obs, self._position_chi2(obs))
+
+    def _position_chi2(self, obs: Observation) -> np.ndarray:
+        """Squared Mahalanobis distance (M,) of each particle's position from the measurement."""
+        r = self.particles[:, dynamics.POS] - obs.pos_ned_m
+        return (r * r) @ (1.0 / np.asarray(self.params.position_var))
+
+    def _log_likelihood(self, obs: Observation, pos_chi2: np.ndarray) -> np.ndarray:
         p = self.params
         x = self.particles
-        r = x[:, dynamics.POS] - obs.pos_ned_m
-        ll = -0.5 * (r * r) @ (1.0 / np.asarray(p.position_var))
+        ll = -0.5 * pos_chi2
         if obs.euler_rad is not None:
             ra = wrap_angle(x[:, dynamics.ATT] - obs.euler_rad)
             ll -= 0.5 * (ra * ra) @ (1.0 / np.asarray(p.attitude_var))
@@ -101,13 +108,21 @@ class ParticleFilter:
         return ll
 
     def update(self, obs: Observation) -> float:
-        """Eq. 18-20: weigh by the likelihood, normalize, resample if N_eff < N_T. Returns N_eff."""
-        ll = self.log_likelihood(obs)
+        """Eq. 18-20: weigh by the likelihood, normalize, resample if N_eff < N_T. Returns N_eff.
+
+        When even the closest particle is more than ``reinit_sigma`` standard deviations from the
+        measured position, the cloud has lost the vehicle (weights cannot bring it back: all
+        particles are equally wrong); it is re-initialized at the measurement, keeping the
+        estimated velocity, and counted in ``reinit_count``.
+        """
+        chi2 = self._position_chi2(obs)
+        lost = not np.isfinite(chi2).any() or np.nanmin(chi2) > self.params.reinit_sigma**2
+        ll = self._log_likelihood(obs, chi2)
         logw = self.logw + ll
-        if not np.any(np.isfinite(logw)):
-            # Every particle is impossible (e.g. a non-finite state): start again from the data.
+        if lost or not np.any(np.isfinite(logw)):
+            vel = self.estimate()[dynamics.VEL]
             self.reinit_count += 1
-            self.initialize(obs)
+            self.initialize(obs, vel if np.all(np.isfinite(vel)) else None)
             return self.ess
         logw[~np.isfinite(logw)] = -np.inf
         w = normalized_weights(logw)
