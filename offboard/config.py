@@ -53,7 +53,7 @@ class FilterParams:
     resampling: str = "systematic"
     # The filter's own model of the noise; defaults follow Sigma_v, Sigma_w plus what the paper
     # leaves at zero (angular process noise, attitude and rate measurement), see docs/paper.md.
-    process_var: Vec6 = (10.0, 10.0, 10.0, 100.0, 100.0, 100.0)
+    process_var: Vec6 = (10.0, 10.0, 10.0, 30.0, 30.0, 30.0)
     position_var: Vec3 = (0.001, 0.001, 0.001)  # m^2
     attitude_var: Vec3 = (1e-3, 1e-3, 1e-3)  # rad^2, used when the attitude is measured
     rate_var: Vec3 = (1e-2, 1e-2, 1e-2)  # (rad/s)^2, used when body rates are measured

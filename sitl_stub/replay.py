@@ -10,7 +10,6 @@ peer talks; with ``udpout`` at once. Ends at the end of the file (or on SIGINT/S
 
 from __future__ import annotations
 
-import select
 import signal
 import socket
 import threading
@@ -24,7 +23,7 @@ import numpy as np
 from offboard.link import tlog_scan
 from sitl_stub.mavlink import mavlink2
 from sitl_stub.records import write_json
-from sitl_stub.server import MAX_PEERS, ConnectError, parse_connect
+from sitl_stub.server import MAX_PEERS, ConnectError, parse_connect, poll_datagrams
 
 MAX_WAIT_S = 0.05
 MSG_COMMAND_ACK = 77
@@ -157,20 +156,7 @@ class ReplayServer:
                 pass  # nobody listening: UDP loses it
 
     def _poll(self, timeout: float) -> None:
-        try:
-            ready, _, _ = select.select([self.sock], [], [], timeout)
-        except (OSError, ValueError):
-            return
-        if not ready:
-            return
-        for _ in range(1000):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                continue
-            self._arrived(data, addr)
+        poll_datagrams(self.sock, timeout, self._arrived)
 
     def _arrived(self, data: bytes, addr: tuple[str, int]) -> None:
         try:

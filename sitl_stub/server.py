@@ -29,6 +29,7 @@ import sys
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -74,6 +75,27 @@ def parse_connect(url: str) -> tuple[str, str, int]:
     if not (0 <= port <= 65535) or (kind == "udpout" and port == 0):
         raise ConnectError(f"bad port in {url!r}")
     return kind, host, port
+
+
+def poll_datagrams(
+    sock: socket.socket, timeout: float, handle: Callable[[bytes, tuple[str, int]], None]
+) -> None:
+    """Wait up to timeout s for datagrams on a non-blocking socket and hand each to handle."""
+    try:
+        ready, _, _ = select.select([sock], [], [], timeout)
+    except (OSError, ValueError):
+        return
+    if not ready:
+        return
+    for _ in range(1000):
+        try:
+            data, addr = sock.recvfrom(65535)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            # e.g. ECONNREFUSED reported for an earlier send to a closed port
+            continue
+        handle(data, addr)
 
 
 @dataclass
@@ -420,21 +442,7 @@ class Server:
 
     # ---- incoming -----------------------------------------------------------------------
     def _poll(self, timeout: float) -> None:
-        try:
-            ready, _, _ = select.select([self.sock], [], [], timeout)
-        except (OSError, ValueError):
-            return
-        if not ready:
-            return
-        for _ in range(1000):
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError:
-                # e.g. ECONNREFUSED reported for an earlier send to a closed port
-                continue
-            self._datagram_arrived(data, addr)
+        poll_datagrams(self.sock, timeout, self._datagram_arrived)
 
     def _datagram_arrived(self, data: bytes, addr: tuple[str, int]) -> None:
         s = self.sopts
