@@ -80,6 +80,8 @@ class PlannerParams:
     # T_s is shortened to this fraction of the horizontal distance to the target when that
     # distance is short, so that vertical targets have a reference (inf: the paper's eq. 27).
     reference_ts_max_fraction: float = 1.0 / 3.0
+    # Closer than this horizontally, the reference is the target point itself (0: never).
+    reference_min_horizontal_m: float = 1.0
     resample_threshold: float = 0.5  # N-bar_T as a fraction of M
     resampling: str = "systematic"
     process_noise: bool = True  # eq. 23 predicts with the system noise xi

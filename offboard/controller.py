@@ -81,6 +81,7 @@ class PfMpcController:
             self.target_ned_m,
             self.cfg.planner.reference_ts_m,
             self.cfg.planner.reference_ts_max_fraction,
+            self.cfg.planner.reference_min_horizontal_m,
         )
         plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref, obs.t_s)
         u = plan.u

@@ -333,6 +333,7 @@ def _loop(conn: Connection, session: Session, controller: Any, opts: FlyOptions,
             session.stop(mono(), interrupted=True, reason="interrupted")
         newest: Observation | None = None
         arrived = 0.0
+        newest_in_control = False
         for _ in range(MAX_BATCH):
             msg = conn.receive()
             if msg is None:
@@ -341,11 +342,13 @@ def _loop(conn: Connection, session: Session, controller: Any, opts: FlyOptions,
             if obs is not None:
                 if newest is not None and session.controlling:
                     rec.skipped += 1
-                newest, arrived = obs, perf()
+                # Whether a sample is controlled is decided as it arrives (a HEARTBEAT later in
+                # the same pass must not change it), which is the rule replay applies.
+                newest, arrived, newest_in_control = obs, perf(), session.controlling
         _print_events(out, session)
         now = mono()
         if newest is not None:
-            if session.controlling:
+            if newest_in_control and session.controlling:
                 _control(conn, session, controller, newest, rec, arrived, max_rate, now)
                 t0 = session.offboard_t_s if session.offboard_t_s is not None else newest.t_s
                 if next_progress is None:

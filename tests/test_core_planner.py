@@ -98,3 +98,11 @@ def test_reference_reduces_to_paper_eq27_in_the_xz_plane() -> None:
     assert ref3.distance(np.array([[0.0, 2.0, s_d]]))[0] < 1e-12
     # Behind the start, the distance back to it counts too.
     assert ref3.distance(np.array([[0.0, -1.0, 0.0]]))[0] == 1.0
+
+
+def test_reference_without_a_horizontal_leg_is_the_target_point() -> None:
+    # Straight up, or within min_horizontal_m of the target: d is the distance to the target.
+    r = np.array([0.3, 0.0, -5.0])
+    ref = Reference.build(np.zeros(3), r, 3.0, 1 / 3, min_horizontal_m=1.0)
+    pos = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, -5.0], [1.3, 0.0, -5.0]])
+    np.testing.assert_allclose(ref.distance(pos), np.linalg.norm(pos - r, axis=1), atol=1e-12)

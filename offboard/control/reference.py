@@ -41,13 +41,19 @@ class Reference:
         target_ned_m: np.ndarray,
         ts_m: float,
         ts_max_fraction: float = np.inf,
+        min_horizontal_m: float = 0.0,
     ) -> Reference:
-        """Reference from y to r; T_s is capped at ts_max_fraction * horizontal distance."""
+        """Reference from y to r; T_s is capped at ts_max_fraction * horizontal distance.
+
+        Closer than min_horizontal_m horizontally (a target straight above or below, or the last
+        metre of the approach) the line to r has no useful direction and the reference is the
+        target itself.
+        """
         start = np.asarray(start_ned_m, dtype=float)
         target = np.asarray(target_ned_m, dtype=float)
         horiz = target[:2] - start[:2]
         dist = float(np.hypot(horiz[0], horiz[1]))
-        direction = horiz / dist if dist > 1e-6 else np.zeros(2)
+        direction = horiz / dist if dist > max(min_horizontal_m, 1e-6) else np.zeros(2)
         ts = min(ts_m, ts_max_fraction * dist) if np.isfinite(ts_max_fraction) else ts_m
         return cls(start, target, max(ts, 1e-6), direction)
 
@@ -64,10 +70,11 @@ class Reference:
         """d of eq. 28 for positions given as rows (3, M) [north, east, down] m -> (M,) m."""
         y = self.start_ned_m
         if not self.direction.any():
-            # Target straight above or below: the curve is the target altitude (T_s -> 0).
-            dn = pos_rows[0] - y[0]
-            de = pos_rows[1] - y[1]
-            vert = pos_rows[2] - self.target_ned_m[2]
+            # No horizontal leg (see build): the distance to the target point.
+            r = self.target_ned_m
+            dn = pos_rows[0] - r[0]
+            de = pos_rows[1] - r[1]
+            vert = pos_rows[2] - r[2]
             return np.sqrt(vert * vert + dn * dn + de * de)
         # [along; lateral] of the horizontal offset from y, in the frame of the line to r.
         al = self._frame @ (pos_rows[:2] - y[:2, None])
