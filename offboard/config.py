@@ -97,6 +97,7 @@ class ImprovedParams:
     temperature: float = 0.3  # in units of the eq. 29 cost
     noise_std: tuple[float, float, float, float] = (0.05, 0.15, 0.15, 0.02)  # thrust, p, q, r
     noise_smoothing: float = 0.9  # AR(1) coefficient of the noise along the horizon
+    process_noise: bool = False  # roll out with xi (eq. 23); off: the filter cloud carries it
 
 
 @dataclass(frozen=True)

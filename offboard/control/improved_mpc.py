@@ -5,7 +5,9 @@ Same particle filter, same model, same cost (eq. 29 against the reference of eq.
 2. a warm start: the sampled sequences perturb the previous plan, shifted by the elapsed time;
 3. temporally smooth (AR(1)) perturbations instead of a per-step random walk;
 4. the input sequence is the average of all sampled sequences weighted by
-   w_m * exp(-cost_m / temperature) (MPPI), not the sequence of the single best particle.
+   w_m * exp(-cost_m / temperature) (MPPI), not the sequence of the single best particle;
+5. by default the rollouts leave out the system noise xi: the filter particles they start from
+   already carry the state uncertainty.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ class ImprovedPfMpcPlanner:
         self._std = np.asarray(improved.noise_std, dtype=float)
         # xi is specified per dt_s; averaged over a longer step its std shrinks by sqrt(dt/step).
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float) * min(1.0, dt_s / self.step_s))
-        self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))
+        self._use_xi = improved.process_noise and bool(np.any(self._xi_std > 0))
         self._u_lo = np.array([0.0, *(-np.asarray(vehicle.max_rate_rad_s))])[:, None]
         self._u_hi = np.array([1.0, *vehicle.max_rate_rad_s])[:, None]
         n = params.horizon
