@@ -34,7 +34,7 @@ from offboard.config import Config, ConfigError, config_from_dict, load_config, 
 from offboard.interfaces import Command, Observation
 from offboard.link import convert, tlog_scan
 from offboard.link.telemetry import TelemetryAssembler
-from offboard.link.tlog import FlightSample, decoder
+from offboard.link.tlog import FlightSample, decoder, pair_samples
 
 EXIT_OK = 0
 EXIT_MISMATCH = 1  # a recomputed command differs from the recorded one (or outputs not written)
@@ -189,40 +189,25 @@ class FlightLog:
 
 def flight_samples(messages: Iterable[tuple[float, Any]], system_id: int | None,
                    own: tuple[int, int]) -> FlightLog:
-    """Samples from the message sequence, each paired with our command that answered it.
+    """Samples from the message sequence, each paired with our command that answered it, by
+    ``offboard.link.tlog.pair_samples`` (the rule fly's logs are read with, docs/flying.md); also
+    counts our setpoints and finds our banner."""
+    counts = {"commands": 0, "setpoints": 0}
+    banner: list[str] = []
 
-    The rule is ``offboard.link.tlog.read_flight``'s (docs/flying.md): the autopilot's messages
-    go through a TelemetryAssembler exactly as in fly; a sample is controlled when the first
-    SET_ATTITUDE_TARGET from us carrying its time_boot_ms has type_mask 128 and was sent while
-    the vehicle was armed in offboard.
-    """
-    asm = TelemetryAssembler(system_id)
-    samples: list[FlightSample] = []
-    open_by_ms: dict[int, FlightSample] = {}
-    commands = setpoints = 0
-    banner: str | None = None
-    for t, msg in messages:
-        if (msg.get_srcSystem(), msg.get_srcComponent()) == own:
-            kind = msg.get_type()
-            if kind == "SET_ATTITUDE_TARGET":
-                setpoints += 1
-                commands += msg.type_mask == convert.TYPE_MASK_RATES
-                s = open_by_ms.pop(msg.time_boot_ms, None)
-                if s is not None and s.control_active:
-                    cmd = convert.command_from_attitude_target(msg)
-                    if cmd is not None:
-                        s.controlled, s.recorded = True, cmd
-            elif kind == "STATUSTEXT" and banner is None:
-                text = convert.text_of(msg.text)
-                if _BANNER.match(text):
-                    banner = text
-            continue
-        obs = asm.feed(msg)
-        if obs is not None:
-            s = FlightSample(t, obs, asm.control_active)
-            samples.append(s)
-            open_by_ms[asm.last_position.time_boot_ms] = s
-    return FlightLog(samples, commands, setpoints, banner, asm.vehicle, asm)
+    def on_own(msg: Any) -> None:
+        kind = msg.get_type()
+        if kind == "SET_ATTITUDE_TARGET":
+            counts["setpoints"] += 1
+            counts["commands"] += msg.type_mask == convert.TYPE_MASK_RATES
+        elif kind == "STATUSTEXT" and not banner:
+            text = convert.text_of(msg.text)
+            if _BANNER.match(text):
+                banner.append(text)
+
+    samples, asm = pair_samples(messages, own, system_id, on_own)
+    return FlightLog(samples, counts["commands"], counts["setpoints"],
+                     banner[0] if banner else None, asm.vehicle, asm)
 
 
 # --- where config, seed and target come from ----------------------------------------------------

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import struct
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -167,25 +167,37 @@ class FlightSample:
 
 def read_flight(path: str | Path, own_system: int | None = None, own_component: int | None = None,
                 system_id: int | None = None) -> list[FlightSample]:
-    """The telemetry samples of a tlog, each paired with our command that answered it.
+    """The telemetry samples of a tlog, each paired with our command that answered it
+    (``pair_samples`` over the file's messages)."""
+    from offboard.link import convert
+
+    own = (own_system if own_system is not None else convert.OWN_SYSTEM_ID,
+           own_component if own_component is not None else convert.OWN_COMPONENT_ID)
+    return pair_samples(iter_messages(path), own, system_id)[0]
+
+
+def pair_samples(messages: Iterable[tuple[float, Any]], own: tuple[int, int],
+                 system_id: int | None = None,
+                 on_own: Callable[[Any], None] | None = None) -> tuple[list[FlightSample], Any]:
+    """Telemetry samples of a message sequence paired with our commands; -> (samples, assembler).
 
     Messages from the autopilot go through the same TelemetryAssembler as in ``offboard fly``;
-    packets from us (own_system/own_component, default ours) are the sent commands. A sample is
-    ``controlled`` when the first such command after it with its time_boot_ms has type_mask 128
-    and the vehicle was armed in offboard at the time. Samples fly skipped (it was behind) have
-    no command and are not controlled, so feeding the controlled ones to the same controller in
-    order reproduces the recorded commands.
+    packets from us (``own`` = (system, component)) are the sent commands, each also handed to
+    ``on_own``. A sample is ``controlled`` when the first such command after it with its
+    time_boot_ms has type_mask 128 and the vehicle was armed in offboard at the time. Samples fly
+    skipped (it was behind) have no command and are not controlled, so feeding the controlled
+    ones to the same controller in order reproduces the recorded commands.
     """
     from offboard.link import convert
     from offboard.link.telemetry import TelemetryAssembler
 
-    own = (own_system if own_system is not None else convert.OWN_SYSTEM_ID,
-           own_component if own_component is not None else convert.OWN_COMPONENT_ID)
     asm = TelemetryAssembler(system_id)
     samples: list[FlightSample] = []
     open_by_ms: dict[int, FlightSample] = {}
-    for t, msg in iter_messages(path):
+    for t, msg in messages:
         if (msg.get_srcSystem(), msg.get_srcComponent()) == own:
+            if on_own is not None:
+                on_own(msg)
             if msg.get_type() == "SET_ATTITUDE_TARGET":
                 s = open_by_ms.pop(msg.time_boot_ms, None)
                 if s is not None and s.control_active:
@@ -198,4 +210,4 @@ def read_flight(path: str | Path, own_system: int | None = None, own_component: 
             s = FlightSample(t, obs, asm.control_active)
             samples.append(s)
             open_by_ms[asm.last_position.time_boot_ms] = s
-    return samples
+    return samples, asm
