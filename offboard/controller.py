@@ -52,9 +52,6 @@ class PfMpcController:
         self.nan_commands = 0
         self.filter_resets = 0
 
-    def set_target(self, target_ned_m: np.ndarray) -> None:
-        self.target_ned_m = _finite_vec3(target_ned_m, "target")
-
     def hover_command(self, t_s: float) -> Command:
         return Command(t_s, float(self._hover[0]), np.zeros(3))
 

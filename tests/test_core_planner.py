@@ -55,6 +55,8 @@ def test_chosen_input_is_first_input_of_lowest_cost_surviving_path() -> None:
         # Re-flying the registered inputs from the root lands on the planner's final particle.
         np.testing.assert_allclose(x[0], plan.states[-1][slots[n - 1, k]], atol=1e-12)
         costs.append(_cost(np.array(pos), ref, planner.params.lam))
+        # The stored predictions, followed along the ancestry, are this path's positions.
+        np.testing.assert_allclose(plan.trajectories()[k], np.array(pos), atol=1e-12)
     np.testing.assert_allclose(costs, plan.cost, rtol=1e-10)
     best = int(np.argmin(costs))
     assert plan.best == best

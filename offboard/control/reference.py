@@ -57,11 +57,6 @@ class Reference:
         ts = min(ts_m, ts_max_fraction * dist) if np.isfinite(ts_max_fraction) else ts_m
         return cls(start, target, max(ts, 1e-6), direction)
 
-    def altitude_down_m(self, progress_m: np.ndarray) -> np.ndarray:
-        """Eq. 27 in NED: reference down-coordinate (M,) at horizontal progress (M,) m >= 0."""
-        y_d, r_d = self.start_ned_m[2], self.target_ned_m[2]
-        return (r_d - y_d) * (1.0 - np.exp(-progress_m / self.ts_m)) + y_d
-
     def distance(self, pos_ned_m: np.ndarray) -> np.ndarray:
         """d of eq. 28 for positions (M, 3) NED m -> (M,) m."""
         return self.distance_rows(pos_ned_m.T)

@@ -34,20 +34,6 @@ def wrench(s2: np.ndarray, p: VehicleParams) -> np.ndarray:
     return s2 @ p.allocation.T
 
 
-def command_wrench(x: np.ndarray, u: np.ndarray, p: VehicleParams, dt_s: float) -> np.ndarray:
-    """Wrench (M, 4) [F N, torque N m] the rotors produce over a step of dt_s for input u (M, 4).
-
-    The modelled rate loop asks for the torque that brings the body rates to the first-order
-    response omega_c + (omega - omega_c) exp(-dt/tau) by the end of the step; eq. 9 allocates it
-    to the rotors with saturation and eq. 6 gives what they actually produce.
-    """
-    c = _consts(p)
-    w, _ = _command_wrench_t(
-        np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), c, _step_consts(c, dt_s)
-    )
-    return w.T
-
-
 def accelerations(
     x: np.ndarray, thrust_n: np.ndarray, torque_n_m: np.ndarray, p: VehicleParams
 ) -> tuple[np.ndarray, np.ndarray]:
