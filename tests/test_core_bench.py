@@ -1,0 +1,34 @@
+"""offboard bench writes its contract (figures are printed, never asserted)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+
+def test_bench_json_contract(tmp_path: Path) -> None:
+    out = tmp_path / "b.json"
+    r = subprocess.run(
+        [sys.executable, "-m", "offboard", "bench", "--quick", "--particles", "20,100",
+         "--json", str(out)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert set(doc["controller_step_ms"]) == {"20", "100"}
+    for name in ("paper", "improved"):
+        for m in ("20", "100"):
+            fig = doc["by_controller"][name][m]
+            assert fig["p50"] > 0 and fig["p99"] >= fig["p50"]
+    assert doc["controller"] == "improved" and doc["horizon"] == 40
+    assert "M=   20" in r.stdout
+
+
+def test_bench_bad_particles_is_a_usage_error() -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "offboard", "bench", "--particles", "twenty"],
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1
