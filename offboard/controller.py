@@ -42,8 +42,7 @@ class PfMpcController:
         else:
             self.planner = PfMpcPlanner(v, cfg.planner, cfg.dt_s, cfg.filter.process_var, rng)
         self._hover = np.array([v.hover_thrust, 0.0, 0.0, 0.0])
-        self._lo = np.array([0.0, *(-np.asarray(v.max_rate_rad_s))])
-        self._hi = np.array([1.0, *v.max_rate_rad_s])
+        self._lo, self._hi = v.input_limits
         self.u_prev = self._hover.copy()
         self.last_plan: Plan | None = None
         self.last_command: Command | None = None

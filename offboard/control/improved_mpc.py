@@ -45,8 +45,8 @@ class ImprovedPfMpcPlanner:
         # xi is specified per dt_s; averaged over a longer step its std shrinks by sqrt(dt/step).
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float) * min(1.0, dt_s / self.step_s))
         self._use_xi = improved.process_noise and bool(np.any(self._xi_std > 0))
-        self._u_lo = np.array([0.0, *(-np.asarray(vehicle.max_rate_rad_s))])[:, None]
-        self._u_hi = np.array([1.0, *vehicle.max_rate_rad_s])[:, None]
+        lo, hi = vehicle.input_limits
+        self._u_lo, self._u_hi = lo[:, None], hi[:, None]
         n = params.horizon
         self.nominal = np.tile([vehicle.hover_thrust, 0.0, 0.0, 0.0], (n, 1))
         self.nominal_t_s: float | None = None

@@ -97,8 +97,8 @@ class PfMpcPlanner:
         self._u_std = input_std(vehicle, params)[:, None]
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float))[:, None]
         self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))
-        self._u_lo = np.array([0.0, *(-np.asarray(vehicle.max_rate_rad_s))])[:, None]
-        self._u_hi = np.array([1.0, *vehicle.max_rate_rad_s])[:, None]
+        lo, hi = vehicle.input_limits
+        self._u_lo, self._u_hi = lo[:, None], hi[:, None]
         self._resample = resampler(params.resampling)
 
     def plan(

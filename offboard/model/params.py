@@ -70,6 +70,12 @@ class VehicleParams:
         return self.mass_kg * self.gravity_m_s2 / self.max_thrust_n
 
     @cached_property
+    def input_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high), each (4,): the command box [thrust 0..1, rates +-max_rate_rad_s]."""
+        rates = np.asarray(self.max_rate_rad_s, dtype=float)
+        return np.array([0.0, *(-rates)]), np.array([1.0, *rates])
+
+    @cached_property
     def allocation(self) -> np.ndarray:
         """A of eq. 7 (4, 4): rotor speeds squared (rad/s)^2 -> [F N, tau_x, tau_y, tau_z N m]."""
         b, k, d = self.thrust_coeff_n_s2, self.torque_coeff_n_m_s2, self.arm_length_m
