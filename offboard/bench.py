@@ -29,7 +29,7 @@ PARTICLE_COUNTS = (20, 100, 1000, 4000)
 def time_controller_step(
     cfg: Config, particles: int, repetitions: int, warmup: int = 10, seed: int = 0
 ) -> dict[str, float | None]:
-    """p50/p99 in ms of PfMpcController.update on a hovering vehicle's noisy samples."""
+    """p50/p99 in ms of OffboardController.update on a hovering vehicle's noisy samples."""
     cfg = with_overrides(cfg, **{"filter.particles": particles})
     ctrl = make_controller(cfg, np.array([20.0, 0.0, -5.0]), seed)
     rng = np.random.default_rng(seed + 1)

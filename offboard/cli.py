@@ -1,4 +1,4 @@
-"""The ``offboard`` command: fly | demo | simulate | replay | bench.
+"""The ``offboard`` command: fly | demo | simulate | replay | bench | compare.
 
 Each subcommand lives in its own module exposing ``add_arguments(parser)`` and ``run(args) -> int``;
 this module only dispatches. Usage errors are one line on stderr and exit 2.
@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fly": ("offboard.fly", "take a vehicle into offboard control and fly it to a target"),
     "demo": ("offboard.demo", "fly the paper's scenario against the bundled stub vehicle"),
     "replay": ("offboard.replay", "run the controller over a recorded tlog (or only scan it)"),
+    "compare": ("offboard.compare", "fly every controller on every scenario and seed; tabulate"),
 }
 
 

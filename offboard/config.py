@@ -1,8 +1,8 @@
 """Configuration: frozen dataclasses with the paper's values as defaults, loadable from TOML.
 
 A TOML file mirrors the dataclasses: top-level ``dt_s`` and ``controller``, and the tables
-``[vehicle]``, ``[noise]``, ``[filter]``, ``[planner]`` and ``[improved]``. Any key may be left
-out (the default stays); an unknown key is an error that names it.
+``[vehicle]``, ``[noise]``, ``[filter]``, ``[planner]``, ``[improved]`` and ``[pid]``. Any key
+may be left out (the default stays); an unknown key is an error that names it.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
 
 RESAMPLING_SCHEMES = ("systematic", "stratified", "multinomial")
-CONTROLLERS = ("paper", "improved")
+CONTROLLERS = ("paper", "improved", "pid")
 
 
 class ConfigError(ValueError):
@@ -98,6 +98,34 @@ class ImprovedParams:
     noise_std: tuple[float, float, float, float] = (0.05, 0.15, 0.15, 0.02)  # thrust, p, q, r
     noise_smoothing: float = 0.9  # AR(1) coefficient of the noise along the horizon
     process_noise: bool = False  # roll out with xi (eq. 23); off: the filter cloud carries it
+    # Offset-free MPC: an unmodelled acceleration estimated from the filter (0: off), its cap.
+    disturbance_time_constant_s: float = 0.5
+    disturbance_max_m_s2: float = 8.0
+    warm_start: bool = True  # perturb the previous plan shifted in time (off: hover)
+    averaging: bool = True  # MPPI average of the sequences (off: the lowest-cost sequence)
+
+
+@dataclass(frozen=True)
+class PidParams:
+    """Cascaded PID baseline (docs/controllers.md): position -> velocity -> acceleration ->
+    attitude and collective thrust -> body rates, as PX4's multicopter position and attitude
+    controllers; PX4 parameter names in the comments. Gains per axis (north/east, down)."""
+
+    pos_gain: tuple[float, float] = (0.95, 1.0)  # 1/s, MPC_XY_P, MPC_Z_P
+    vel_max_m_s: float = 3.0  # horizontal speed limit, MPC_XY_VEL_MAX
+    vel_up_max_m_s: float = 3.0  # MPC_Z_VEL_MAX_UP
+    vel_down_max_m_s: float = 1.0  # MPC_Z_VEL_MAX_DN
+    vel_p: tuple[float, float] = (1.8, 4.0)  # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
+    vel_i: tuple[float, float] = (0.4, 2.0)  # 1/s^2, MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
+    vel_d: tuple[float, float] = (0.2, 0.0)  # -, MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
+    vel_d_time_constant_s: float = 0.1  # low-pass of the velocity derivative
+    integrator_limit_m_s2: float = 3.0  # per axis, anti-windup
+    drag_feedforward: bool = True  # add the model's drag K v / m to the acceleration setpoint
+    tilt_max_rad: float = 0.785  # MPC_TILTMAX_AIR (45 deg)
+    thrust_min: float = 0.12  # MPC_THR_MIN
+    thrust_max: float = 1.0  # MPC_THR_MAX
+    att_gain: tuple[float, float, float] = (6.5, 6.5, 2.8)  # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P
+    yaw_rad: float = 0.0  # heading held, rad
 
 
 @dataclass(frozen=True)
@@ -105,12 +133,13 @@ class Config:
     """Everything the controller and the headless simulation need."""
 
     dt_s: float = 0.01  # Delta, the model's sampling time
-    controller: str = "improved"  # "paper" (sec. III as written) or "improved"
+    controller: str = "improved"  # "paper" (sec. III as written), "improved" or "pid"
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     noise: NoiseParams = field(default_factory=NoiseParams)
     filter: FilterParams = field(default_factory=FilterParams)
     planner: PlannerParams = field(default_factory=PlannerParams)
     improved: ImprovedParams = field(default_factory=ImprovedParams)
+    pid: PidParams = field(default_factory=PidParams)
 
     def __post_init__(self) -> None:
         _check_positive("dt_s", self.dt_s)
@@ -121,6 +150,11 @@ class Config:
         im = self.improved
         _check_positive("improved.step_s", im.step_s)
         _check_positive("improved.temperature", im.temperature)
+        _check_positive("improved.disturbance_max_m_s2", im.disturbance_max_m_s2)
+        if not (math.isfinite(im.disturbance_time_constant_s)
+                and im.disturbance_time_constant_s >= 0):
+            raise ConfigError("improved.disturbance_time_constant_s must be a non-negative "
+                              f"number (0: off), got {im.disturbance_time_constant_s}")
         if not 0.0 <= im.noise_smoothing < 1.0:
             raise ConfigError(
                 f"improved.noise_smoothing must be within [0, 1), got {im.noise_smoothing}"
@@ -129,6 +163,7 @@ class Config:
             raise ConfigError(
                 f"improved.noise_std must be non-negative numbers, got {im.noise_std}"
             )
+        _check_pid(self.pid)
         f, pl = self.filter, self.planner
         if f.particles < 1:
             raise ConfigError(f"filter.particles must be at least 1, got {f.particles}")
@@ -175,6 +210,25 @@ class Config:
         ):
             if not all(math.isfinite(v) and v > 0 for v in values):
                 raise ConfigError(f"{name} must be positive numbers, got {values}")
+
+
+def _check_pid(pid: PidParams) -> None:
+    for name in ("pos_gain", "vel_p", "vel_i", "vel_d", "att_gain"):
+        values = getattr(pid, name)
+        if not all(math.isfinite(v) and v >= 0 for v in values):
+            raise ConfigError(f"pid.{name} must be non-negative numbers, got {values}")
+    for name in ("vel_max_m_s", "vel_up_max_m_s", "vel_down_max_m_s", "vel_d_time_constant_s",
+                 "integrator_limit_m_s2"):
+        _check_positive(f"pid.{name}", getattr(pid, name))
+    if not 0.0 < pid.tilt_max_rad < 0.5 * math.pi:
+        raise ConfigError(f"pid.tilt_max_rad must be within (0, pi/2), got {pid.tilt_max_rad}")
+    if not 0.0 <= pid.thrust_min < pid.thrust_max <= 1.0:
+        raise ConfigError(
+            f"pid.thrust_min and pid.thrust_max must satisfy 0 <= min < max <= 1, "
+            f"got {pid.thrust_min}, {pid.thrust_max}"
+        )
+    if not math.isfinite(pid.yaw_rad):
+        raise ConfigError(f"pid.yaw_rad must be a number, got {pid.yaw_rad}")
 
 
 def _check_positive(name: str, value: float, allow_inf: bool = False) -> None:

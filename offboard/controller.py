@@ -1,4 +1,7 @@
-"""The controller core: ``update(observation) -> command``, particle filter + PF-MPC, no I/O.
+"""The controller core: ``update(observation) -> command``, particle filter + a policy, no I/O.
+
+The policy is cfg.controller: the paper's PF-MPC planner, the improved PF-MPC or the cascaded
+PID baseline; all three act on the same particle filter.
 
 Time comes only from the observations; randomness only from the Generator it is given. Fed the
 same observations with the same seed it returns the same commands, which is what makes replay
@@ -15,14 +18,16 @@ import numpy as np
 from offboard.config import Config
 from offboard.control.improved_mpc import ImprovedPfMpcPlanner
 from offboard.control.pf_mpc import PfMpcPlanner, Plan
+from offboard.control.pid import CascadedPid
 from offboard.control.reference import Reference
+from offboard.estimation.disturbance import DisturbanceObserver
 from offboard.estimation.particle_filter import ParticleFilter
 from offboard.interfaces import Command, Observation
 
 
-class PfMpcController:
-    """PF-MPC (sec. III-IV; cfg.controller picks the paper's planner or the improved one) on
-    MAVLink-shaped observations and commands.
+class OffboardController:
+    """Particle filter (sec. III) + the policy cfg.controller names, on MAVLink-shaped
+    observations and commands. ``planner`` is None for "pid" (its loops are ``pid``).
 
     Counters: ``rejected_observations`` (non-finite or not newer than the last), ``nan_commands``
     (non-finite plans replaced by hover), ``filter_resets`` (gaps longer than max_gap_s).
@@ -34,13 +39,22 @@ class PfMpcController:
         self.rng = rng
         v = cfg.vehicle
         self.filter = ParticleFilter(v, cfg.filter, cfg.dt_s, rng)
-        self.planner: PfMpcPlanner | ImprovedPfMpcPlanner
-        if cfg.controller == "improved":
+        self.planner: PfMpcPlanner | ImprovedPfMpcPlanner | None = None
+        self.pid: CascadedPid | None = None
+        if cfg.controller == "pid":
+            self.pid = CascadedPid(v, cfg.pid)
+        elif cfg.controller == "improved":
             self.planner = ImprovedPfMpcPlanner(
                 v, cfg.planner, cfg.improved, cfg.dt_s, cfg.filter.process_var, rng
             )
         else:
             self.planner = PfMpcPlanner(v, cfg.planner, cfg.dt_s, cfg.filter.process_var, rng)
+        self.disturbance: DisturbanceObserver | None = None
+        im = cfg.improved
+        if cfg.controller == "improved" and im.disturbance_time_constant_s > 0:
+            self.disturbance = DisturbanceObserver(
+                im.disturbance_time_constant_s, im.disturbance_max_m_s2
+            )
         self._hover = np.array([v.hover_thrust, 0.0, 0.0, 0.0])
         self._lo, self._hi = v.input_limits
         self.u_prev = self._hover.copy()
@@ -64,23 +78,42 @@ class PfMpcController:
                 else self.hover_command(obs.t_s if math.isfinite(obs.t_s) else 0.0)
             )
         pf = self.filter
+        dist = self.disturbance
         if not pf.initialized:
             pf.initialize(obs)
         elif obs.t_s - pf.t_s > self.cfg.filter.max_gap_s:
             self.filter_resets += 1
             pf.initialize(obs)
-        else:
+            if dist is not None:
+                dist.reset()
+        elif dist is None:
             pf.predict(self.u_prev, obs.t_s - pf.t_s)
             pf.update(obs)
-        ref = Reference.build(
-            obs.pos_ned_m,
-            self.target_ned_m,
-            self.cfg.planner.reference_ts_m,
-            self.cfg.planner.reference_ts_max_fraction,
-            self.cfg.planner.reference_min_horizontal_m,
-        )
-        plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref, obs.t_s)
-        u = plan.u
+        else:
+            pf.predict(self.u_prev, obs.t_s - pf.t_s, dist.accel_ned_m_s2)
+            v_prior = pf.estimate()[3:6]
+            reinits = pf.reinit_count
+            pf.update(obs)
+            if pf.reinit_count == reinits:
+                dist.update(v_prior, pf.estimate()[3:6])
+        plan = None
+        if self.pid is not None:
+            u = self.pid.command(pf.estimate(), self.target_ned_m, obs.t_s)
+        else:
+            assert self.planner is not None
+            ref = Reference.build(
+                obs.pos_ned_m,
+                self.target_ned_m,
+                self.cfg.planner.reference_ts_m,
+                self.cfg.planner.reference_ts_max_fraction,
+                self.cfg.planner.reference_min_horizontal_m,
+            )
+            if isinstance(self.planner, ImprovedPfMpcPlanner):
+                push = None if dist is None else dist.accel_ned_m_s2
+                plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref, obs.t_s, push)
+            else:
+                plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref, obs.t_s)
+            u = plan.u
         if not np.all(np.isfinite(u)):
             self.nan_commands += 1
             u = self._hover.copy()
@@ -97,9 +130,10 @@ class PfMpcController:
         return self.filter.estimate()
 
 
-def make_controller(cfg: Config, target_ned_m: np.ndarray, seed: int) -> PfMpcController:
+def make_controller(cfg: Config, target_ned_m: np.ndarray, seed: int) -> OffboardController:
     """The controller the CLI flies, with its own Generator seeded by ``seed``."""
-    return PfMpcController(cfg, np.asarray(target_ned_m, dtype=float), np.random.default_rng(seed))
+    target = np.asarray(target_ned_m, dtype=float)
+    return OffboardController(cfg, target, np.random.default_rng(seed))
 
 
 def _finite_vec3(v: np.ndarray, name: str) -> np.ndarray:

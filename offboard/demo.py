@@ -80,13 +80,11 @@ def _tail(path: Path, lines: int = 5) -> str:
 
 def plot_flight(result: FlightResult, opts: FlyOptions, path: Path) -> str | None:
     """Write a PNG of the flight; returns None, or why it was not written."""
-    try:
-        import matplotlib
+    from offboard import plotting
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return "matplotlib is not installed (pip install matplotlib): no plot written"
+    plt = plotting.pyplot()
+    if plt is None:
+        return f"{plotting.MISSING}: no plot written"
     rec = result.record
     if rec is None or not rec.t_s:
         return "nothing was flown: no plot written"

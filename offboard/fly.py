@@ -448,7 +448,8 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
     p.add_argument("--controller", choices=CONTROLLERS,
-                   help="the paper's PF-MPC as written or the improved one (default improved)")
+                   help="paper (PF-MPC as written), improved (the default) "
+                   "or pid (cascaded baseline)")
     p.add_argument("--log", metavar="DIR", help="log directory (default runs/<timestamp>/)")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--land", action="store_true", help="land and disarm at the end")

@@ -37,3 +37,28 @@ def percentiles_ms(samples_ms: np.ndarray) -> dict[str, float | None]:
     if a.size == 0:
         return {"p50": None, "p99": None}
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99))}
+
+
+def saturated_fraction(commands: np.ndarray, low: np.ndarray, high: np.ndarray) -> float:
+    """Fraction of commands (K, 4) with any component at its limit (low, high (4,)), 0..1."""
+    c = np.asarray(commands, dtype=float)
+    if c.shape[0] == 0:
+        return 0.0
+    tol = 1e-9 * np.maximum(1.0, np.abs(high - low))
+    at_limit = (c <= low + tol) | (c >= high - tol)
+    return float(np.mean(np.any(at_limit, axis=1)))
+
+
+def total_variation_per_s(commands: np.ndarray, duration_s: float) -> float:
+    """Sum over consecutive commands (K, 4) of |delta thrust| + |delta p| + |delta q| +
+    |delta r|, divided by duration_s: 1/s for the thrust part, rad/s^2 for the rates."""
+    c = np.asarray(commands, dtype=float)
+    if c.shape[0] < 2 or duration_s <= 0:
+        return 0.0
+    return float(np.abs(np.diff(c, axis=0)).sum() / duration_s)
+
+
+def rms(values: np.ndarray) -> float:
+    """Root mean square of values (T,); 0 for none."""
+    a = np.asarray(values, dtype=float)
+    return float(np.sqrt(np.mean(a * a))) if a.size else 0.0

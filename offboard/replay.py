@@ -436,13 +436,11 @@ def write_csv(path: Path, rows: list[Row]) -> int:
 
 def write_plot(path: Path, rows: list[Row], target: tuple[float, float, float]) -> str | None:
     """A PNG of the trajectory and the commands over time; None, or why it was not written."""
-    try:
-        import matplotlib
+    from offboard import plotting
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return "matplotlib is not installed (pip install -e \".[plot]\"): no plot written"
+    plt = plotting.pyplot()
+    if plt is None:
+        return f"{plotting.MISSING}: no plot written"
     t = np.array([r.sample.obs.t_s for r in rows])
     meas = np.array([r.sample.obs.pos_ned_m for r in rows])
     ran = [r for r in rows if r.ran]

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
+import math
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,9 +39,33 @@ CSV_COLUMNS = (
 )  # fmt: skip
 
 
+@dataclass(frozen=True)
+class World:
+    """How the simulated world departs from what the controller believes (all off by default).
+
+    wind_ned_m_s: steady wind, m/s NED; gust_std_m_s (3,) and gust_time_constant_s: a
+    first-order (Ornstein-Uhlenbeck) gust on top, stationary std m/s per axis. The wind acts
+    through the translational drag K of eq. 3, on the air-relative velocity.
+    mass_factor: true mass / the mass the controller's model has.
+    telemetry_loss: probability that a sample never arrives; latency_s: delay of each sample
+    (rounded to whole steps of dt_s), stamped with its measurement time as MAVLink's are.
+    """
+
+    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_std_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gust_time_constant_s: float = 2.0
+    mass_factor: float = 1.0
+    telemetry_loss: float = 0.0
+    latency_s: float = 0.0
+
+
 @dataclass
 class SimResult:
-    """Time series (T rows) and the summary of one headless flight."""
+    """Time series (T rows, one per truth step of dt_s) and the summary of one headless flight.
+
+    commands (T, 4) is the command in force at each step (thrust, p, q, r); sent (T,) marks the
+    steps at which the controller ran and sent it; wind_ned_m_s (T, 3) the air velocity.
+    """
 
     summary: dict[str, Any]
     t_s: np.ndarray
@@ -49,6 +76,9 @@ class SimResult:
     est_vel_ned_m_s: np.ndarray  # (T, 3)
     commands: np.ndarray  # (T, 4) thrust, p, q, r
     ess: np.ndarray  # (T,)
+    sent: np.ndarray  # (T,) bool
+    wind_ned_m_s: np.ndarray  # (T, 3)
+    step_ms: np.ndarray  # (number of controller runs,)
     plans: dict[int, Any] = field(default_factory=dict)
 
 
@@ -59,19 +89,28 @@ def simulate(
     duration_s: float = 20.0,
     start_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
     keep_plans: tuple[int, ...] = (),
+    world: World | None = None,
 ) -> SimResult:
     """Fly from rest at start_ned_m towards target_ned_m for duration_s of simulated time.
 
-    The truth and the controller draw from independent streams spawned from ``seed``.
+    The truth and the controller draw from independent streams spawned from ``seed``; the
+    truth draws the same numbers in the same order whatever the controller does, so every
+    controller meets the same noise, gusts and lost samples for a seed.
     ``keep_plans`` lists step indices whose full Plan (predicted particles) is kept.
     """
+    world = world or World()
     truth_seq, ctrl_seq = np.random.SeedSequence(seed).spawn(2)
     truth_rng = np.random.default_rng(truth_seq)
     target = np.asarray(target_ned_m, dtype=float)
     ctrl = make_controller(cfg, target, int(ctrl_seq.generate_state(1)[0]))
-    v = cfg.vehicle
+    v_true = dataclasses.replace(cfg.vehicle, mass_kg=cfg.vehicle.mass_kg * world.mass_factor)
+    drag_over_m = np.asarray(v_true.drag_n_s_m) / v_true.mass_kg
     dt = cfg.dt_s
     steps = round(duration_s / dt)
+    delay = round(world.latency_s / dt)
+    gust_decay = math.exp(-dt / world.gust_time_constant_s)
+    gust_drive = np.asarray(world.gust_std_m_s) * math.sqrt(1.0 - gust_decay**2)
+    gust = truth_rng.standard_normal(3) * np.asarray(world.gust_std_m_s)
     xi_std = np.sqrt(np.asarray(cfg.noise.process_var))
     eta_std = np.sqrt(np.asarray(cfg.noise.measurement_var))
     x = dynamics.hover_state(np.asarray(start_ned_m, dtype=float))
@@ -83,22 +122,31 @@ def simulate(
     est_vel = np.empty((steps, 3))
     cmds = np.empty((steps, 4))
     ess = np.empty(steps)
-    step_ms = np.empty(steps)
+    sent = np.zeros(steps, dtype=bool)
+    wind = np.empty((steps, 3))
+    step_ms: list[float] = []
     plans: dict[int, Any] = {}
     nonfinite = 0
+    in_flight: deque[tuple[int, Observation]] = deque()
+    cmd = ctrl.hover_command(0.0)
     for k in range(steps):
         eta = truth_rng.standard_normal(6) * eta_std
+        lost = truth_rng.random() < world.telemetry_loss
         obs = Observation(
             t_s=float(t_s[k]),
             pos_ned_m=x[0, :3] + eta[:3],
             euler_rad=x[0, 6:9] + eta[3:],
             rates_frd_rad_s=x[0, 9:12].copy(),
         )
-        t0 = time.perf_counter()
-        cmd = ctrl.update(obs)
-        step_ms[k] = (time.perf_counter() - t0) * 1e3
+        if not lost:
+            in_flight.append((k + delay, obs))
+        while in_flight and in_flight[0][0] <= k:
+            t0 = time.perf_counter()
+            cmd = ctrl.update(in_flight.popleft()[1])
+            step_ms.append((time.perf_counter() - t0) * 1e3)
+            sent[k] = True
         u = np.array([[cmd.thrust, *cmd.rates_frd_rad_s]])
-        if not np.all(np.isfinite(u)):
+        if sent[k] and not np.all(np.isfinite(u)):
             nonfinite += 1
         if k in keep_plans:
             plans[k] = ctrl.last_plan
@@ -107,8 +155,11 @@ def simulate(
         true_state[k] = x[0]
         cmds[k] = u[0]
         ess[k] = ctrl.filter.ess
-        xi = (truth_rng.standard_normal(6) * xi_std)[None, :]
-        x = dynamics.step(x, u, v, dt, xi)
+        wind[k] = np.asarray(world.wind_ned_m_s) + gust
+        xi = truth_rng.standard_normal(6) * xi_std
+        xi[:3] += drag_over_m * wind[k]
+        x = dynamics.step(x, u, v_true, dt, xi[None, :])
+        gust = gust * gust_decay + gust_drive * truth_rng.standard_normal(3)
     dist = np.linalg.norm(true - target, axis=1)
     reached, t_enter = target_stay(t_s, dist, radius_m=0.5, hold_s=1.0, dt_s=dt)
     all_finite = bool(np.all(np.isfinite(true)) and np.all(np.isfinite(est)))
@@ -121,7 +172,7 @@ def simulate(
         "nan_commands": int(nonfinite + ctrl.nan_commands),
         "seed": seed,
         "steps": steps,
-        "controller_step_ms": percentiles_ms(step_ms),
+        "controller_step_ms": percentiles_ms(np.asarray(step_ms)),
         "target_ned_m": [float(c) for c in target],
         "duration_s": steps * dt,
         "particles": cfg.filter.particles,
@@ -130,7 +181,10 @@ def simulate(
         "states_finite": all_finite,
         "filter_resamples": ctrl.filter.resample_count,
     }
-    return SimResult(summary, t_s, true, true_state, est, meas, est_vel, cmds, ess, plans)
+    return SimResult(
+        summary, t_s, true, true_state, est, meas, est_vel, cmds, ess, sent, wind,
+        np.asarray(step_ms), plans,
+    )  # fmt: skip
 
 
 def write_csv(result: SimResult, path: str | Path) -> None:
@@ -201,7 +255,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--controller",
         choices=CONTROLLERS,
-        help="planner: the paper's PF-MPC as written or the improved one (default improved)",
+        help="paper (PF-MPC as written), improved (PF-MPC, the default) or pid (cascaded baseline)",
     )
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--csv", metavar="PATH", help="write the time series as CSV")

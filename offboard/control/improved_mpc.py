@@ -7,7 +7,10 @@ Same particle filter, same model, same cost (eq. 29 against the reference of eq.
 4. the input sequence is the average of all sampled sequences weighted by
    w_m * exp(-cost_m / temperature) (MPPI), not the sequence of the single best particle;
 5. by default the rollouts leave out the system noise xi: the filter particles they start from
-   already carry the state uncertainty.
+   already carry the state uncertainty;
+6. the rollouts carry the disturbance acceleration the controller estimates (offset-free MPC,
+   ``offboard.estimation.disturbance``), so a steady wind or a wrong mass leaves no offset.
+``improved.warm_start`` and ``improved.averaging`` switch 2 and 4 off for ablations.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ class ImprovedPfMpcPlanner:
 
     def _shift_nominal(self, t_s: float) -> np.ndarray:
         """The previous plan (N_P, 4) resampled on the new horizon's times (hold at the end)."""
-        if self.nominal_t_s is None:
+        if self.nominal_t_s is None or not self.improved.warm_start:
             return self.nominal
         n = self.params.horizon
         t_old = self.nominal_t_s + self.step_s * np.arange(n)
@@ -67,8 +70,10 @@ class ImprovedPfMpcPlanner:
         u_prev: np.ndarray,
         reference: Reference,
         t_s: float = 0.0,
+        accel_ned_m_s2: np.ndarray | None = None,
     ) -> Plan:
-        """One MPPI-style update from filter particles (M, 12) and log-weights (M,)."""
+        """One MPPI-style update from filter particles (M, 12) and log-weights (M,); the
+        rollouts add accel_ned_m_s2 (3,) m/s^2 NED, an estimated disturbance, when given."""
         p = self.params
         m = particles.shape[0]
         n = p.horizon
@@ -92,21 +97,31 @@ class ImprovedPfMpcPlanner:
         if self._use_xi:
             xi = self.rng.standard_normal((n, 6, m))
             xi *= self._xi_std[:, None]
+        push = None
+        if accel_ned_m_s2 is not None and np.any(accel_ned_m_s2):
+            push = np.zeros((6, 1))
+            push[:3, 0] = accel_ned_m_s2
+            if xi is not None:
+                xi += push
 
         xt = np.ascontiguousarray(particles.T)
         cost = lam * reference.distance_rows(xt[:3])
         states = [particles]
         for j in range(n):
-            xt = self._step(xt, inputs[j], None if xi is None else xi[j])
+            xt = self._step(xt, inputs[j], push if xi is None else xi[j])
             states.append(xt.T)
             cost += lam * reference.distance_rows(xt)
         err = reference.target_ned_m[:, None] - xt[:3]
         cost += (1.0 - lam) * np.sqrt(np.einsum("ij,ij->j", err, err))
         logq = (logw - np.max(logw)) - (cost - np.min(cost)) / self.improved.temperature
-        q = np.exp(logq - np.max(logq))
-        q /= q.sum()
-        sequence = inputs @ q  # (N_P, 4)
-        self.nominal = sequence
+        if self.improved.averaging:
+            q = np.exp(logq - np.max(logq))
+            q /= q.sum()
+            sequence = inputs @ q  # (N_P, 4)
+        else:
+            sequence = inputs[:, :, int(np.argmax(logq))].copy()
+        if self.improved.warm_start:
+            self.nominal = sequence
         self.nominal_t_s = t_s
         return Plan(
             u=sequence[0].copy(),

@@ -69,8 +69,11 @@ class ParticleFilter:
         self.ess = float(m)
         self.t_s = obs.t_s
 
-    def predict(self, u: np.ndarray, elapsed_s: float) -> None:
-        """Eq. 17: propagate every particle over elapsed_s with the applied input u (4,)."""
+    def predict(
+        self, u: np.ndarray, elapsed_s: float, accel_ned_m_s2: np.ndarray | None = None
+    ) -> None:
+        """Eq. 17: propagate every particle over elapsed_s with the applied input u (4,), plus
+        a known extra acceleration (3,) m/s^2 NED when given (a disturbance estimate)."""
         if elapsed_s <= 0.0:
             return
         n_full = int(elapsed_s / self.dt_s + 1e-9)
@@ -78,13 +81,18 @@ class ParticleFilter:
         uu = np.broadcast_to(u, (self.m, dynamics.NU))
         x = self.particles
         for h in [self.dt_s] * n_full + ([rest] if rest > 1e-9 else []):
-            x = dynamics.step(x, uu, self.vehicle, h, self._process_noise())
+            x = dynamics.step(x, uu, self.vehicle, h, self._process_noise(accel_ned_m_s2))
         self.particles = x
 
-    def _process_noise(self) -> np.ndarray | None:
-        if not self._has_process_noise:
-            return None
-        return self.rng.standard_normal((self.m, 6)) * self._process_std
+    def _process_noise(self, accel_ned_m_s2: np.ndarray | None = None) -> np.ndarray | None:
+        noise = None
+        if self._has_process_noise:
+            noise = self.rng.standard_normal((self.m, 6)) * self._process_std
+        if accel_ned_m_s2 is not None:
+            if noise is None:
+                noise = np.zeros((self.m, 6))
+            noise[:, :3] += accel_ned_m_s2
+        return noise
 
     def log_likelihood(self, obs: Observation) -> np.ndarray:
         """log h(y | x^(m)) (M,) up to a constant: Gaussian in position, attitude, rates."""

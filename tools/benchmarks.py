@@ -1,0 +1,223 @@
+"""Write docs/benchmarks.md (+ docs/benchmarks.json, docs/img/*.png) from a fresh run of
+``offboard compare`` and ``offboard bench``: anyone can repeat it.
+
+    pip install -e ".[plot]"          # matplotlib, for the figures (the tables need nothing)
+    python tools/benchmarks.py [--seeds 10] [--jobs 2] [--out docs]
+
+Takes about 15 minutes with 2 jobs on a 2-core machine (10 seeds x 3 controllers x 5 scenarios).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from offboard import plotting
+from offboard.bench import time_controller_step
+from offboard.compare import FIGURES, plot_paths, run_comparison
+from offboard.config import CONTROLLERS, Config, with_overrides
+from offboard.scenarios import SCENARIOS
+from offboard.simulate import simulate
+
+FIG4_STEPS = (10, 100, 200)
+BENCH_PARTICLES = (20, 100, 1000)
+LABELS = {
+    "time_to_target_s": "time to target s",
+    "rms_path_error_m": "RMS path error m",
+    "final_distance_m": "final distance m",
+    "max_thrust": "max thrust",
+    "saturated_fraction": "saturated fraction",
+    "input_total_variation": "input TV /s",
+    "controller_step_ms": "step ms",
+}
+
+
+def fig4(cfg: Config, controller: str, path: Path, seed: int = 0) -> None:
+    """The paper's Fig. 4: at k = 10, 100, 200 the vehicle's path so far with the particles'
+    predicted trajectories, and the inputs so far with the particles' input sequences."""
+    plt = plotting.pyplot()
+    c = with_overrides(cfg, controller=controller)
+    sc = SCENARIOS["paper"]
+    r = simulate(c, sc.target_ned_m, seed=seed, duration_s=sc.duration_s, keep_plans=FIG4_STEPS)
+    step = c.improved.step_s if controller == "improved" else c.dt_s
+    fig, ax = plt.subplots(len(FIG4_STEPS), 2, figsize=(12, 3.2 * len(FIG4_STEPS)))
+    for row, k in enumerate(FIG4_STEPS):
+        plan = r.plans[k]
+        t0 = r.t_s[k]
+        traj = plan.trajectories()  # (M, N_P + 1, 3)
+        th = t0 + step * np.arange(traj.shape[1])
+        a = ax[row, 0]
+        for m in range(traj.shape[0]):
+            a.plot(th, traj[m, :, 0], color="tab:blue", alpha=0.25, lw=0.8)
+            a.plot(th, -traj[m, :, 2], color="tab:orange", alpha=0.25, lw=0.8)
+        a.plot(r.t_s[: k + 1], r.true_ned_m[: k + 1, 0], color="tab:blue", lw=2, label="north x")
+        a.plot(r.t_s[: k + 1], -r.true_ned_m[: k + 1, 2], color="tab:orange", lw=2,
+               label="altitude -d")  # fmt: skip
+        a.set(xlabel="time s", ylabel="m", title=f"({'ace'[row]}) state, k = {k} "
+              f"({controller}; thin: predicted particles)")  # fmt: skip
+        a.legend(fontsize=8, loc="upper left")
+        b = ax[row, 1]
+        slots = plan.path_slots(np.arange(plan.inputs.shape[1]))[:-1]  # (N_P, M)
+        seq = np.take_along_axis(plan.inputs, slots[:, :, None], axis=1)  # (N_P, M, 4)
+        ti = t0 + step * np.arange(seq.shape[0])
+        for m in range(seq.shape[1]):
+            b.plot(ti, seq[:, m, 0], color="tab:green", alpha=0.25, lw=0.8)
+            b.plot(ti, seq[:, m, 2], color="tab:red", alpha=0.25, lw=0.8)
+        b.plot(r.t_s[: k + 1], r.commands[: k + 1, 0], color="tab:green", lw=2, label="thrust")
+        b.plot(r.t_s[: k + 1], r.commands[: k + 1, 2], color="tab:red", lw=2,
+               label="pitch rate q rad/s")  # fmt: skip
+        b.set(xlabel="time s", title=f"({'bdf'[row]}) input, k = {k}")
+        b.legend(fontsize=8, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def bench(cfg: Config) -> dict[str, dict[str, Any]]:
+    out: dict[str, dict[str, Any]] = {}
+    for c in CONTROLLERS:
+        out[c] = {}
+        for m in BENCH_PARTICLES:
+            reps = 300 if m <= 100 else 100
+            out[c][str(m)] = time_controller_step(with_overrides(cfg, controller=c), m, reps)
+    return out
+
+
+def table(results: dict[str, dict[str, Any]], scenario: str) -> list[str]:
+    cols = ["reached", *(LABELS[f] for f in FIGURES)]
+    lines = ["| controller | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
+    for c, by_s in results.items():
+        r = by_s[scenario]
+        cells = [f"{r['reached_fraction']:.0%}"]
+        for f in FIGURES:
+            cells.append(f"{_fmt(r[f]['mean'])} / {_fmt(r[f]['worst'])}")
+        lines.append(f"| {c} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
+
+
+def losses(results: dict[str, dict[str, Any]], ours: str = "improved") -> list[str]:
+    """Every scenario and figure where another controller's mean beats ours by > 5 %."""
+    out = []
+    for sc, r in results[ours].items():
+        if r["reached_fraction"] < 1.0:
+            out.append(f"- `{sc}`: {ours} reached on {r['reached_fraction']:.0%} of the seeds.")
+        for other, by_s in results.items():
+            if other == ours:
+                continue
+            o = by_s[sc]
+            if o["reached_fraction"] > r["reached_fraction"]:
+                theirs_r, mine_r = o["reached_fraction"], r["reached_fraction"]
+                out.append(f"- `{sc}`: {other} reached more often "
+                           f"({theirs_r:.0%} vs {mine_r:.0%}).")  # fmt: skip
+            for f in FIGURES:
+                mine, theirs = r[f]["mean"], o[f]["mean"]
+                if theirs < 0.95 * mine and mine - theirs > 1e-3:
+                    out.append(f"- `{sc}`: {other} has the lower {LABELS[f]} "
+                               f"({_fmt(theirs)} vs {_fmt(mine)}).")  # fmt: skip
+    return out
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=10)
+    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--out", default="docs", help="directory of benchmarks.md (default docs)")
+    args = ap.parse_args()
+    out = Path(args.out)
+    img = out / "img"
+    img.mkdir(parents=True, exist_ok=True)
+    cfg = Config()
+    seeds = list(range(args.seeds))
+    scenarios = list(SCENARIOS.values())
+    t0 = time.perf_counter()
+    results, paths = run_comparison(cfg, list(CONTROLLERS), scenarios, seeds, args.jobs,
+                                    keep_paths=True)  # fmt: skip
+    compare_s = time.perf_counter() - t0
+    timings = bench(cfg)
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip() or "unknown"  # fmt: skip
+    data = {"seeds": seeds, "results": results, "bench_controller_step_ms": timings,
+            "commit": commit, "compare_wall_s": round(compare_s, 1)}  # fmt: skip
+    (out / "benchmarks.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    figures = []
+    if plotting.pyplot() is not None:
+        for c in ("paper", "improved"):
+            fig4(cfg, c, img / f"fig4_{c}.png")
+            figures.append((f"Fig. 4 reproduction, {c} planner (seed 0)", f"img/fig4_{c}.png"))
+        for p in plot_paths(img, cfg, scenarios, paths, seeds[0]):
+            figures.append((f"paths in `{p.stem[6:]}` (seed {seeds[0]})", f"img/{p.name}"))
+    md = render(results, timings, seeds, figures, commit, compare_s)
+    (out / "benchmarks.md").write_text(md, encoding="utf-8")
+    print(f"wrote {out / 'benchmarks.md'} ({compare_s:.0f} s of flights)")
+    return 0
+
+
+def render(results: dict[str, dict[str, Any]], timings: dict[str, dict[str, Any]],
+           seeds: list[int], figures: list[tuple[str, str]], commit: str,
+           compare_s: float) -> str:  # fmt: skip
+    cfg = Config()
+    lines = [
+        "# Benchmarks: paper PF-MPC, improved PF-MPC and the cascaded PID",
+        "",
+        f"Generated by `python tools/benchmarks.py --seeds {len(seeds)}` at commit `{commit}` "
+        f"on {platform.platform()} ({os.cpu_count()} CPUs, Python {platform.python_version()}, "
+        f"numpy {np.__version__}); {compare_s:.0f} s of flights. Do not edit by hand: rerun it.",
+        "",
+        f"Seeds {seeds[0]}..{seeds[-1]} ({len(seeds)}), the same for every controller (same "
+        "truth, noise, gusts and lost samples per seed). M = "
+        f"{cfg.filter.particles} particles, N_P = {cfg.planner.horizon}, dt = {cfg.dt_s} s. "
+        "Reached: within 0.5 m of the target for at least 1 s; a seed that never reached counts "
+        "the scenario's duration as its time to target. Each cell is mean / worst (the largest "
+        "value) over the seeds. Path error is the distance of the true position from the "
+        "eq. 27 curve from start to target; saturated: commands with the thrust or a rate at its "
+        "limit; input TV: sum of |change| of (thrust, p, q, r) between commands, per second; "
+        "step ms: the controller's mean update time in that flight (wall clock, noisy).",
+        "",
+        "The raw figures are in `benchmarks.json`; `offboard compare --seeds "
+        f"{len(seeds)} --json PATH` gives the same flights.",
+        "",
+    ]
+    for sc in SCENARIOS.values():
+        if sc.name not in next(iter(results.values())):
+            continue
+        lines += [f"## `{sc.name}`: {sc.description} ({sc.duration_s:.0f} s)", ""]
+        lines += table(results, sc.name)
+        lines.append("")
+    lines += ["## Controller step time (`offboard bench`)", "",
+              "p50 / p99 ms of one full update (filter + policy) on this machine:", "",
+              "| controller | " + " | ".join(f"M = {m}" for m in BENCH_PARTICLES) + " |",
+              "|---" * (len(BENCH_PARTICLES) + 1) + "|"]  # fmt: skip
+    for c, by_m in timings.items():
+        lines.append(f"| {c} | " + " | ".join(
+            f"{by_m[str(m)]['p50']:.2f} / {by_m[str(m)]['p99']:.2f}" for m in BENCH_PARTICLES
+        ) + " |")  # fmt: skip
+    lines += ["", "## Where PF-MPC loses", "",
+              "Every scenario and figure where another controller's mean is more than 5 % "
+              "better than the improved PF-MPC's (computed from the table above):", ""]  # fmt: skip
+    lines += losses(results) or ["- nowhere."]
+    lines += ["", "See docs/controllers.md for what each controller does and why the paper's "
+              "planner as written does not reach the target.", ""]  # fmt: skip
+    if figures:
+        lines += ["## Figures", ""]
+        for title, rel in figures:
+            lines += [f"### {title}", "", f"![{title}]({rel})", ""]
+    else:
+        lines += ["(matplotlib was not installed: no figures.)", ""]
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
