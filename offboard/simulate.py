@@ -79,6 +79,7 @@ class SimResult:
     sent: np.ndarray  # (T,) bool
     wind_ned_m_s: np.ndarray  # (T, 3)
     step_ms: np.ndarray  # (number of controller runs,)
+    disturbance_ned_m_s2: np.ndarray  # (T, 3) the improved controller's estimate (else 0)
     plans: dict[int, Any] = field(default_factory=dict)
 
 
@@ -124,6 +125,7 @@ def simulate(
     ess = np.empty(steps)
     sent = np.zeros(steps, dtype=bool)
     wind = np.empty((steps, 3))
+    push = np.zeros((steps, 3))
     step_ms: list[float] = []
     plans: dict[int, Any] = {}
     nonfinite = 0
@@ -156,6 +158,8 @@ def simulate(
         cmds[k] = u[0]
         ess[k] = ctrl.filter.ess
         wind[k] = np.asarray(world.wind_ned_m_s) + gust
+        if ctrl.disturbance is not None:
+            push[k] = ctrl.disturbance.accel_ned_m_s2
         xi = truth_rng.standard_normal(6) * xi_std
         xi[:3] += drag_over_m * wind[k]
         x = dynamics.step(x, u, v_true, dt, xi[None, :])
@@ -183,7 +187,7 @@ def simulate(
     }
     return SimResult(
         summary, t_s, true, true_state, est, meas, est_vel, cmds, ess, sent, wind,
-        np.asarray(step_ms), plans,
+        np.asarray(step_ms), push, plans,
     )  # fmt: skip
 
 

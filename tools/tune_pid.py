@@ -5,8 +5,9 @@
 Starts from PX4's multicopter defaults (offboard.config.PidParams) and searches the gains that
 matter on this airframe: the attitude gain (its rate limits are 0.4 rad/s, far below PX4's
 220 deg/s, so PX4's 6.5 1/s saturates them), the velocity P gain (the paper's drag is large),
-the velocity I gain and the position gain (an earlier, coarser grid settled the speed limit at
-3 m/s and showed an integrator cap of 3 m/s^2 cannot hold the wind). Scored on the `paper`,
+the velocity I gain, the position gain and the speed limit (an earlier, coarser grid showed
+that an integrator cap of 3 m/s^2 cannot hold the wind, and that I gains below 2 1/s^2 leave
+the wind's offset for most of the flight). Scored on the `paper`,
 `wind` and `mismatch` scenarios: time to target (a miss counts the duration) + 2 x RMS path
 error + 10 x saturated fraction, averaged over seeds and scenarios. Prints every candidate,
 best last.
@@ -29,8 +30,9 @@ from offboard.scenarios import SCENARIOS
 GRID = {
     "pid.att_gain": [(1.0, 1.0, 1.0), (2.0, 2.0, 1.0), (3.0, 3.0, 1.5)],
     "pid.vel_p": [(3.0, 4.0), (5.0, 6.0)],
-    "pid.vel_i": [(0.4, 2.0), (1.0, 2.0)],
+    "pid.vel_i": [(2.0, 2.0), (4.0, 2.0)],
     "pid.pos_gain": [(0.6, 1.0), (0.95, 1.0)],
+    "pid.vel_max_m_s": [3.0, 5.0],
 }
 FIXED = {"pid.integrator_limit_m_s2": 8.0}  # the wind needs 7 m/s^2 against the paper's drag
 SCENARIO_NAMES = ("paper", "wind", "mismatch")
