@@ -30,7 +30,14 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from offboard.config import Config, ConfigError, config_from_dict, load_config, with_overrides
+from offboard.config import (
+    CONTROLLERS,
+    Config,
+    ConfigError,
+    config_from_dict,
+    load_config,
+    with_overrides,
+)
 from offboard.interfaces import Command, Observation
 from offboard.link import convert, tlog_scan
 from offboard.link.telemetry import TelemetryAssembler
@@ -297,6 +304,12 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
             cfg = with_overrides(cfg, **{"filter.particles": args.particles})
             if origin != "flags/defaults":
                 notes.append("--particles replaces the flight's particle count")
+        controller = getattr(args, "controller", None)
+        if controller is not None:
+            if origin != "flags/defaults" and controller != cfg.controller:
+                notes.append(f"--controller {controller} replaces the flight's "
+                             f"{cfg.controller}: its commands are not expected to match")
+            cfg = with_overrides(cfg, controller=controller)
     except ConfigError as exc:
         from offboard.cli import UsageError
 
@@ -543,6 +556,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, metavar="INT",
                    help="controller seed (default: the flight's, else 0)")
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M")
+    p.add_argument("--controller", choices=CONTROLLERS,
+                   help="what the controller would have done with another policy: paper, "
+                        "improved or pid (default: the flight's, else improved)")
     p.add_argument("--target", type=parse_vec3, metavar="N,E,D",
                    help="target, local NED m (default: the flight's, else hold the first sample)")
     p.add_argument("--system", type=int, metavar="ID",

@@ -188,3 +188,22 @@ def test_without_run_json_the_banner_gives_seed_and_target(demo_log, tmp_path):
     # the demo flies the default configuration, so the commands still match
     assert code == 0 and r["commands_matched"] == r["commands_compared"] > 100
     assert any("banner" in w for w in r["warnings"])
+
+
+def test_replay_with_another_controller_says_so_and_differs(demo_log, tmp_path, capsys):
+    code, r = replay_json(tmp_path, demo_log / "offboard.tlog", "--controller", "pid")
+    assert code == 1 and r["controller"] == "pid"
+    assert r["commands_matched"] < r["commands_compared"]
+    assert "--controller pid replaces the flight's improved" in capsys.readouterr().err
+
+
+def test_a_pid_demo_flight_replays_exactly(tmp_path):
+    log = tmp_path / "log"
+    p = _run([PY, "-m", "offboard", "demo", "--controller", "pid", "--seed", "1",
+              "--duration", "3", "--log", str(log), "--quiet"])
+    assert p.returncode == 0, p.stderr[-3000:]
+    assert json.loads((log / "run.json").read_text())["config"]["controller"] == "pid"
+    code, r = replay_json(tmp_path, log / "offboard.tlog")
+    assert code == 0, r["first_mismatch"]
+    assert r["controller"] == "pid" and r["commands_compared"] > 50
+    assert r["commands_matched"] == r["commands_compared"]
