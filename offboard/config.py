@@ -99,7 +99,7 @@ class ImprovedParams:
     noise_smoothing: float = 0.9  # AR(1) coefficient of the noise along the horizon
     process_noise: bool = False  # roll out with xi (eq. 23); off: the filter cloud carries it
     # Offset-free MPC: an unmodelled acceleration estimated from the filter (0: off), its cap.
-    disturbance_time_constant_s: float = 0.5
+    disturbance_time_constant_s: float = 1.0
     disturbance_max_m_s2: float = 8.0
     warm_start: bool = True  # perturb the previous plan shifted in time (off: hover)
     averaging: bool = True  # MPPI average of the sequences (off: the lowest-cost sequence)
@@ -109,22 +109,24 @@ class ImprovedParams:
 class PidParams:
     """Cascaded PID baseline (docs/controllers.md): position -> velocity -> acceleration ->
     attitude and collective thrust -> body rates, as PX4's multicopter position and attitude
-    controllers; PX4 parameter names in the comments. Gains per axis (north/east, down)."""
+    controllers; PX4 parameter names, and PX4's default where ours differs, in the comments.
+    Gains per axis (north/east, down). Defaults tuned by tools/tune_pid.py on seeds 100-102."""
 
-    pos_gain: tuple[float, float] = (0.95, 1.0)  # 1/s, MPC_XY_P, MPC_Z_P
+    pos_gain: tuple[float, float] = (0.6, 1.0)  # 1/s, MPC_XY_P (PX4 0.95), MPC_Z_P (1.0)
     vel_max_m_s: float = 3.0  # horizontal speed limit, MPC_XY_VEL_MAX
     vel_up_max_m_s: float = 3.0  # MPC_Z_VEL_MAX_UP
     vel_down_max_m_s: float = 1.0  # MPC_Z_VEL_MAX_DN
-    vel_p: tuple[float, float] = (1.8, 4.0)  # 1/s, MPC_XY_VEL_P_ACC, MPC_Z_VEL_P_ACC
-    vel_i: tuple[float, float] = (0.4, 2.0)  # 1/s^2, MPC_XY_VEL_I_ACC, MPC_Z_VEL_I_ACC
+    vel_p: tuple[float, float] = (5.0, 6.0)  # 1/s, MPC_XY_VEL_P_ACC (1.8), MPC_Z_VEL_P_ACC (4)
+    vel_i: tuple[float, float] = (2.0, 2.0)  # 1/s^2, MPC_XY_VEL_I_ACC (0.4), MPC_Z_VEL_I_ACC (2)
     vel_d: tuple[float, float] = (0.2, 0.0)  # -, MPC_XY_VEL_D_ACC, MPC_Z_VEL_D_ACC
     vel_d_time_constant_s: float = 0.1  # low-pass of the velocity derivative
-    integrator_limit_m_s2: float = 3.0  # per axis, anti-windup
+    integrator_limit_m_s2: float = 8.0  # per axis, anti-windup (the wind needs 7)
     drag_feedforward: bool = True  # add the model's drag K v / m to the acceleration setpoint
     tilt_max_rad: float = 0.785  # MPC_TILTMAX_AIR (45 deg)
     thrust_min: float = 0.12  # MPC_THR_MIN
     thrust_max: float = 1.0  # MPC_THR_MAX
-    att_gain: tuple[float, float, float] = (6.5, 6.5, 2.8)  # 1/s, MC_ROLL_P, MC_PITCH_P, MC_YAW_P
+    att_gain: tuple[float, float, float] = (3.0, 3.0, 1.5)  # 1/s, MC_ROLL_P, MC_PITCH_P (6.5),
+    # MC_YAW_P (2.8): PX4's gains saturate this airframe's 0.4 rad/s rate limits
     yaw_rad: float = 0.0  # heading held, rad
 
 

@@ -4,7 +4,8 @@
     pip install -e ".[plot]"          # matplotlib, for the figures (the tables need nothing)
     python tools/benchmarks.py [--seeds 10] [--jobs 2] [--out docs]
 
-Takes about 15 minutes with 2 jobs on a 2-core machine (10 seeds x 3 controllers x 5 scenarios).
+Takes about 25 minutes with 2 jobs on a 2-core machine: 10 seeds x 3 controllers x 5 scenarios,
+then 10 seeds x 4 ablations of the improved planner x 3 scenarios, then the step timings.
 """
 
 from __future__ import annotations
@@ -29,6 +30,16 @@ from offboard.scenarios import SCENARIOS
 from offboard.simulate import simulate
 
 FIG4_STEPS = (10, 100, 200)
+# Each change of the improved PF-MPC taken away alone (docs/controllers.md).
+ABLATIONS = {
+    "without warm start": {"improved.warm_start": False},
+    "without averaging (best sequence)": {"improved.averaging": False},
+    "white input noise": {"improved.noise_smoothing": 0.0},
+    "without disturbance observer": {"improved.disturbance_time_constant_s": 0.0},
+}
+ABLATION_SCENARIOS = ("paper", "wind", "mismatch")
+ABLATION_FIGURES = ("time_to_target_s", "rms_path_error_m", "final_distance_m",
+                    "saturated_fraction", "input_total_variation")
 BENCH_PARTICLES = (20, 100, 1000)
 LABELS = {
     "time_to_target_s": "time to target s",
@@ -145,11 +156,17 @@ def main() -> int:
     t0 = time.perf_counter()
     results, paths = run_comparison(cfg, list(CONTROLLERS), scenarios, seeds, args.jobs,
                                     keep_paths=True)  # fmt: skip
+    ablation = {"improved (all changes)": {n: results["improved"][n] for n in ABLATION_SCENARIOS}}
+    for name, over in ABLATIONS.items():
+        res, _ = run_comparison(with_overrides(cfg, **over), ["improved"],
+                                [SCENARIOS[n] for n in ABLATION_SCENARIOS], seeds, args.jobs)
+        ablation[name] = res["improved"]
     compare_s = time.perf_counter() - t0
     timings = bench(cfg)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip() or "unknown"  # fmt: skip
-    data = {"seeds": seeds, "results": results, "bench_controller_step_ms": timings,
+    data = {"seeds": seeds, "results": results, "ablation": ablation,
+            "bench_controller_step_ms": timings,
             "commit": commit, "compare_wall_s": round(compare_s, 1)}  # fmt: skip
     (out / "benchmarks.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
     figures = []
@@ -159,15 +176,15 @@ def main() -> int:
             figures.append((f"Fig. 4 reproduction, {c} planner (seed 0)", f"img/fig4_{c}.png"))
         for p in plot_paths(img, cfg, scenarios, paths, seeds[0]):
             figures.append((f"paths in `{p.stem[6:]}` (seed {seeds[0]})", f"img/{p.name}"))
-    md = render(results, timings, seeds, figures, commit, compare_s)
+    md = render(results, ablation, timings, seeds, figures, commit, compare_s)
     (out / "benchmarks.md").write_text(md, encoding="utf-8")
     print(f"wrote {out / 'benchmarks.md'} ({compare_s:.0f} s of flights)")
     return 0
 
 
-def render(results: dict[str, dict[str, Any]], timings: dict[str, dict[str, Any]],
-           seeds: list[int], figures: list[tuple[str, str]], commit: str,
-           compare_s: float) -> str:  # fmt: skip
+def render(results: dict[str, dict[str, Any]], ablation: dict[str, dict[str, Any]],
+           timings: dict[str, dict[str, Any]], seeds: list[int],
+           figures: list[tuple[str, str]], commit: str, compare_s: float) -> str:  # fmt: skip
     cfg = Config()
     lines = [
         "# Benchmarks: paper PF-MPC, improved PF-MPC and the cascaded PID",
@@ -195,6 +212,19 @@ def render(results: dict[str, dict[str, Any]], timings: dict[str, dict[str, Any]
             continue
         lines += [f"## `{sc.name}`: {sc.description} ({sc.duration_s:.0f} s)", ""]
         lines += table(results, sc.name)
+        lines.append("")
+    lines += ["## Ablation: the improved PF-MPC with one change taken away", "",
+              "Same seeds; mean over them of: reached, "
+              + ", ".join(LABELS[f] for f in ABLATION_FIGURES) + ".", ""]  # fmt: skip
+    for n in ABLATION_SCENARIOS:
+        cols = ["reached", *(LABELS[f] for f in ABLATION_FIGURES)]
+        lines += [f"`{n}`:", "", "| variant | " + " | ".join(cols) + " |",
+                  "|---" * (len(cols) + 1) + "|"]  # fmt: skip
+        for variant, by_s in ablation.items():
+            r = by_s[n]
+            cells = [f"{r['reached_fraction']:.0%}",
+                     *(_fmt(r[f]["mean"]) for f in ABLATION_FIGURES)]  # fmt: skip
+            lines.append(f"| {variant} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["## Controller step time (`offboard bench`)", "",
               "p50 / p99 ms of one full update (filter + policy) on this machine:", "",

@@ -2,15 +2,15 @@
 
     python tools/tune_pid.py [--seeds 3] [--first-seed 100] [--jobs 2] [--json PATH]
 
-Starts from PX4's multicopter defaults (offboard.config.PidParams) and searches the gains that
-matter on this airframe: the attitude gain (its rate limits are 0.4 rad/s, far below PX4's
-220 deg/s, so PX4's 6.5 1/s saturates them), the velocity P gain (the paper's drag is large),
-the velocity I gain, the position gain and the speed limit (an earlier, coarser grid showed
-that an integrator cap of 3 m/s^2 cannot hold the wind, and that I gains below 2 1/s^2 leave
-the wind's offset for most of the flight). Scored on the `paper`,
-`wind` and `mismatch` scenarios: time to target (a miss counts the duration) + 2 x RMS path
-error + 10 x saturated fraction, averaged over seeds and scenarios. Prints every candidate,
-best last.
+Starts from PX4's multicopter defaults (noted beside offboard.config.PidParams, whose defaults
+are this search's winner) and searches the gains that matter on this airframe: the attitude gain
+(its rate limits are 0.4 rad/s, far below PX4's 220 deg/s, so PX4's 6.5 1/s saturates them), the
+velocity P gain (the paper's drag is large), the velocity I gain, the position gain and the speed
+limit. An earlier, coarser grid showed that an integrator cap of 3 m/s^2 cannot hold the wind
+(it needs 7) and that I gains below 2 1/s^2 leave the wind's offset for most of the flight.
+Scored on the `paper`, `wind` and `mismatch` scenarios: time to target (a miss counts the
+duration) + 2 x RMS path error + 10 x saturated fraction, averaged over seeds and scenarios.
+Prints every candidate, best last; about 8 minutes with 3 seeds.
 """
 
 from __future__ import annotations
