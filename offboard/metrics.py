@@ -39,13 +39,20 @@ def percentiles_ms(samples_ms: np.ndarray) -> dict[str, float | None]:
     return {"p50": float(np.percentile(a, 50)), "p99": float(np.percentile(a, 99))}
 
 
+SATURATION_BAND = 0.01  # a component within 1 % of its range from a limit counts as at it
+
+
 def saturated_fraction(commands: np.ndarray, low: np.ndarray, high: np.ndarray) -> float:
-    """Fraction of commands (K, 4) with any component at its limit (low, high (4,)), 0..1."""
+    """Fraction of commands (K, 4) with any component at its limit (low, high (4,)), 0..1.
+
+    "At" means within SATURATION_BAND of the component's range: an average of clipped samples
+    (the improved planner's) sits just inside a limit it is pressed against, never on it.
+    """
     c = np.asarray(commands, dtype=float)
     if c.shape[0] == 0:
         return 0.0
-    tol = 1e-9 * np.maximum(1.0, np.abs(high - low))
-    at_limit = (c <= low + tol) | (c >= high - tol)
+    band = SATURATION_BAND * (high - low)
+    at_limit = (c <= low + band) | (c >= high - band)
     return float(np.mean(np.any(at_limit, axis=1)))
 
 

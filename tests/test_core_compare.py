@@ -28,9 +28,11 @@ def test_saturated_fraction_counts_commands_with_any_component_at_a_limit() -> N
         [0.5, 0.0, 0.0, 0.0],
         [1.0, 0.0, 0.0, 0.0],  # thrust at its top
         [0.5, -0.4, 0.0, 0.0],  # roll rate at its bottom
-        [0.5, 0.39, 0.0, 0.049],
+        [0.5, 0.39, 0.0, 0.048],  # 1.25 % and 2 % of the range inside: not at a limit
+        [0.5, 0.0, 0.395, 0.0],  # 0.6 % of the range inside: pressed against it
+        [0.005, 0.0, 0.0, 0.0],  # thrust 0.5 % above zero
     ])  # fmt: skip
-    assert saturated_fraction(c, LO, HI) == pytest.approx(0.5)
+    assert saturated_fraction(c, LO, HI) == pytest.approx(4 / 6)
     assert saturated_fraction(np.empty((0, 4)), LO, HI) == 0.0
 
 

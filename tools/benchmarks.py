@@ -141,6 +141,28 @@ def losses(results: dict[str, dict[str, Any]], ours: str = "improved") -> list[s
     return out
 
 
+def goals(results: dict[str, dict[str, Any]]) -> list[str]:
+    out = []
+    for sc in ABLATION_SCENARIOS:
+        if sc not in results.get("improved", {}):
+            continue
+        r = results["improved"][sc]
+        checks = [
+            (r["reached_fraction"] == 1.0, f"reached on {r['reached_fraction']:.0%} of the seeds"),
+        ]
+        if "paper" in results:
+            p = results["paper"][sc]["rms_path_error_m"]["mean"]
+            mine = r["rms_path_error_m"]["mean"]
+            checks.append((mine < p, f"RMS path error {_fmt(mine)} m vs paper {_fmt(p)} m"))
+        if "pid" in results:
+            q = results["pid"][sc]["saturated_fraction"]["mean"]
+            mine = r["saturated_fraction"]["mean"]
+            checks.append((mine <= q, f"saturated {_fmt(mine)} vs pid {_fmt(q)}"))
+        for ok, text in checks:
+            out.append(f"- `{sc}`: {'met' if ok else 'NOT met'}: {text}.")
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
@@ -199,9 +221,11 @@ def render(results: dict[str, dict[str, Any]], ablation: dict[str, dict[str, Any
         "Reached: within 0.5 m of the target for at least 1 s; a seed that never reached counts "
         "the scenario's duration as its time to target. Each cell is mean / worst (the largest "
         "value) over the seeds. Path error is the distance of the true position from the "
-        "eq. 27 curve from start to target; saturated: commands with the thrust or a rate at its "
-        "limit; input TV: sum of |change| of (thrust, p, q, r) between commands, per second; "
-        "step ms: the controller's mean update time in that flight (wall clock, noisy).",
+        "eq. 27 curve from start to target (it does not reward progress: a vehicle that stays "
+        "on the curve near the start scores well); saturated: commands with the thrust or a "
+        "rate at its limit (within 1 % of its range); input TV: sum of |change| of (thrust, p, q, "
+        "r) between commands, per second; step ms: the controller's mean update time in that "
+        "flight (wall clock, noisy).",
         "",
         "The raw figures are in `benchmarks.json`; `offboard compare --seeds "
         f"{len(seeds)} --json PATH` gives the same flights.",
@@ -213,6 +237,12 @@ def render(results: dict[str, dict[str, Any]], ablation: dict[str, dict[str, Any
         lines += [f"## `{sc.name}`: {sc.description} ({sc.duration_s:.0f} s)", ""]
         lines += table(results, sc.name)
         lines.append("")
+    lines += ["## The issue's goals", "",
+              "On `paper`, `wind` and `mismatch`, the improved PF-MPC should reach the target on "
+              "every seed, with a lower RMS path error than `paper` and no more saturation than "
+              "`pid` (checked from the tables above):", ""]  # fmt: skip
+    lines += goals(results)
+    lines.append("")
     lines += ["## Ablation: the improved PF-MPC with one change taken away", "",
               "Same seeds; mean over them of: reached, "
               + ", ".join(LABELS[f] for f in ABLATION_FIGURES) + ".", ""]  # fmt: skip
