@@ -95,7 +95,7 @@ class ImprovedParams:
 
     step_s: float = 0.05  # prediction step; horizon = planner.horizon * step_s
     temperature: float = 0.3  # in units of the eq. 29 cost
-    noise_std: tuple[float, float, float, float] = (0.05, 0.15, 0.15, 0.02)  # thrust, p, q, r
+    noise_std: tuple[float, float, float, float] = (0.05, 0.2, 0.2, 0.02)  # thrust, p, q, r
     noise_smoothing: float = 0.9  # AR(1) coefficient of the noise along the horizon
     process_noise: bool = False  # roll out with xi (eq. 23); off: the filter cloud carries it
     # Offset-free MPC: an unmodelled acceleration estimated from the filter (0: off), its cap.
