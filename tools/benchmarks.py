@@ -268,8 +268,9 @@ def render(results: dict[str, dict[str, Any]], ablation: dict[str, dict[str, Any
               "Every scenario and figure where another controller's mean is more than 5 % "
               "better than the improved PF-MPC's (computed from the table above):", ""]  # fmt: skip
     lines += losses(results) or ["- nowhere."]
-    lines += ["", "See docs/controllers.md for what each controller does and why the paper's "
-              "planner as written does not reach the target.", ""]  # fmt: skip
+    lines += ["", "See docs/controllers.md for what each controller does, why the paper's "
+              "planner as written does not reach the target, and these losses in words.",
+              ""]  # fmt: skip
     if figures:
         lines += ["## Figures", ""]
         for title, rel in figures:

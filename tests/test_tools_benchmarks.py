@@ -1,0 +1,55 @@
+"""The report logic of tools/benchmarks.py on made-up results: what it calls met and lost."""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+from types import ModuleType
+
+from offboard.compare import FIGURES
+
+
+def _load() -> ModuleType:
+    path = Path(__file__).resolve().parents[1] / "tools" / "benchmarks.py"
+    spec = importlib.util.spec_from_file_location("benchmarks_tool", path)
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _result(reached: float, **means: float) -> dict:
+    r: dict = {"reached_fraction": reached}
+    for f in FIGURES:
+        v = means.get(f, 1.0)
+        r[f] = {"mean": v, "worst": v}
+    return r
+
+
+def _results(improved_wind_reached: float) -> dict:
+    scen = ("paper", "wind", "mismatch")
+    return {
+        "paper": {s: _result(0.0, rms_path_error_m=10.0, saturated_fraction=0.4) for s in scen},
+        "improved": {s: _result(improved_wind_reached if s == "wind" else 1.0,
+                                rms_path_error_m=0.3, saturated_fraction=0.1,
+                                input_total_variation=10.0) for s in scen},
+        "pid": {s: _result(1.0, rms_path_error_m=1.0, saturated_fraction=0.3,
+                           input_total_variation=4.0) for s in scen},
+    }  # fmt: skip
+
+
+def test_goals_are_met_only_when_every_seed_reaches() -> None:
+    bm = _load()
+    assert all(": met:" in line for line in bm.goals(_results(1.0)))
+    lines = bm.goals(_results(0.9))
+    not_met = [x for x in lines if "NOT met" in x]
+    assert not_met == ["- `wind`: NOT met: reached on 90% of the seeds."]
+
+
+def test_losses_list_every_figure_another_controller_wins() -> None:
+    bm = _load()
+    lost = bm.losses(_results(0.9))
+    assert "- `wind`: improved reached on 90% of the seeds." in lost
+    assert "- `wind`: pid reached more often (100% vs 90%)." in lost
+    assert "- `paper`: pid has the lower input TV /s (4 vs 10)." in lost
+    assert not any("RMS path error" in x for x in lost)  # improved's is the lowest
