@@ -157,9 +157,15 @@ def _compare(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess:
 def test_compare_json_contract_and_jobs_do_not_change_the_figures(tmp_path: Path) -> None:
     one, two = tmp_path / "one.json", tmp_path / "two.json"
     r1 = _compare(tmp_path, "--json", str(one))
-    r2 = _compare(tmp_path, "--json", str(two), "--jobs", "2")
+    plots = tmp_path / "plots"
+    r2 = _compare(tmp_path, "--json", str(two), "--jobs", "2", "--plot", str(plots))
     assert r1.returncode == 0, r1.stderr
     assert r2.returncode == 0, r2.stderr
+    # Either the plots are written or one line says why not (matplotlib is optional).
+    pngs = sorted(p.name for p in plots.glob("*.png")) if plots.exists() else []
+    assert pngs == ["paths_paper.png", "paths_wind.png"] or (
+        "matplotlib is not installed" in r2.stderr and len(r2.stderr.strip().splitlines()) == 1
+    )
     d1, d2 = json.loads(one.read_text()), json.loads(two.read_text())
     assert d1["seeds"] == [0, 1]
     assert set(d1["results"]) == {"paper", "improved", "pid"}
