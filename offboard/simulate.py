@@ -280,10 +280,13 @@ def run(args: argparse.Namespace) -> int:
         return 1
     if not args.quiet:
         tt = s["time_to_target_s"]
+        policy = "cascaded PID" if s["controller"] == "pid" else f"{s['controller']} PF-MPC"
+        sizes = f"M={s['particles']}"
+        if s["controller"] != "pid":
+            sizes += f", N_P={s['horizon']}"
         print(
-            f"{s['controller']} PF-MPC, target {tuple(s['target_ned_m'])} NED m, seed {s['seed']}, "
-            f"M={s['particles']}, "
-            f"N_P={s['horizon']}: {'reached' if s['reached'] else 'NOT reached'}"
+            f"{policy}, target {tuple(s['target_ned_m'])} NED m, seed {s['seed']}, {sizes}: "
+            f"{'reached' if s['reached'] else 'NOT reached'}"
             + (f" at {tt:.2f} s" if tt is not None else "")
             + f", final distance {s['final_distance_m']:.3f} m, thrust "
             f"[{s['min_thrust']:.3f}, {s['max_thrust']:.3f}], step p50 "
