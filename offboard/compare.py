@@ -50,13 +50,10 @@ class Flight:
 
 def reference_of(cfg: Config, scenario: Scenario) -> Reference:
     """The reference curve (eq. 27) from the scenario's start to its target."""
-    pl = cfg.planner
-    return Reference.build(
+    return Reference.for_planner(
         np.asarray(scenario.start_ned_m, dtype=float),
         np.asarray(scenario.target_ned_m, dtype=float),
-        pl.reference_ts_m,
-        pl.reference_ts_max_fraction,
-        pl.reference_min_horizontal_m,
+        cfg.planner,
     )
 
 
@@ -199,7 +196,7 @@ def plot_paths(
     written = []
     for sc in scenarios:
         fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
-        ref = _reference_curve(cfg, sc)
+        ref = reference_of(cfg, sc).points()
         ax[0].plot(ref[:, 1], ref[:, 0], "k:", lw=1, label="reference (eq. 27)")
         ax[1].plot(np.hypot(ref[:, 0], ref[:, 1]), -ref[:, 2], "k:", lw=1, label="reference")
         for c, by_s in paths.items():
@@ -224,19 +221,6 @@ def plot_paths(
         plt.close(fig)
         written.append(path)
     return written
-
-
-def _reference_curve(cfg: Config, sc: Scenario, n: int = 200) -> np.ndarray:
-    """Points (n, 3) NED m of the eq. 27 curve from start to target."""
-    start = np.asarray(sc.start_ned_m, dtype=float)
-    target = np.asarray(sc.target_ned_m, dtype=float)
-    ref = reference_of(cfg, sc)
-    frac = np.linspace(0.0, 1.0, n)[:, None]
-    pts = start + frac * (target - start)
-    horiz = np.hypot(*(pts[:, :2] - start[:2]).T)
-    if ref.direction.any():
-        pts[:, 2] = target[2] + (start[2] - target[2]) * np.exp(-horiz / ref.ts_m)
-    return pts
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -86,28 +86,19 @@ class OffboardController:
             pf.initialize(obs)
             if dist is not None:
                 dist.reset()
-        elif dist is None:
-            pf.predict(self.u_prev, obs.t_s - pf.t_s)
-            pf.update(obs)
         else:
-            pf.predict(self.u_prev, obs.t_s - pf.t_s, dist.accel_ned_m_s2)
-            v_prior = pf.estimate()[3:6]
+            pf.predict(self.u_prev, obs.t_s - pf.t_s, None if dist is None else dist.accel_ned_m_s2)
+            v_prior = None if dist is None else pf.estimate()[3:6]
             reinits = pf.reinit_count
             pf.update(obs)
-            if pf.reinit_count == reinits:
+            if dist is not None and pf.reinit_count == reinits:
                 dist.update(v_prior, pf.estimate()[3:6])
         plan = None
         if self.pid is not None:
             u = self.pid.command(pf.estimate(), self.target_ned_m, obs.t_s)
         else:
             assert self.planner is not None
-            ref = Reference.build(
-                obs.pos_ned_m,
-                self.target_ned_m,
-                self.cfg.planner.reference_ts_m,
-                self.cfg.planner.reference_ts_max_fraction,
-                self.cfg.planner.reference_min_horizontal_m,
-            )
+            ref = Reference.for_planner(obs.pos_ned_m, self.target_ned_m, self.cfg.planner)
             if isinstance(self.planner, ImprovedPfMpcPlanner):
                 push = None if dist is None else dist.accel_ned_m_s2
                 plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref, obs.t_s, push)

@@ -112,6 +112,7 @@ def simulate(
     gust_decay = math.exp(-dt / world.gust_time_constant_s)
     gust_drive = np.asarray(world.gust_std_m_s) * math.sqrt(1.0 - gust_decay**2)
     gust = truth_rng.standard_normal(3) * np.asarray(world.gust_std_m_s)
+    steady_wind = np.asarray(world.wind_ned_m_s, dtype=float)
     xi_std = np.sqrt(np.asarray(cfg.noise.process_var))
     eta_std = np.sqrt(np.asarray(cfg.noise.measurement_var))
     x = dynamics.hover_state(np.asarray(start_ned_m, dtype=float))
@@ -157,7 +158,7 @@ def simulate(
         true_state[k] = x[0]
         cmds[k] = u[0]
         ess[k] = ctrl.filter.ess
-        wind[k] = np.asarray(world.wind_ned_m_s) + gust
+        wind[k] = steady_wind + gust
         if ctrl.disturbance is not None:
             push[k] = ctrl.disturbance.accel_ned_m_s2
         xi = truth_rng.standard_normal(6) * xi_std

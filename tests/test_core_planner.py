@@ -108,3 +108,13 @@ def test_reference_without_a_horizontal_leg_is_the_target_point() -> None:
     ref = Reference.build(np.zeros(3), r, 3.0, 1 / 3, min_horizontal_m=1.0)
     pos = np.array([[0.0, 0.0, 0.0], [0.3, 0.0, -5.0], [1.3, 0.0, -5.0]])
     np.testing.assert_allclose(ref.distance(pos), np.linalg.norm(pos - r, axis=1), atol=1e-12)
+
+
+def test_reference_points_lie_on_the_curve_from_start_to_target() -> None:
+    ref = Reference.build(np.array([1.0, -2.0, 0.0]), np.array([21.0, 8.0, -5.0]), 3.0)
+    pts = ref.points(50)
+    np.testing.assert_allclose(pts[0], [1.0, -2.0, 0.0])
+    # eq. 27 only tends to the target's altitude: 5 m exp(-leg / T_s) short of it at the end
+    leg = np.hypot(20.0, 10.0)
+    np.testing.assert_allclose(pts[-1], [21.0, 8.0, -5.0 + 5.0 * np.exp(-leg / 3.0)])
+    np.testing.assert_allclose(ref.distance(pts), 0.0, atol=1e-9)

@@ -26,6 +26,12 @@ from offboard.model.params import VehicleParams
 from offboard.model.rotations import rotation_matrix
 
 
+def _ned_gains(horizontal_vertical: tuple[float, float]) -> np.ndarray:
+    """(north/east, down) gains -> (3,) per NED axis."""
+    h, v = horizontal_vertical
+    return np.array([h, h, v])
+
+
 class CascadedPid:
     """The baseline's loops with their state (integrator, derivative filter, last time)."""
 
@@ -33,10 +39,10 @@ class CascadedPid:
         self.vehicle = vehicle
         self.params = params
         self._lo, self._hi = vehicle.input_limits
-        self._kp = np.array([params.pos_gain[0], params.pos_gain[0], params.pos_gain[1]])
-        self._kv = np.array([params.vel_p[0], params.vel_p[0], params.vel_p[1]])
-        self._ki = np.array([params.vel_i[0], params.vel_i[0], params.vel_i[1]])
-        self._kd = np.array([params.vel_d[0], params.vel_d[0], params.vel_d[1]])
+        self._kp = _ned_gains(params.pos_gain)
+        self._kv = _ned_gains(params.vel_p)
+        self._ki = _ned_gains(params.vel_i)
+        self._kd = _ned_gains(params.vel_d)
         self._katt = np.asarray(params.att_gain, dtype=float)
         self._drag_over_m = np.asarray(vehicle.drag_n_s_m, dtype=float) / vehicle.mass_kg
         self.integral_m_s2 = np.zeros(3)

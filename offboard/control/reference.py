@@ -14,6 +14,8 @@ from functools import cached_property
 
 import numpy as np
 
+from offboard.config import PlannerParams
+
 
 @dataclass(frozen=True)
 class Reference:
@@ -56,6 +58,28 @@ class Reference:
         direction = horiz / dist if dist > max(min_horizontal_m, 1e-6) else np.zeros(2)
         ts = min(ts_m, ts_max_fraction * dist) if np.isfinite(ts_max_fraction) else ts_m
         return cls(start, target, max(ts, 1e-6), direction)
+
+    @classmethod
+    def for_planner(
+        cls, start_ned_m: np.ndarray, target_ned_m: np.ndarray, params: PlannerParams
+    ) -> Reference:
+        """The reference with the planner's T_s, its cap and its minimum horizontal leg."""
+        return cls.build(
+            start_ned_m,
+            target_ned_m,
+            params.reference_ts_m,
+            params.reference_ts_max_fraction,
+            params.reference_min_horizontal_m,
+        )
+
+    def points(self, n: int = 200) -> np.ndarray:
+        """(n, 3) NED m on the curve, evenly spaced along the line from start to target."""
+        y, r = self.start_ned_m, self.target_ned_m
+        pts = y + np.linspace(0.0, 1.0, n)[:, None] * (r - y)
+        if self.direction.any():
+            progress = np.hypot(*(pts[:, :2] - y[:2]).T)
+            pts[:, 2] = r[2] + (y[2] - r[2]) * np.exp(-progress / self.ts_m)
+        return pts
 
     def distance(self, pos_ned_m: np.ndarray) -> np.ndarray:
         """d of eq. 28 for positions (M, 3) NED m -> (M,) m."""
