@@ -226,19 +226,41 @@ def plot_paths(
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from offboard.cli import positive_float, positive_int
 
-    p.add_argument("--controllers", default=",".join(CONTROLLERS), metavar="LIST",
-                   help=f"comma-separated controllers (default {','.join(CONTROLLERS)})")
-    p.add_argument("--scenarios", default=",".join(SCENARIOS), metavar="LIST",
-                   help=f"comma-separated scenarios (default {','.join(SCENARIOS)})")
-    p.add_argument("--seeds", type=positive_int, default=10, metavar="N",
-                   help="fly seeds first-seed .. first-seed + N - 1 (default 10)")
+    p.add_argument(
+        "--controllers",
+        default=",".join(CONTROLLERS),
+        metavar="LIST",
+        help=f"comma-separated controllers (default {','.join(CONTROLLERS)})",
+    )
+    p.add_argument(
+        "--scenarios",
+        default=",".join(SCENARIOS),
+        metavar="LIST",
+        help=f"comma-separated scenarios (default {','.join(SCENARIOS)})",
+    )
+    p.add_argument(
+        "--seeds",
+        type=positive_int,
+        default=10,
+        metavar="N",
+        help="fly seeds first-seed .. first-seed + N - 1 (default 10)",
+    )
     p.add_argument("--first-seed", type=int, default=0, metavar="S", help="default 0")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--plot", metavar="DIR", help="write DIR/paths_<scenario>.png (matplotlib)")
-    p.add_argument("--jobs", type=positive_int, default=1, metavar="J",
-                   help="flights in parallel processes (default 1)")
-    p.add_argument("--duration", type=positive_float, metavar="S",
-                   help="fly every scenario for S seconds instead of its own duration")
+    p.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=1,
+        metavar="J",
+        help="flights in parallel processes (default 1)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="fly every scenario for S seconds instead of its own duration",
+    )
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="configuration file")

@@ -153,10 +153,13 @@ class Config:
         _check_positive("improved.step_s", im.step_s)
         _check_positive("improved.temperature", im.temperature)
         _check_positive("improved.disturbance_max_m_s2", im.disturbance_max_m_s2)
-        if not (math.isfinite(im.disturbance_time_constant_s)
-                and im.disturbance_time_constant_s >= 0):
-            raise ConfigError("improved.disturbance_time_constant_s must be a non-negative "
-                              f"number (0: off), got {im.disturbance_time_constant_s}")
+        if not (
+            math.isfinite(im.disturbance_time_constant_s) and im.disturbance_time_constant_s >= 0
+        ):
+            raise ConfigError(
+                "improved.disturbance_time_constant_s must be a non-negative "
+                f"number (0: off), got {im.disturbance_time_constant_s}"
+            )
         if not 0.0 <= im.noise_smoothing < 1.0:
             raise ConfigError(
                 f"improved.noise_smoothing must be within [0, 1), got {im.noise_smoothing}"
@@ -219,8 +222,13 @@ def _check_pid(pid: PidParams) -> None:
         values = getattr(pid, name)
         if not all(math.isfinite(v) and v >= 0 for v in values):
             raise ConfigError(f"pid.{name} must be non-negative numbers, got {values}")
-    for name in ("vel_max_m_s", "vel_up_max_m_s", "vel_down_max_m_s", "vel_d_time_constant_s",
-                 "integrator_limit_m_s2"):
+    for name in (
+        "vel_max_m_s",
+        "vel_up_max_m_s",
+        "vel_down_max_m_s",
+        "vel_d_time_constant_s",
+        "integrator_limit_m_s2",
+    ):
         _check_positive(f"pid.{name}", getattr(pid, name))
     if not 0.0 < pid.tilt_max_rad < 0.5 * math.pi:
         raise ConfigError(f"pid.tilt_max_rad must be within (0, pi/2), got {pid.tilt_max_rad}")

@@ -40,11 +40,23 @@ def free_udp_port() -> int:
         return int(s.getsockname()[1])
 
 
-def stub_command(port: int, seed: int, log_dir: Path, lockstep: bool,
-                 extra: list[str] | None = None) -> list[str]:
+def stub_command(
+    port: int, seed: int, log_dir: Path, lockstep: bool, extra: list[str] | None = None
+) -> list[str]:
     """The command line of the stub vehicle sending to 127.0.0.1:port."""
-    cmd = [sys.executable, "-m", "sitl_stub", "--connect", f"udpout:127.0.0.1:{port}",
-           "--seed", str(seed), "--log", str(log_dir), "--json", str(log_dir / "vehicle.json")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "sitl_stub",
+        "--connect",
+        f"udpout:127.0.0.1:{port}",
+        "--seed",
+        str(seed),
+        "--log",
+        str(log_dir),
+        "--json",
+        str(log_dir / "vehicle.json"),
+    ]
     if lockstep:
         cmd.append("--lockstep")
     return cmd + list(extra or [])
@@ -53,8 +65,13 @@ def stub_command(port: int, seed: int, log_dir: Path, lockstep: bool,
 def start_stub(cmd: list[str], log_path: Path) -> subprocess.Popen:
     """Start the stub in its own session (so a Ctrl-C reaches only us: we land it first)."""
     with open(log_path, "wb") as fh:
-        return subprocess.Popen(cmd, stdout=fh, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                start_new_session=True)
+        return subprocess.Popen(
+            cmd,
+            stdout=fh,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
 
 
 def stop_stub(proc: subprocess.Popen, timeout_s: float = 10.0) -> int | None:
@@ -98,12 +115,19 @@ def plot_flight(result: FlightResult, opts: FlyOptions, path: Path) -> str | Non
     ax[0].legend()
     ax[1].plot(t, np.linalg.norm(pos - target, axis=1))
     ax[1].axhline(0.5, color="r", ls=":", label="0.5 m")
-    ax[1].set(xlabel="vehicle time since control start [s]", ylabel="distance [m]",
-              title="distance to target", yscale="log")
+    ax[1].set(
+        xlabel="vehicle time since control start [s]",
+        ylabel="distance [m]",
+        title="distance to target",
+        yscale="log",
+    )
     ax[1].legend()
     ax[2].plot(t, rec.thrust)
-    ax[2].set(xlabel="vehicle time since control start [s]", ylabel="thrust 0..1",
-              title="commanded thrust")
+    ax[2].set(
+        xlabel="vehicle time since control start [s]",
+        ylabel="thrust 0..1",
+        title="commanded thrust",
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -113,11 +137,20 @@ def plot_flight(result: FlightResult, opts: FlyOptions, path: Path) -> str | Non
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from offboard.cli import positive_float
 
-    p.add_argument("--lockstep", action=argparse.BooleanOptionalAction, default=True,
-                   help="the stub advances time only when our setpoint answers its telemetry "
-                        "(fast, reproducible; default on)")
-    p.add_argument("--duration", type=positive_float, default=20.0, metavar="S",
-                   help="vehicle seconds to fly from entering offboard (default 20)")
+    p.add_argument(
+        "--lockstep",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the stub advances time only when our setpoint answers its telemetry "
+        "(fast, reproducible; default on)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        default=20.0,
+        metavar="S",
+        help="vehicle seconds to fly from entering offboard (default 20)",
+    )
     p.add_argument("--plot", action="store_true", help="write DIR/flight.png (needs matplotlib)")
     add_common_arguments(p)
 
@@ -138,8 +171,10 @@ def run(args: argparse.Namespace) -> int:
     port = free_udp_port()
     opts.url = f"udpin:127.0.0.1:{port}"
     cmd = stub_command(port, opts.seed, log_dir, args.lockstep)
-    out.line(f"starting the stub vehicle ({'lockstep' if args.lockstep else 'real time'}) "
-             f"on udp 127.0.0.1:{port}")
+    out.line(
+        f"starting the stub vehicle ({'lockstep' if args.lockstep else 'real time'}) "
+        f"on udp 127.0.0.1:{port}"
+    )
     stub_log = log_dir / "vehicle.log"
     try:
         proc = start_stub(cmd, stub_log)

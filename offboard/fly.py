@@ -84,8 +84,13 @@ class FlightResult:
 class Output:
     """Human output: phase lines and the summary on stdout; warnings and errors on stderr."""
 
-    def __init__(self, verbosity: int = 1, out: TextIO | None = None, err: TextIO | None = None,
-                 prefix: str = "offboard fly") -> None:
+    def __init__(
+        self,
+        verbosity: int = 1,
+        out: TextIO | None = None,
+        err: TextIO | None = None,
+        prefix: str = "offboard fly",
+    ) -> None:
         self.verbosity = verbosity
         self.out = out or sys.stdout
         self.err = err or sys.stderr
@@ -169,15 +174,20 @@ def deadline_misses(t_s: list[float], period_s: float) -> int:
     return int(idx[-1] + 1 - np.unique(idx).size)
 
 
-def summarize(rec: FlightRecord, session: Session, opts: FlyOptions, period_s: float,
-              ) -> dict[str, Any]:
+def summarize(
+    rec: FlightRecord,
+    session: Session,
+    opts: FlyOptions,
+    period_s: float,
+) -> dict[str, Any]:
     """The --json summary (keys as ``offboard simulate`` plus the live-link ones)."""
     target = np.asarray(opts.target_ned_m, dtype=float)
     t = np.asarray(rec.t_s, dtype=float)
     n = t.size
     dist = np.linalg.norm(np.asarray(rec.pos_ned_m) - target, axis=1) if n else np.zeros(0)
-    reached, t_enter = target_stay(t, dist, REACH_RADIUS_M, REACH_HOLD_S, period_s) if n else (
-        False, None)
+    reached, t_enter = (
+        target_stay(t, dist, REACH_RADIUS_M, REACH_HOLD_S, period_s) if n else (False, None)
+    )
     t0 = session.offboard_t_s if session.offboard_t_s is not None else (t[0] if n else None)
     v = session.vehicle
     return {
@@ -260,12 +270,17 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
         out.error(f"cannot write the logs in {log_dir}: {exc.strerror or exc}")
         return FlightResult(EXIT_IO, {}, None)
 
-    settings = SessionSettings(control_rate_hz=rate_hz, connect_timeout_s=opts.connect_timeout_s,
-                               land=opts.land)
+    settings = SessionSettings(
+        control_rate_hz=rate_hz, connect_timeout_s=opts.connect_timeout_s, land=opts.land
+    )
     tgt = ",".join(f"{x:g}" for x in opts.target_ned_m)
-    session = Session(hover_thrust, settings, system_id=opts.system_id,
-                      signing=opts.key is not None,
-                      banner=f"offboard {__version__} seed={opts.seed} target={tgt}")
+    session = Session(
+        hover_thrust,
+        settings,
+        system_id=opts.system_id,
+        signing=opts.key is not None,
+        banner=f"offboard {__version__} seed={opts.seed} target={tgt}",
+    )
     rec = FlightRecord()
     try:
         conn = Connection(opts.url, key=opts.key, tlog=tlog)
@@ -308,12 +323,25 @@ def _vehicle_record(session: Session) -> dict[str, Any] | None:
     v = session.vehicle
     if v is None:
         return None
-    return {"system_id": v.system_id, "component_id": v.component_id,
-            "autopilot": v.autopilot_name, "offboard_t_s": session.offboard_t_s}
+    return {
+        "system_id": v.system_id,
+        "component_id": v.component_id,
+        "autopilot": v.autopilot_name,
+        "offboard_t_s": session.offboard_t_s,
+    }
 
 
-def _loop(conn: Connection, session: Session, controller: Any, opts: FlyOptions, out: Output,
-          rec: FlightRecord, interrupts: _Interrupts, max_rate: Any, period_s: float) -> None:
+def _loop(
+    conn: Connection,
+    session: Session,
+    controller: Any,
+    opts: FlyOptions,
+    out: Output,
+    rec: FlightRecord,
+    interrupts: _Interrupts,
+    max_rate: Any,
+    period_s: float,
+) -> None:
     """Receive, control, send, until the session is finished.
 
     Each pass drains what has arrived and feeds every message to the session in order; the
@@ -372,8 +400,16 @@ def _loop(conn: Connection, session: Session, controller: Any, opts: FlyOptions,
     _print_events(out, session)
 
 
-def _control(conn: Connection, session: Session, controller: Any, obs: Observation,
-             rec: FlightRecord, arrived: float, max_rate: Any, now: float) -> None:
+def _control(
+    conn: Connection,
+    session: Session,
+    controller: Any,
+    obs: Observation,
+    rec: FlightRecord,
+    arrived: float,
+    max_rate: Any,
+    now: float,
+) -> None:
     t0 = time.perf_counter()
     try:
         cmd = controller.update(obs)
@@ -381,8 +417,7 @@ def _control(conn: Connection, session: Session, controller: Any, obs: Observati
         session.note("warning", f"controller failed ({type(exc).__name__}: {exc}); hover sent")
         cmd = Command(obs.t_s, float("nan"), np.zeros(3))
     t1 = time.perf_counter()
-    final, bad = convert.finalize_command(cmd, controller.hover_command(obs.t_s), max_rate,
-                                          obs.t_s)
+    final, bad = convert.finalize_command(cmd, controller.hover_command(obs.t_s), max_rate, obs.t_s)
     conn.send(session.command(final, now))
     t2 = time.perf_counter()
     rec.t_s.append(obs.t_s)
@@ -394,8 +429,9 @@ def _control(conn: Connection, session: Session, controller: Any, obs: Observati
         rec.nan_commands += 1
 
 
-def _progress(out: Output, obs: Observation, opts: FlyOptions, rec: FlightRecord,
-              t0: float) -> None:
+def _progress(
+    out: Output, obs: Observation, opts: FlyOptions, rec: FlightRecord, t0: float
+) -> None:
     d = float(np.linalg.norm(obs.pos_ned_m - np.asarray(opts.target_ned_m)))
     out.progress(
         f"  t {obs.t_s - t0:6.1f} s  distance {d:7.2f} m  thrust {rec.thrust[-1]:.3f}  "
@@ -447,14 +483,20 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
-    p.add_argument("--controller", choices=CONTROLLERS,
-                   help="paper (PF-MPC as written), improved (the default) "
-                   "or pid (cascaded baseline)")
+    p.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        help="paper (PF-MPC as written), improved (the default) or pid (cascaded baseline)",
+    )
     p.add_argument("--log", metavar="DIR", help="log directory (default runs/<timestamp>/)")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--land", action="store_true", help="land and disarm at the end")
-    p.add_argument("--control-rate", type=positive_float, metavar="HZ",
-                   help="telemetry rate asked of the vehicle (default 1/dt_s = 100 Hz)")
+    p.add_argument(
+        "--control-rate",
+        type=positive_float,
+        metavar="HZ",
+        help="telemetry rate asked of the vehicle (default 1/dt_s = 100 Hz)",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--quiet", action="store_true", help="print nothing but errors")
     g.add_argument("--verbose", action="store_true", help="also print vehicle messages and retries")
@@ -463,19 +505,44 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from offboard.cli import parse_vec3, positive_float
 
-    p.add_argument("--connect", default=DEFAULT_URL, metavar="URL",
-                   help=f"pymavlink or MAVSDK-style connection (default {DEFAULT_URL})")
-    p.add_argument("--target", type=parse_vec3, default=PAPER_TARGET_NED_M, metavar="N,E,D",
-                   help="target in local NED metres (default the paper's 20,0,-5)")
-    p.add_argument("--duration", type=positive_float, metavar="S",
-                   help="vehicle seconds to fly from entering offboard (default: until Ctrl-C)")
-    p.add_argument("--connect-timeout", type=positive_float, default=10.0, metavar="S",
-                   help="seconds to wait for the autopilot's heartbeat (default 10)")
-    p.add_argument("--system-id", type=int, metavar="ID",
-                   help="fly this autopilot system id (default: the first autopilot heard)")
+    p.add_argument(
+        "--connect",
+        default=DEFAULT_URL,
+        metavar="URL",
+        help=f"pymavlink or MAVSDK-style connection (default {DEFAULT_URL})",
+    )
+    p.add_argument(
+        "--target",
+        type=parse_vec3,
+        default=PAPER_TARGET_NED_M,
+        metavar="N,E,D",
+        help="target in local NED metres (default the paper's 20,0,-5)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="vehicle seconds to fly from entering offboard (default: until Ctrl-C)",
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=positive_float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the autopilot's heartbeat (default 10)",
+    )
+    p.add_argument(
+        "--system-id",
+        type=int,
+        metavar="ID",
+        help="fly this autopilot system id (default: the first autopilot heard)",
+    )
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key, 32 raw bytes")
-    p.add_argument("--signing-passphrase", metavar="TEXT",
-                   help="MAVLink 2 signing key as SHA-256 of TEXT (as MAVProxy)")
+    p.add_argument(
+        "--signing-passphrase",
+        metavar="TEXT",
+        help="MAVLink 2 signing key as SHA-256 of TEXT (as MAVProxy)",
+    )
     add_common_arguments(p)
 
 
@@ -488,8 +555,9 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
     url = getattr(args, "connect", DEFAULT_URL)
     try:
         normalize_url(url)
-        key = signing_key(getattr(args, "signing_key", None),
-                          getattr(args, "signing_passphrase", None))
+        key = signing_key(
+            getattr(args, "signing_key", None), getattr(args, "signing_passphrase", None)
+        )
     except LinkError as exc:
         raise UsageError(str(exc)) from None
     sysid = getattr(args, "system_id", None)

@@ -108,27 +108,35 @@ def scan_tlog(data: bytes, name: str = "tlog", system_id: int | None = None) -> 
     summary = tlog_scan.summarize(ix, system_id)
     elapsed = time.perf_counter() - t0
     if ix.count == 0 or not ix.good.any():
-        raise ReplayInputError(f"{name}: not a tlog (no MAVLink records found in "
-                               f"{len(data)} bytes)")
+        raise ReplayInputError(
+            f"{name}: not a tlog (no MAVLink records found in {len(data)} bytes)"
+        )
     if ix.garbage_bytes > NOT_A_TLOG_GARBAGE_FRACTION * len(data):
         raise ReplayInputError(
             f"{name}: not a tlog ({ix.garbage_bytes} of {len(data)} bytes are not records of "
-            "an 8-byte timestamp and a MAVLink packet)")
+            "an 8-byte timestamp and a MAVLink packet)"
+        )
     w = summary.warnings
     if ix.truncated_bytes:
         w.append(f"the last record is cut short: {ix.truncated_bytes} bytes at the end skipped")
     if ix.garbage_bytes:
-        w.append(f"{ix.garbage_bytes} bytes of garbage in {ix.garbage_runs} stretch(es) "
-                 "skipped (resynchronized on the next record)")
+        w.append(
+            f"{ix.garbage_bytes} bytes of garbage in {ix.garbage_runs} stretch(es) "
+            "skipped (resynchronized on the next record)"
+        )
     if summary.bad_crc:
         ids = sorted({int(i) for i in ix.msgid[ix.known & ~ix.crc_ok]})
-        w.append(f"{summary.bad_crc} packets with a bad CRC skipped (message ids "
-                 f"{', '.join(map(str, ids[:8]))}{', ...' if len(ids) > 8 else ''}; "
-                 "corrupted, or another dialect)")
+        w.append(
+            f"{summary.bad_crc} packets with a bad CRC skipped (message ids "
+            f"{', '.join(map(str, ids[:8]))}{', ...' if len(ids) > 8 else ''}; "
+            "corrupted, or another dialect)"
+        )
     if summary.unknown_ids:
         ids = sorted({int(i) for i in ix.msgid[~ix.known]})
-        w.append(f"{summary.unknown_ids} packets with message ids unknown to the dialect "
-                 f"skipped ({', '.join(map(str, ids[:8]))}{', ...' if len(ids) > 8 else ''})")
+        w.append(
+            f"{summary.unknown_ids} packets with message ids unknown to the dialect "
+            f"skipped ({', '.join(map(str, ids[:8]))}{', ...' if len(ids) > 8 else ''})"
+        )
     return Scan(ix, summary, elapsed)
 
 
@@ -141,11 +149,15 @@ def choose_system(scan: Scan, system_id: int | None, name: str = "tlog") -> int:
         a = next((a for a in aps if a.system_id == system_id), None)
         if a is None:
             have = ", ".join(str(a.system_id) for a in aps) or "none"
-            raise ReplayInputError(f"{name}: no autopilot with system id {system_id} "
-                                   f"(autopilot systems in the log: {have})")
+            raise ReplayInputError(
+                f"{name}: no autopilot with system id {system_id} "
+                f"(autopilot systems in the log: {have})"
+            )
         if not a.position_samples:
-            raise ReplayInputError(f"{name}: system {system_id} sends no LOCAL_POSITION_NED; "
-                                   f"it sends {_types_of(scan, system_id)}")
+            raise ReplayInputError(
+                f"{name}: system {system_id} sends no LOCAL_POSITION_NED; "
+                f"it sends {_types_of(scan, system_id)}"
+            )
         return system_id
     if with_pos:
         return with_pos[0].system_id
@@ -164,15 +176,19 @@ def _types_of(scan: Scan, sysid: int) -> str:
 # --- decoding and pairing ------------------------------------------------------------------------
 
 
-def decode_messages(ix: tlog_scan.TlogIndex, system_id: int,
-                    own: tuple[int, int]) -> Iterator[tuple[float, Any]]:
+def decode_messages(
+    ix: tlog_scan.TlogIndex, system_id: int, own: tuple[int, int]
+) -> Iterator[tuple[float, Any]]:
     """(record Unix time s, message) for the records that matter, in file order: everything
     from the chosen system, every HEARTBEAT (the assembler picks its autopilot from them) and
     everything from us. The assembler ignores all other systems' messages, so this is what it
     sees in ``offboard fly``."""
     mav = decoder()
-    keep = ix.good & ((ix.sysid == system_id) | (ix.msgid == tlog_scan.MSG_HEARTBEAT)
-                      | ((ix.sysid == own[0]) & (ix.compid == own[1])))
+    keep = ix.good & (
+        (ix.sysid == system_id)
+        | (ix.msgid == tlog_scan.MSG_HEARTBEAT)
+        | ((ix.sysid == own[0]) & (ix.compid == own[1]))
+    )
     for k in np.flatnonzero(keep):
         try:
             msg = mav.decode(bytearray(ix.packet(int(k))))
@@ -194,8 +210,9 @@ class FlightLog:
     assembler: TelemetryAssembler
 
 
-def flight_samples(messages: Iterable[tuple[float, Any]], system_id: int | None,
-                   own: tuple[int, int]) -> FlightLog:
+def flight_samples(
+    messages: Iterable[tuple[float, Any]], system_id: int | None, own: tuple[int, int]
+) -> FlightLog:
     """Samples from the message sequence, each paired with our command that answered it, by
     ``offboard.link.tlog.pair_samples`` (the rule fly's logs are read with, docs/flying.md); also
     counts our setpoints and finds our banner."""
@@ -213,8 +230,14 @@ def flight_samples(messages: Iterable[tuple[float, Any]], system_id: int | None,
                 banner.append(text)
 
     samples, asm = pair_samples(messages, own, system_id, on_own)
-    return FlightLog(samples, counts["commands"], counts["setpoints"],
-                     banner[0] if banner else None, asm.vehicle, asm)
+    return FlightLog(
+        samples,
+        counts["commands"],
+        counts["setpoints"],
+        banner[0] if banner else None,
+        asm.vehicle,
+        asm,
+    )
 
 
 # --- where config, seed and target come from ----------------------------------------------------
@@ -269,8 +292,7 @@ def parse_banner(text: str) -> tuple[int, tuple[float, float, float]] | None:
     return int(m.group(1)), tgt  # type: ignore[return-value]
 
 
-def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.Namespace
-                ) -> Setup:
+def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.Namespace) -> Setup:
     """Config, seed and target: flags override the log, the log overrides the defaults."""
     notes: list[str] = []
     origin = "flags/defaults"
@@ -293,8 +315,10 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
         if parsed is not None:
             seed, target = parsed
             origin = "banner"
-            notes.append("no run.json beside the log: seed and target from its banner, "
-                         "configuration from --config or the defaults")
+            notes.append(
+                "no run.json beside the log: seed and target from its banner, "
+                "configuration from --config or the defaults"
+            )
     try:
         if args.config:
             cfg = load_config(args.config)
@@ -307,8 +331,10 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
         controller = getattr(args, "controller", None)
         if controller is not None:
             if origin != "flags/defaults" and controller != cfg.controller:
-                notes.append(f"--controller {controller} replaces the flight's "
-                             f"{cfg.controller}: its commands are not expected to match")
+                notes.append(
+                    f"--controller {controller} replaces the flight's "
+                    f"{cfg.controller}: its commands are not expected to match"
+                )
             cfg = with_overrides(cfg, controller=controller)
     except ConfigError as exc:
         from offboard.cli import UsageError
@@ -353,20 +379,32 @@ class ReplayOutcome:
 
 def _cmd_json(c: Command) -> dict[str, float]:
     p, q, r = (float(x) for x in c.rates_frd_rad_s)
-    return {"t_s": float(c.t_s), "thrust": float(c.thrust), "p_rad_s": p, "q_rad_s": q,
-            "r_rad_s": r}
+    return {
+        "t_s": float(c.t_s),
+        "thrust": float(c.thrust),
+        "p_rad_s": p,
+        "q_rad_s": q,
+        "r_rad_s": r,
+    }
 
 
 def same_command(a: Command, b: Command) -> bool:
     """Bit-for-bit equal fields (both as read back from the wire)."""
-    return (a.t_s == b.t_s and a.thrust == b.thrust
-            and bool(np.array_equal(np.asarray(a.rates_frd_rad_s),
-                                    np.asarray(b.rates_frd_rad_s))))
+    return (
+        a.t_s == b.t_s
+        and a.thrust == b.thrust
+        and bool(np.array_equal(np.asarray(a.rates_frd_rad_s), np.asarray(b.rates_frd_rad_s)))
+    )
 
 
-def replay_samples(samples: list[FlightSample], cfg: Config,
-                   target_ned_m: tuple[float, float, float], seed: int, only_controlled: bool,
-                   progress: Any | None = None) -> ReplayOutcome:
+def replay_samples(
+    samples: list[FlightSample],
+    cfg: Config,
+    target_ned_m: tuple[float, float, float],
+    seed: int,
+    only_controlled: bool,
+    progress: Any | None = None,
+) -> ReplayOutcome:
     """Run a fresh controller over the samples in order, as fly did.
 
     only_controlled: run it only on the samples fly answered (a fly log), else on all of them.
@@ -396,17 +434,20 @@ def replay_samples(samples: list[FlightSample], cfg: Config,
         final, bad = convert.finalize_command(cmd, ctrl.hover_command(obs.t_s), max_rate, obs.t_s)
         out.nan_commands += bad
         sent = convert.as_sent(final)
-        row = Row(s, ran=True, estimate=ctrl.estimate(), ess=float(ctrl.filter.ess),
-                  computed=sent)
+        row = Row(s, ran=True, estimate=ctrl.estimate(), ess=float(ctrl.filter.ess), computed=sent)
         out.steps += 1
         if s.recorded is not None:
             row.match = same_command(sent, s.recorded)
             out.compared += 1
             out.matched += row.match
             if not row.match and out.first_mismatch is None:
-                out.first_mismatch = {"index": out.compared - 1, "row": i,
-                                      "t_s": float(obs.t_s), "computed": _cmd_json(sent),
-                                      "recorded": _cmd_json(s.recorded)}
+                out.first_mismatch = {
+                    "index": out.compared - 1,
+                    "row": i,
+                    "t_s": float(obs.t_s),
+                    "computed": _cmd_json(sent),
+                    "recorded": _cmd_json(s.recorded),
+                }
         out.rows.append(row)
     if progress is not None:
         progress(len(samples), len(samples))
@@ -430,10 +471,18 @@ def csv_rows(rows: list[Row]) -> Iterator[list[str]]:
         c, r = row.computed, row.sample.recorded
         cc = (c.thrust, *c.rates_frd_rad_s) if c is not None else (None,) * 4
         rc = (r.thrust, *r.rates_frd_rad_s) if r is not None else (None,) * 4
-        yield [_f(o.t_s), _f(row.sample.t_unix_s), *(_f(v) for v in o.pos_ned_m),
-               *(_f(v) for v in euler), *(_f(v) for v in est), _f(row.ess),
-               "1" if row.ran else "0", *(_f(v) for v in cc), *(_f(v) for v in rc),
-               "" if row.match is None else ("1" if row.match else "0")]
+        yield [
+            _f(o.t_s),
+            _f(row.sample.t_unix_s),
+            *(_f(v) for v in o.pos_ned_m),
+            *(_f(v) for v in euler),
+            *(_f(v) for v in est),
+            _f(row.ess),
+            "1" if row.ran else "0",
+            *(_f(v) for v in cc),
+            *(_f(v) for v in rc),
+            "" if row.match is None else ("1" if row.match else "0"),
+        ]
 
 
 def write_csv(path: Path, rows: list[Row]) -> int:
@@ -475,9 +524,13 @@ def write_plot(path: Path, rows: list[Row], target: tuple[float, float, float]) 
             ax[2].plot(tc, cmd[:, j], lw=1, label=name)
         rec = [r for r in ran if r.sample.recorded is not None]
         if rec:
-            ax[2].plot([r.sample.obs.t_s for r in rec],
-                       [r.sample.recorded.thrust for r in rec], ".", ms=2,
-                       label="recorded thrust")
+            ax[2].plot(
+                [r.sample.obs.t_s for r in rec],
+                [r.sample.recorded.thrust for r in rec],
+                ".",
+                ms=2,
+                label="recorded thrust",
+            )
     ax[2].set(xlabel="vehicle time, s", title="commands")
     ax[2].legend()
     fig.savefig(path, dpi=100)
@@ -533,9 +586,12 @@ def base_report(scan: Scan) -> dict[str, Any]:
         "first_mismatch": None,
         "warnings": list(s.warnings),
         "messages_per_s": round(scan.messages_per_s, 1),
-        "scan": {k: v for k, v in s.to_json().items()
-                 if k not in ("messages", "by_type", "bad_data", "position_samples", "span_s",
-                              "warnings")},
+        "scan": {
+            k: v
+            for k, v in s.to_json().items()
+            if k
+            not in ("messages", "by_type", "bad_data", "position_samples", "span_s", "warnings")
+        },
     }
 
 
@@ -546,26 +602,46 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     from offboard.cli import parse_vec3, positive_int
 
     p.add_argument("file", metavar="FILE.tlog", help="telemetry log to replay")
-    p.add_argument("--out", metavar="DIR",
-                   help="write DIR/replay.csv (and DIR/replay.png); "
-                        "default runs/replay-<name>-<UTC>")
+    p.add_argument(
+        "--out",
+        metavar="DIR",
+        help="write DIR/replay.csv (and DIR/replay.png); default runs/replay-<name>-<UTC>",
+    )
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--plot", action="store_true", help="write DIR/replay.png (needs matplotlib)")
-    p.add_argument("--config", metavar="FILE.toml",
-                   help="controller configuration (default: the flight's, else the defaults)")
-    p.add_argument("--seed", type=int, metavar="INT",
-                   help="controller seed (default: the flight's, else 0)")
+    p.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        help="controller configuration (default: the flight's, else the defaults)",
+    )
+    p.add_argument(
+        "--seed", type=int, metavar="INT", help="controller seed (default: the flight's, else 0)"
+    )
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M")
-    p.add_argument("--controller", choices=CONTROLLERS,
-                   help="what the controller would have done with another policy: paper, "
-                        "improved or pid (default: the flight's, else improved)")
-    p.add_argument("--target", type=parse_vec3, metavar="N,E,D",
-                   help="target, local NED m (default: the flight's, else hold the first sample)")
-    p.add_argument("--system", type=int, metavar="ID",
-                   help="autopilot system id to replay (default: the first autopilot that "
-                        "sends LOCAL_POSITION_NED)")
-    p.add_argument("--summary-only", action="store_true",
-                   help="only scan: counts, rates, gaps, bad data, span, MAVLink versions")
+    p.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        help="what the controller would have done with another policy: paper, "
+        "improved or pid (default: the flight's, else improved)",
+    )
+    p.add_argument(
+        "--target",
+        type=parse_vec3,
+        metavar="N,E,D",
+        help="target, local NED m (default: the flight's, else hold the first sample)",
+    )
+    p.add_argument(
+        "--system",
+        type=int,
+        metavar="ID",
+        help="autopilot system id to replay (default: the first autopilot that "
+        "sends LOCAL_POSITION_NED)",
+    )
+    p.add_argument(
+        "--summary-only",
+        action="store_true",
+        help="only scan: counts, rates, gaps, bad data, span, MAVLink versions",
+    )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
 
 
@@ -582,24 +658,40 @@ def _warn(text: str) -> None:
 def _print_scan(args: argparse.Namespace, name: str, report: dict[str, Any]) -> None:
     sc = report["scan"]
     versions = ", ".join(f"v{k} {v}" for k, v in sc["mavlink_versions"].items())
-    _say(args, f"{name}: {report['messages']} messages over {report['span_s']:.1f} s "
-               f"({versions}; {sc['signed']} signed); bad data {report['bad_data']} "
-               f"(bad CRC {sc['bad_crc']}, unknown id {sc['unknown_ids']}), garbage "
-               f"{sc['garbage_bytes']} bytes, truncated {sc['truncated_bytes']} bytes; "
-               f"scanned at {report['messages_per_s']:.0f} messages/s")
+    _say(
+        args,
+        f"{name}: {report['messages']} messages over {report['span_s']:.1f} s "
+        f"({versions}; {sc['signed']} signed); bad data {report['bad_data']} "
+        f"(bad CRC {sc['bad_crc']}, unknown id {sc['unknown_ids']}), garbage "
+        f"{sc['garbage_bytes']} bytes, truncated {sc['truncated_bytes']} bytes; "
+        f"scanned at {report['messages_per_s']:.0f} messages/s",
+    )
     _say(args, "  by system: " + ", ".join(f"{k} {v}" for k, v in sc["by_system"].items()))
     top = list(report["by_type"].items())[:12]
-    _say(args, "  by type: " + ", ".join(f"{k} {v}" for k, v in top)
-         + (", ..." if len(report["by_type"]) > 12 else ""))
+    _say(
+        args,
+        "  by type: "
+        + ", ".join(f"{k} {v}" for k, v in top)
+        + (", ..." if len(report["by_type"]) > 12 else ""),
+    )
     for a in sc["autopilots"]:
-        _say(args, f"  autopilot system {a['system_id']} (autopilot {a['autopilot']}, type "
-                   f"{a['type']}): {a['position_samples']} LOCAL_POSITION_NED")
+        _say(
+            args,
+            f"  autopilot system {a['system_id']} (autopilot {a['autopilot']}, type "
+            f"{a['type']}): {a['position_samples']} LOCAL_POSITION_NED",
+        )
     if sc["largest_gaps"]:
-        _say(args, "  largest gaps: " + ", ".join(
-            f"{g['gap_s']:.3f} s at {g['after_s']:.1f} s" for g in sc["largest_gaps"]))
+        _say(
+            args,
+            "  largest gaps: "
+            + ", ".join(f"{g['gap_s']:.3f} s at {g['after_s']:.1f} s" for g in sc["largest_gaps"]),
+        )
     if sc["position_gaps"]:
-        _say(args, "  largest LOCAL_POSITION_NED gaps: " + ", ".join(
-            f"{g['gap_s']:.3f} s at {g['after_s']:.1f} s" for g in sc["position_gaps"]))
+        _say(
+            args,
+            "  largest LOCAL_POSITION_NED gaps: "
+            + ", ".join(f"{g['gap_s']:.3f} s at {g['after_s']:.1f} s" for g in sc["position_gaps"]),
+        )
 
 
 def _write_json(path: str, report: dict[str, Any]) -> None:
@@ -637,8 +729,10 @@ def run(args: argparse.Namespace) -> int:
     run_rec = find_run_record(path)
     own = (convert.OWN_SYSTEM_ID, convert.OWN_COMPONENT_ID)
     if run_rec is not None:
-        own = (int(run_rec.get("source_system", own[0])),
-               int(run_rec.get("source_component", own[1])))
+        own = (
+            int(run_rec.get("source_system", own[0])),
+            int(run_rec.get("source_component", own[1])),
+        )
     log = flight_samples(decode_messages(scan.index, sysid, own), sysid, own)
     if run_rec is not None and not run_record_applies(run_rec, path, log.banner):
         run_rec = None
@@ -647,33 +741,50 @@ def run(args: argparse.Namespace) -> int:
     samples = log.samples
     if not samples:
         asm = log.assembler
-        msg = (f"{path}: system {sysid} sends LOCAL_POSITION_NED but none is a usable sample "
-               f"(non-finite {asm.bad_samples}, not newer {asm.skipped_samples})")
+        msg = (
+            f"{path}: system {sysid} sends LOCAL_POSITION_NED but none is a usable sample "
+            f"(non-finite {asm.bad_samples}, not newer {asm.skipped_samples})"
+        )
         sys.stderr.write(f"offboard replay: error: {msg}\n")
         return EXIT_BAD_INPUT
     target = setup.target_ned_m or tuple(float(x) for x in samples[0].obs.pos_ned_m)
     warnings = report["warnings"]
     warnings.extend(setup.notes)
     if ours and setup.origin == "flags/defaults":
-        warnings.append("the log has commands from us but no run.json or banner: config and "
-                        "seed from flags/defaults, the commands may differ")
+        warnings.append(
+            "the log has commands from us but no run.json or banner: config and "
+            "seed from flags/defaults, the commands may differ"
+        )
     if log.assembler.skipped_samples:
-        warnings.append(f"{log.assembler.skipped_samples} LOCAL_POSITION_NED not newer than "
-                        "the previous one skipped (duplicates, or time_boot_ms went back)")
+        warnings.append(
+            f"{log.assembler.skipped_samples} LOCAL_POSITION_NED not newer than "
+            "the previous one skipped (duplicates, or time_boot_ms went back)"
+        )
     no_att = sum(1 for s in samples if s.obs.euler_rad is None)
     if no_att:
-        warnings.append(f"{no_att} of {len(samples)} samples have no ATTITUDE within "
-                        f"{log.assembler.max_attitude_age_s:g} s: position only")
+        warnings.append(
+            f"{no_att} of {len(samples)} samples have no ATTITUDE within "
+            f"{log.assembler.max_attitude_age_s:g} s: position only"
+        )
     if log.assembler.bad_samples:
-        warnings.append(f"{log.assembler.bad_samples} LOCAL_POSITION_NED with a non-finite "
-                        "position skipped")
-    for w in warnings[len(scan.summary.warnings):]:
+        warnings.append(
+            f"{log.assembler.bad_samples} LOCAL_POSITION_NED with a non-finite position skipped"
+        )
+    for w in warnings[len(scan.summary.warnings) :]:
         _warn(w)
-    outcome = replay_samples(samples, setup.cfg, target, setup.seed, only_controlled=ours,
-                             progress=Progress("offboard replay"))
+    outcome = replay_samples(
+        samples,
+        setup.cfg,
+        target,
+        setup.seed,
+        only_controlled=ours,
+        progress=Progress("offboard replay"),
+    )
     if outcome.filter_resets:
-        w = (f"filter re-initialized {outcome.filter_resets} times (gaps longer than "
-             f"max_gap_s = {setup.cfg.filter.max_gap_s:g} s)")
+        w = (
+            f"filter re-initialized {outcome.filter_resets} times (gaps longer than "
+            f"max_gap_s = {setup.cfg.filter.max_gap_s:g} s)"
+        )
         warnings.append(w)
         _warn(w)
     out_dir = Path(args.out) if args.out else default_out_dir(path)
@@ -682,8 +793,9 @@ def run(args: argparse.Namespace) -> int:
         out_dir.mkdir(parents=True, exist_ok=True)
         rows_written = write_csv(out_dir / "replay.csv", outcome.rows)
     except OSError as exc:
-        sys.stderr.write(f"offboard replay: error: cannot write {out_dir}/replay.csv: "
-                         f"{exc.strerror or exc}\n")
+        sys.stderr.write(
+            f"offboard replay: error: cannot write {out_dir}/replay.csv: {exc.strerror or exc}\n"
+        )
         return EXIT_MISMATCH
     plot_note = None
     if args.plot:
@@ -691,8 +803,7 @@ def run(args: argparse.Namespace) -> int:
             plot_note = write_plot(out_dir / "replay.png", outcome.rows, target)
         except OSError as exc:
             plot_note = f"cannot write the plot: {exc.strerror or exc}"
-    report.update(_outcome_report(outcome, log, setup, sysid, target, rows_written, out_dir,
-                                  ours))
+    report.update(_outcome_report(outcome, log, setup, sysid, target, rows_written, out_dir, ours))
     report["position_samples"] = len(samples)
     _print_result(args, path, report, outcome)
     if plot_note:
@@ -701,15 +812,24 @@ def run(args: argparse.Namespace) -> int:
         _say(args, f"plot: {out_dir / 'replay.png'}")
     if outcome.first_mismatch is not None:
         fm = outcome.first_mismatch
-        sys.stderr.write(f"offboard replay: error: command {fm['index']} (t {fm['t_s']:.3f} s) "
-                         f"differs: computed {fm['computed']} recorded {fm['recorded']}\n")
+        sys.stderr.write(
+            f"offboard replay: error: command {fm['index']} (t {fm['t_s']:.3f} s) "
+            f"differs: computed {fm['computed']} recorded {fm['recorded']}\n"
+        )
         code = EXIT_MISMATCH
     return _finish(args, report, code)
 
 
-def _outcome_report(o: ReplayOutcome, log: FlightLog, setup: Setup, sysid: int,
-                    target: tuple[float, ...], rows_written: int, out_dir: Path, ours: bool
-                    ) -> dict[str, Any]:
+def _outcome_report(
+    o: ReplayOutcome,
+    log: FlightLog,
+    setup: Setup,
+    sysid: int,
+    target: tuple[float, ...],
+    rows_written: int,
+    out_dir: Path,
+    ours: bool,
+) -> dict[str, Any]:
     from offboard.metrics import percentiles_ms
 
     v = log.vehicle
@@ -737,19 +857,25 @@ def _outcome_report(o: ReplayOutcome, log: FlightLog, setup: Setup, sysid: int,
     }
 
 
-def _print_result(args: argparse.Namespace, path: Path, r: dict[str, Any],
-                  o: ReplayOutcome) -> None:
+def _print_result(
+    args: argparse.Namespace, path: Path, r: dict[str, Any], o: ReplayOutcome
+) -> None:
     step = r["controller_step_ms"]
-    _say(args, f"{path}: system {r['system_id']} ({r['autopilot']}), {r['position_samples']} "
-               f"position samples, {r['controller_steps']} controller steps (seed {r['seed']}, "
-               f"M={r['particles']}, {r['controller']}, setup from {r['setup_from']}); step "
-               f"p50 {step['p50']:.1f} ms p99 {step['p99']:.1f} ms; scan "
-               f"{r['messages_per_s']:.0f} messages/s")
+    _say(
+        args,
+        f"{path}: system {r['system_id']} ({r['autopilot']}), {r['position_samples']} "
+        f"position samples, {r['controller_steps']} controller steps (seed {r['seed']}, "
+        f"M={r['particles']}, {r['controller']}, setup from {r['setup_from']}); step "
+        f"p50 {step['p50']:.1f} ms p99 {step['p99']:.1f} ms; scan "
+        f"{r['messages_per_s']:.0f} messages/s",
+    )
     if r["own_log"]:
-        verdict = ("all match" if r["commands_matched"] == r["commands_compared"]
-                   else "MISMATCH")
-        _say(args, f"commands: {r['commands_matched']} of {r['commands_compared']} recomputed "
-                   f"commands equal the recorded ones ({verdict})")
+        verdict = "all match" if r["commands_matched"] == r["commands_compared"] else "MISMATCH"
+        _say(
+            args,
+            f"commands: {r['commands_matched']} of {r['commands_compared']} recomputed "
+            f"commands equal the recorded ones ({verdict})",
+        )
     _say(args, f"wrote {r['rows_written']} rows to {Path(r['out_dir']) / 'replay.csv'}")
 
 
@@ -758,8 +884,8 @@ def _finish(args: argparse.Namespace, report: dict[str, Any], code: int) -> int:
         try:
             _write_json(args.json, report)
         except OSError as exc:
-            sys.stderr.write(f"offboard replay: error: cannot write {args.json}: "
-                             f"{exc.strerror or exc}\n")
+            sys.stderr.write(
+                f"offboard replay: error: cannot write {args.json}: {exc.strerror or exc}\n"
+            )
             return code or EXIT_MISMATCH
     return code
-

@@ -27,8 +27,7 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
-def _number(kind: str, low: float | None = None, high: float | None = None,
-            low_open: bool = False):
+def _number(kind: str, low: float | None = None, high: float | None = None, low_open: bool = False):
     def parse(text: str) -> float:
         try:
             value = float(text)
@@ -60,58 +59,126 @@ def _connect(text: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(prog=PROG, description="A PX4-like stub quadcopter (the paper's dynamics) "
-                "speaking MAVLink 2 over UDP, for testing offboard controllers without PX4.")
+    p = _Parser(
+        prog=PROG,
+        description="A PX4-like stub quadcopter (the paper's dynamics) "
+        "speaking MAVLink 2 over UDP, for testing offboard controllers without PX4.",
+    )
     positive = _number("a positive number", 0.0, low_open=True)
     prob = _number("a probability in [0, 1]", 0.0, 1.0)
     nonneg = _number("a non-negative number", 0.0)
-    p.add_argument("--connect", type=_connect, default="udpout:127.0.0.1:14540", metavar="URL",
-                   help="udpout:HOST:PORT (send there, default udpout:127.0.0.1:14540) or "
-                        "udpin:HOST:PORT (listen, answer whoever talks; port 0 = any free port)")
-    p.add_argument("--rate-hz", type=positive, default=100.0, metavar="HZ",
-                   help="LOCAL_POSITION_NED and ATTITUDE rate, and the lockstep frame (100)")
-    p.add_argument("--physics-hz", type=positive, default=1000.0, metavar="HZ",
-                   help="RK4 integration rate (1000)")
-    p.add_argument("--config", type=Path, metavar="FILE.toml",
-                   help="offboard config: [vehicle] = the TRUE parameters, [noise] = default noise")
+    p.add_argument(
+        "--connect",
+        type=_connect,
+        default="udpout:127.0.0.1:14540",
+        metavar="URL",
+        help="udpout:HOST:PORT (send there, default udpout:127.0.0.1:14540) or "
+        "udpin:HOST:PORT (listen, answer whoever talks; port 0 = any free port)",
+    )
+    p.add_argument(
+        "--rate-hz",
+        type=positive,
+        default=100.0,
+        metavar="HZ",
+        help="LOCAL_POSITION_NED and ATTITUDE rate, and the lockstep frame (100)",
+    )
+    p.add_argument(
+        "--physics-hz",
+        type=positive,
+        default=1000.0,
+        metavar="HZ",
+        help="RK4 integration rate (1000)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        metavar="FILE.toml",
+        help="offboard config: [vehicle] = the TRUE parameters, [noise] = default noise",
+    )
     p.add_argument("--seed", type=_int, default=0, metavar="INT", help="seed of all randomness (0)")
     p.add_argument("--no-noise", action="store_true", help="no process and no measurement noise")
     p.add_argument("--no-process-noise", action="store_true", help="no process noise")
     p.add_argument("--no-measurement-noise", action="store_true", help="no measurement noise")
-    p.add_argument("--wind", type=parse_vec3, default=(0.0, 0.0, 0.0), metavar="N,E,D",
-                   help="steady wind, m/s NED")
-    p.add_argument("--gust", type=nonneg, default=0.0, metavar="M_S",
-                   help="gust standard deviation, m/s (Gauss-Markov, 2 s)")
+    p.add_argument(
+        "--wind",
+        type=parse_vec3,
+        default=(0.0, 0.0, 0.0),
+        metavar="N,E,D",
+        help="steady wind, m/s NED",
+    )
+    p.add_argument(
+        "--gust",
+        type=nonneg,
+        default=0.0,
+        metavar="M_S",
+        help="gust standard deviation, m/s (Gauss-Markov, 2 s)",
+    )
     p.add_argument("--drop", type=prob, default=0.0, metavar="P", help="packet loss probability")
-    p.add_argument("--latency-ms", type=nonneg, default=0.0, metavar="MS",
-                   help="one-way link latency each way, ms (simulated time)")
-    p.add_argument("--duplicate", type=prob, default=0.0, metavar="P",
-                   help="packet duplication probability")
-    p.add_argument("--offboard-loss-timeout", type=positive, default=1.0, metavar="S",
-                   help="no valid setpoint this long in OFFBOARD -> failsafe (1.0, COM_OF_LOSS_T)")
-    p.add_argument("--failsafe-hold-s", type=nonneg, default=3.0, metavar="S",
-                   help="failsafe: hold this long, then land and disarm (3.0)")
-    p.add_argument("--lockstep", action="store_true",
-                   help="simulated time advances one telemetry period per answering setpoint")
-    p.add_argument("--lockstep-timeout-s", type=positive, default=0.5, metavar="S",
-                   help="lockstep: wall time to wait for an answer before free-running (0.5)")
+    p.add_argument(
+        "--latency-ms",
+        type=nonneg,
+        default=0.0,
+        metavar="MS",
+        help="one-way link latency each way, ms (simulated time)",
+    )
+    p.add_argument(
+        "--duplicate", type=prob, default=0.0, metavar="P", help="packet duplication probability"
+    )
+    p.add_argument(
+        "--offboard-loss-timeout",
+        type=positive,
+        default=1.0,
+        metavar="S",
+        help="no valid setpoint this long in OFFBOARD -> failsafe (1.0, COM_OF_LOSS_T)",
+    )
+    p.add_argument(
+        "--failsafe-hold-s",
+        type=nonneg,
+        default=3.0,
+        metavar="S",
+        help="failsafe: hold this long, then land and disarm (3.0)",
+    )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="simulated time advances one telemetry period per answering setpoint",
+    )
+    p.add_argument(
+        "--lockstep-timeout-s",
+        type=positive,
+        default=0.5,
+        metavar="S",
+        help="lockstep: wall time to wait for an answer before free-running (0.5)",
+    )
     p.add_argument("--duration", type=positive, metavar="S", help="end after S simulated seconds")
-    p.add_argument("--log", type=Path, metavar="DIR",
-                   help="write DIR/vehicle.tlog and DIR/truth.csv")
+    p.add_argument(
+        "--log", type=Path, metavar="DIR", help="write DIR/vehicle.tlog and DIR/truth.csv"
+    )
     p.add_argument("--json", type=Path, metavar="PATH", help="write counters as JSON on exit")
-    p.add_argument("--replay", type=Path, metavar="FILE.tlog",
-                   help="play this tlog's vehicle telemetry at the recorded timing instead of "
-                        "flying (commands are ACKed, setpoints only counted)")
-    p.add_argument("--speed", type=positive, metavar="X",
-                   help="--replay: play X times faster (default 1)")
-    p.add_argument("--system", type=_int, metavar="ID",
-                   help="--replay: the system to play (default: the first autopilot that "
-                        "sends LOCAL_POSITION_NED)")
+    p.add_argument(
+        "--replay",
+        type=Path,
+        metavar="FILE.tlog",
+        help="play this tlog's vehicle telemetry at the recorded timing instead of "
+        "flying (commands are ACKed, setpoints only counted)",
+    )
+    p.add_argument(
+        "--speed", type=positive, metavar="X", help="--replay: play X times faster (default 1)"
+    )
+    p.add_argument(
+        "--system",
+        type=_int,
+        metavar="ID",
+        help="--replay: the system to play (default: the first autopilot that "
+        "sends LOCAL_POSITION_NED)",
+    )
     sign = p.add_mutually_exclusive_group()
-    sign.add_argument("--signing-key", type=Path, metavar="FILE",
-                      help="MAVLink 2 signing key file (32 raw bytes)")
-    sign.add_argument("--signing-passphrase", metavar="TEXT",
-                      help="MAVLink 2 signing, key = SHA-256 of TEXT")
+    sign.add_argument(
+        "--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes)"
+    )
+    sign.add_argument(
+        "--signing-passphrase", metavar="TEXT", help="MAVLink 2 signing, key = SHA-256 of TEXT"
+    )
     return p
 
 
@@ -127,7 +194,8 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, ServerO
             key = args.signing_key.read_bytes()
         except OSError as exc:
             raise ValueError(
-                f"cannot read signing key {args.signing_key}: {exc.strerror}") from None
+                f"cannot read signing key {args.signing_key}: {exc.strerror}"
+            ) from None
         if len(key) != 32:
             raise ValueError(f"signing key {args.signing_key} must be 32 bytes, got {len(key)}")
     elif args.signing_passphrase is not None:
@@ -166,8 +234,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.replay is not None:
         from sitl_stub.replay import run_replay
 
-        return run_replay(args.replay, args.connect, args.speed or 1.0, args.system, args.json,
-                          print_line)
+        return run_replay(
+            args.replay, args.connect, args.speed or 1.0, args.system, args.json, print_line
+        )
     if args.speed is not None or args.system is not None:
         sys.stderr.write(f"{PROG}: error: --speed and --system need --replay FILE.tlog\n")
         return 2

@@ -158,7 +158,8 @@ class PositionController:
             vel_sp[2] = descend_m_s
         err = vel_sp - vel
         self.vel_int = np.clip(
-            self.vel_int + g.vel_i_1_s2 * err * dt_s, -g.max_i_m_s2, g.max_i_m_s2)
+            self.vel_int + g.vel_i_1_s2 * err * dt_s, -g.max_i_m_s2, g.max_i_m_s2
+        )
         acc_sp = g.vel_1_s * err + self.vel_int
         p = self.p
         drag = np.asarray(p.drag_n_s_m, dtype=float)

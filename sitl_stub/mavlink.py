@@ -111,8 +111,9 @@ def _header(packet: bytes) -> tuple[int, int, int, int]:
 class Codec:
     """Packs outgoing messages as (system, component) and decodes incoming packets."""
 
-    def __init__(self, system: int = 1, component: int = 1, key: bytes | None = None,
-                 link_id: int = 0) -> None:
+    def __init__(
+        self, system: int = 1, component: int = 1, key: bytes | None = None, link_id: int = 0
+    ) -> None:
         self.key = key
         self._tx = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
         self._rx = mavlink2.MAVLink(None)

@@ -43,8 +43,9 @@ class Playlist:
     span_s: float
 
 
-def playlist(data: bytes, system_id: int | None = None, speed: float = 1.0,
-             name: str = "tlog") -> Playlist:
+def playlist(
+    data: bytes, system_id: int | None = None, speed: float = 1.0, name: str = "tlog"
+) -> Playlist:
     """The chosen autopilot's decodable packets and when each is due (pure)."""
     if not data:
         raise ReplayError(f"{name}: empty file")
@@ -65,8 +66,9 @@ def playlist(data: bytes, system_id: int | None = None, speed: float = 1.0,
     t = ix.t_us[sel].astype(np.float64)
     rel = (t - t[0]) / 1e6 / speed
     due = np.maximum.accumulate(rel)  # a timestamp going back plays at once
-    return Playlist(system_id, [ix.packet(int(k)) for k in sel], due,
-                    float(due[-1]) if due.size else 0.0)
+    return Playlist(
+        system_id, [ix.packet(int(k)) for k in sel], due, float(due[-1]) if due.size else 0.0
+    )
 
 
 class ReplayServer:
@@ -98,8 +100,12 @@ class ReplayServer:
         self._rx.robust_parsing = True
         self._tx = mavlink2.MAVLink(None, srcSystem=plist.system_id, srcComponent=1)
         self._stop = threading.Event()
-        self.counters = {"packets_sent": 0, "commands_acked": 0, "setpoints_received": 0,
-                         "packets_received": 0}
+        self.counters = {
+            "packets_sent": 0,
+            "commands_acked": 0,
+            "setpoints_received": 0,
+            "packets_received": 0,
+        }
 
     def describe(self) -> str:
         host, port = self.local_address
@@ -108,8 +114,10 @@ class ReplayServer:
         else:
             peer = next(iter(self.peers))
             where = f"sending to udp {peer[0]}:{peer[1]} from udp {host}:{port}"
-        return (f"sitl-stub: replaying system {self.plist.system_id}: "
-                f"{len(self.plist.packets)} packets over {self.plist.span_s:.1f} s, {where}")
+        return (
+            f"sitl-stub: replaying system {self.plist.system_id}: "
+            f"{len(self.plist.packets)} packets over {self.plist.span_s:.1f} s, {where}"
+        )
 
     def stop(self) -> None:
         self._stop.set()
@@ -142,8 +150,14 @@ class ReplayServer:
 
     def finish(self) -> None:
         if self.json_path is not None:
-            write_json(self.json_path, {**self.counters, "system_id": self.plist.system_id,
-                                        "packets": len(self.plist.packets)})
+            write_json(
+                self.json_path,
+                {
+                    **self.counters,
+                    "system_id": self.plist.system_id,
+                    "packets": len(self.plist.packets),
+                },
+            )
             self.json_path = None
         self.sock.close()
 
@@ -177,8 +191,13 @@ class ReplayServer:
                 self.counters["setpoints_received"] += 1
             elif kind == "COMMAND_LONG" and m.target_system in (0, self.plist.system_id):
                 ack = mavlink2.MAVLink_command_ack_message(
-                    m.command, mavlink2.MAV_RESULT_ACCEPTED, 0, 0, m.get_srcSystem(),
-                    m.get_srcComponent())
+                    m.command,
+                    mavlink2.MAV_RESULT_ACCEPTED,
+                    0,
+                    0,
+                    m.get_srcSystem(),
+                    m.get_srcComponent(),
+                )
                 try:
                     self.sock.sendto(bytes(ack.pack(self._tx)), addr)
                     self.counters["commands_acked"] += 1
@@ -186,8 +205,9 @@ class ReplayServer:
                     pass
 
 
-def run_replay(path: Path, connect: str, speed: float, system_id: int | None,
-               json_path: Path | None, say: Any) -> int:
+def run_replay(
+    path: Path, connect: str, speed: float, system_id: int | None, json_path: Path | None, say: Any
+) -> int:
     """The --replay entry point: 0 played, 1 socket problem, 2 bad input."""
     import sys
 

@@ -63,7 +63,8 @@ def parse_connect(url: str) -> tuple[str, str, int]:
     scheme, sep, rest = url.partition(":")
     if not sep or scheme not in ("udpin", "udp", "udpout"):
         raise ConnectError(
-            f"unsupported connection {url!r} (use udpin:HOST:PORT or udpout:HOST:PORT)")
+            f"unsupported connection {url!r} (use udpin:HOST:PORT or udpout:HOST:PORT)"
+        )
     host, sep, port_text = rest.rpartition(":")
     if not sep or not host:
         raise ConnectError(f"expected HOST:PORT in {url!r}")
@@ -354,8 +355,12 @@ class Server:
         for m in msgs:
             self._send(m, reply=reply)
 
-    def _send(self, msg: mavlink2.MAVLink_message, rng: np.random.Generator | None = None,
-              reply: bool = False) -> None:
+    def _send(
+        self,
+        msg: mavlink2.MAVLink_message,
+        rng: np.random.Generator | None = None,
+        reply: bool = False,
+    ) -> None:
         """Through the simulated link faults onto the wire. In lockstep, replies (ACKs and
         requested messages) and wall-clock heartbeats skip the latency: the simulated clock
         stands still while the vehicle waits for an answer, so they would never arrive."""
@@ -376,7 +381,8 @@ class Server:
             self.stats.link_duplicated_out += 1
         for _ in range(copies):
             delayed = self._latency_us > 0 and not (
-                self.sopts.lockstep and (reply or rng is self._rng_wall))
+                self.sopts.lockstep and (reply or rng is self._rng_wall)
+            )
             if delayed:
                 self._seq += 1
                 release = self.vehicle.t_us + self._latency_us
@@ -494,8 +500,9 @@ class Server:
                     return int(msg.time_boot_ms)
         return None
 
-    def _process_datagram(self, data: bytes, addr: tuple[str, int], answer: bool,
-                          stale: bool | None = None) -> None:
+    def _process_datagram(
+        self, data: bytes, addr: tuple[str, int], answer: bool, stale: bool | None = None
+    ) -> None:
         """Frame, check, decode and apply one datagram; every piece is counted, none raises.
 
         answer: a valid setpoint in it may release the lockstep clock. stale: whether its

@@ -76,9 +76,19 @@ IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE = 1, 2, 4
 IGNORE_THRUST, IGNORE_ATTITUDE = 64, 128
 
 _SENSORS = (
-    1 | 2 | 4 | 8 | 32  # gyro, accel, mag, baro, GPS
-    | 1024 | 2048 | 4096 | 8192 | 16384 | 32768  # rate, attitude, yaw, z, xy control, motors
-    | (1 << 21) | (1 << 25)  # AHRS, battery
+    1
+    | 2
+    | 4
+    | 8
+    | 32  # gyro, accel, mag, baro, GPS
+    | 1024
+    | 2048
+    | 4096
+    | 8192
+    | 16384
+    | 32768  # rate, attitude, yaw, z, xy control, motors
+    | (1 << 21)
+    | (1 << 25)  # AHRS, battery
 )
 PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # v1.14.0 release
 
@@ -108,8 +118,9 @@ def frame_us(rate_hz: float) -> int:
 class Vehicle:
     """One quadcopter on the simulated clock ``t_us`` (starts at 0, on the ground, disarmed)."""
 
-    def __init__(self, opts: VehicleOptions, env_rng: np.random.Generator,
-                 sensor_rng: np.random.Generator) -> None:
+    def __init__(
+        self, opts: VehicleOptions, env_rng: np.random.Generator, sensor_rng: np.random.Generator
+    ) -> None:
         self.opts = opts
         cfg = opts.config
         self.p = cfg.vehicle
@@ -175,8 +186,9 @@ class Vehicle:
 
     def next_event_us(self) -> int:
         """Simulated time of the next message or frame (when a real-time pacer must wake)."""
-        due = [self.streams.next_due[m] for m, iv in self.streams.intervals.items()
-               if iv is not None]
+        due = [
+            self.streams.next_due[m] for m, iv in self.streams.intervals.items() if iv is not None
+        ]
         return min([self.next_frame_us, *due])
 
     def _frame_boundary(self) -> bool:
@@ -243,12 +255,26 @@ class Vehicle:
         if mid == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
             return [], self._setpoint(msg)
         if mid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
-                      msg.param7)
+            params = (
+                msg.param1,
+                msg.param2,
+                msg.param3,
+                msg.param4,
+                msg.param5,
+                msg.param6,
+                msg.param7,
+            )
             return self._command(msg, msg.command, params)
         if mid == mavlink2.MAVLINK_MSG_ID_COMMAND_INT:
-            params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y),
-                      msg.z)
+            params = (
+                msg.param1,
+                msg.param2,
+                msg.param3,
+                msg.param4,
+                float(msg.x),
+                float(msg.y),
+                msg.z,
+            )
             return self._command(msg, msg.command, params)
         if mid == mavlink2.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 == 0:
             return [mavlink2.MAVLink_timesync_message(self.t_us * 1000, msg.ts1)], None
@@ -277,17 +303,23 @@ class Vehicle:
             for i, bit in enumerate((IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE)):
                 if mask & bit:
                     rates[i] = 0.0
-            sp = ap.Setpoint(self.t_us, float(msg.thrust), mask,
-                             rates_frd_rad_s=np.clip(rates, -self.max_rate, self.max_rate))
+            sp = ap.Setpoint(
+                self.t_us,
+                float(msg.thrust),
+                mask,
+                rates_frd_rad_s=np.clip(rates, -self.max_rate, self.max_rate),
+            )
         self.autopilot.on_setpoint(sp)
         self.sp_type_mask = mask
         return None
 
-    def _command(self, msg: mavlink2.MAVLink_message, command: int,
-                 params: tuple[float, ...]) -> tuple[list[mavlink2.MAVLink_message], str | None]:
+    def _command(
+        self, msg: mavlink2.MAVLink_message, command: int, params: tuple[float, ...]
+    ) -> tuple[list[mavlink2.MAVLink_message], str | None]:
         def ack(result: int) -> mavlink2.MAVLink_message:
             return mavlink2.MAVLink_command_ack_message(
-                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+                command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
 
         used = USED_PARAMS.get(command)
         if used is None:
@@ -297,7 +329,8 @@ class Vehicle:
         extra: list[mavlink2.MAVLink_message] = []
         if command == CMD_SET_MESSAGE_INTERVAL:
             result = self.streams.set(
-                int(params[0]), params[1], self.t_us, self.default_intervals())
+                int(params[0]), params[1], self.t_us, self.default_intervals()
+            )
         elif command == CMD_GET_MESSAGE_INTERVAL:
             mid = int(params[0])
             if mid in self.streams.intervals:
@@ -307,11 +340,16 @@ class Vehicle:
             else:
                 extra.append(mavlink2.MAVLink_message_interval_message(mid, 0))
             result = ap.ACCEPTED
-        elif command in (CMD_REQUEST_MESSAGE, CMD_REQUEST_AUTOPILOT_CAPABILITIES,
-                         CMD_GET_HOME_POSITION):
-            mid = {CMD_REQUEST_MESSAGE: int(params[0]),
-                   CMD_REQUEST_AUTOPILOT_CAPABILITIES: AUTOPILOT_VERSION,
-                   CMD_GET_HOME_POSITION: HOME_POSITION}[command]
+        elif command in (
+            CMD_REQUEST_MESSAGE,
+            CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+            CMD_GET_HOME_POSITION,
+        ):
+            mid = {
+                CMD_REQUEST_MESSAGE: int(params[0]),
+                CMD_REQUEST_AUTOPILOT_CAPABILITIES: AUTOPILOT_VERSION,
+                CMD_GET_HOME_POSITION: HOME_POSITION,
+            }[command]
             built = self.build(mid)
             result = ap.DENIED if built is None else ap.ACCEPTED
             if built is not None:
@@ -353,8 +391,13 @@ class Vehicle:
     def heartbeat(self) -> mavlink2.MAVLink_message:
         a = self.autopilot
         return mavlink2.MAVLink_heartbeat_message(
-            mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, a.base_mode, a.custom_mode,
-            a.system_status, 3)
+            mavlink2.MAV_TYPE_QUADROTOR,
+            mavlink2.MAV_AUTOPILOT_PX4,
+            a.base_mode,
+            a.custom_mode,
+            a.system_status,
+            3,
+        )
 
     def build(self, mid: int) -> mavlink2.MAVLink_message | None:
         """The message with id ``mid`` as of now, or None if the vehicle does not produce it."""
@@ -371,15 +414,18 @@ class Vehicle:
             return mavlink2.MAVLink_attitude_message(t_ms, *e, *pl.rates_frd_rad_s)
         if mid == ATTITUDE_QUATERNION:
             return mavlink2.MAVLink_attitude_quaternion_message(
-                t_ms, *pl.quat_wxyz, *pl.rates_frd_rad_s, [0.0] * 4)
+                t_ms, *pl.quat_wxyz, *pl.rates_frd_rad_s, [0.0] * 4
+            )
         if mid == ATTITUDE_TARGET:
             q = self.q_sp if self.q_sp is not None else pl.quat_wxyz
             mask = self.sp_type_mask if self.autopilot.main == ap.Main.OFFBOARD else 0
             return mavlink2.MAVLink_attitude_target_message(
-                t_ms, mask, list(q), *self.rates_sp, self.thrust_cmd)
+                t_ms, mask, list(q), *self.rates_sp, self.thrust_cmd
+            )
         if mid == SYS_STATUS:
             return mavlink2.MAVLink_sys_status_message(
-                _SENSORS, _SENSORS, _SENSORS, 200, 16200, -1, 100, 0, 0, 0, 0, 0, 0)
+                _SENSORS, _SENSORS, _SENSORS, 200, 16200, -1, 100, 0, 0, 0, 0, 0, 0
+            )
         if mid == SYSTEM_TIME:
             return mavlink2.MAVLink_system_time_message(0, t_ms)
         if mid == EXTENDED_SYS_STATE:
@@ -387,15 +433,27 @@ class Vehicle:
         if mid == HOME_POSITION:
             o = self.opts
             return mavlink2.MAVLink_home_position_message(
-                round(o.home_lat_deg * 1e7), round(o.home_lon_deg * 1e7),
-                round(o.home_alt_m * 1000), 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0],
-                0.0, 0.0, 0.0, self.t_us)
+                round(o.home_lat_deg * 1e7),
+                round(o.home_lon_deg * 1e7),
+                round(o.home_alt_m * 1000),
+                0.0,
+                0.0,
+                0.0,
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                self.t_us,
+            )
         if mid == AUTOPILOT_VERSION:
-            caps = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                    | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
-                    | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
+            caps = (
+                mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            )
             return mavlink2.MAVLink_autopilot_version_message(
-                caps, PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1, [0] * 18)
+                caps, PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1, [0] * 18
+            )
         return None
 
     def truth_row(self) -> list[str]:

@@ -88,8 +88,11 @@ class Client:
 
     def __init__(self, port: int, key: bytes | None = None, sysid: int = 255, compid: int = 190):
         self.conn = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=compid,
-            dialect="common")
+            f"udpout:127.0.0.1:{port}",
+            source_system=sysid,
+            source_component=compid,
+            dialect="common",
+        )
         self.mav = self.conn.mav
         if key is not None:
             self.conn.setup_signing(key, sign_outgoing=True)
@@ -106,8 +109,9 @@ class Client:
     def recv(self, types: str | list[str] | None = None, timeout: float = 3.0) -> Any:
         return self.conn.recv_match(type=types, blocking=True, timeout=timeout)
 
-    def wait_heartbeat(self, timeout: float = 5.0,
-                       pred: Callable[[Any], bool] | None = None) -> Any:
+    def wait_heartbeat(
+        self, timeout: float = 5.0, pred: Callable[[Any], bool] | None = None
+    ) -> Any:
         """The first vehicle HEARTBEAT (from sysid 1) that satisfies pred."""
         end = time.monotonic() + timeout
         while time.monotonic() < end:
@@ -116,8 +120,14 @@ class Client:
                 return m
         return None
 
-    def command(self, command: int, *params: float, timeout: float = 1.0, retries: int = 3,
-                target: tuple[int, int] = (1, 1)) -> int | None:
+    def command(
+        self,
+        command: int,
+        *params: float,
+        timeout: float = 1.0,
+        retries: int = 3,
+        target: tuple[int, int] = (1, 1),
+    ) -> int | None:
         """COMMAND_LONG; -> the COMMAND_ACK result (None if no ACK after the retries)."""
         p = [float(v) for v in params] + [0.0] * (7 - len(params))
         for attempt in range(retries):
@@ -129,15 +139,21 @@ class Client:
                     return int(m.result)
         return None
 
-    def setpoint(self, thrust: float, rates: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                 t_ms: int = 0, mask: int = 128, q: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0),
-                 target: tuple[int, int] = (1, 1)) -> None:
-        self.mav.set_attitude_target_send(t_ms, target[0], target[1], mask, list(q), *rates,
-                                          thrust)
+    def setpoint(
+        self,
+        thrust: float,
+        rates: tuple[float, float, float] = (0.0, 0.0, 0.0),
+        t_ms: int = 0,
+        mask: int = 128,
+        q: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0),
+        target: tuple[int, int] = (1, 1),
+    ) -> None:
+        self.mav.set_attitude_target_send(t_ms, target[0], target[1], mask, list(q), *rates, thrust)
 
     def arm(self, arm: bool = True, force: bool = False, **kw: Any) -> int | None:
-        return self.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0,
-                            21196.0 if force else 0.0, **kw)
+        return self.command(
+            mav.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0, 21196.0 if force else 0.0, **kw
+        )
 
     def set_mode(self, main: int, sub: int = 0) -> int | None:
         return self.command(mav.MAV_CMD_DO_SET_MODE, 1.0, float(main), float(sub))
@@ -146,9 +162,14 @@ class Client:
 Policy = Callable[[int, Any, Client], "tuple[float, tuple[float, float, float]] | None"]
 
 
-def fly_lockstep(client: Client, policy: Policy, until_ms: int, timeout_s: float = 60.0,
-                 on_message: Callable[[Any], None] | None = None,
-                 end_when_quiet: bool = False) -> int:
+def fly_lockstep(
+    client: Client,
+    policy: Policy,
+    until_ms: int,
+    timeout_s: float = 60.0,
+    on_message: Callable[[Any], None] | None = None,
+    end_when_quiet: bool = False,
+) -> int:
     """Answer every LOCAL_POSITION_NED with policy(t_ms, msg, client) -> (thrust, rates).
 
     The setpoint carries the telemetry's time_boot_ms. Stops after answering until_ms, when
@@ -181,8 +202,13 @@ def fly_lockstep(client: Client, policy: Policy, until_ms: int, timeout_s: float
     raise AssertionError(f"lockstep flight timed out at t = {last} ms")
 
 
-def takeoff_policy(climb_thrust: float, climb_until_ms: int, then_thrust: float,
-                   arm_at_ms: int = 100, offboard_at_ms: int = 200) -> Policy:
+def takeoff_policy(
+    climb_thrust: float,
+    climb_until_ms: int,
+    then_thrust: float,
+    arm_at_ms: int = 100,
+    offboard_at_ms: int = 200,
+) -> Policy:
     """Stream from t = 0; arm at arm_at_ms; OFFBOARD at offboard_at_ms; climb; then hold thrust."""
     state = {"armed": False, "offboard": False}
 

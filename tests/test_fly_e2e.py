@@ -46,8 +46,14 @@ class Proc:
     """A subprocess whose stdout and stderr lines are collected while it runs."""
 
     def __init__(self, args: list[str]) -> None:
-        self.p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                  stdin=subprocess.DEVNULL, text=True, env=ENV)
+        self.p = subprocess.Popen(
+            args,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            stdin=subprocess.DEVNULL,
+            text=True,
+            env=ENV,
+        )
         self.lines: queue.Queue[tuple[str, str]] = queue.Queue()
         self.out: list[str] = []
         self.err: list[str] = []
@@ -73,17 +79,21 @@ class Proc:
             m = rx.search(line)
             if m:
                 return m
-        raise AssertionError(f"no line matching {pattern!r} in {timeout_s} s; "
-                             f"stdout: {''.join(self.out)[-2000:]} stderr: "
-                             f"{''.join(self.err)[-2000:]}")
+        raise AssertionError(
+            f"no line matching {pattern!r} in {timeout_s} s; "
+            f"stdout: {''.join(self.out)[-2000:]} stderr: "
+            f"{''.join(self.err)[-2000:]}"
+        )
 
     def wait(self, timeout_s: float) -> int:
         try:
             return self.p.wait(timeout_s)
         except subprocess.TimeoutExpired:
             self.p.kill()
-            raise AssertionError(f"did not end in {timeout_s} s; stdout: {self.stdout[-3000:]}"
-                                 f" stderr: {self.stderr[-3000:]}") from None
+            raise AssertionError(
+                f"did not end in {timeout_s} s; stdout: {self.stdout[-3000:]}"
+                f" stderr: {self.stderr[-3000:]}"
+            ) from None
 
     def stop(self) -> None:
         if self.p.poll() is None:
@@ -107,16 +117,29 @@ class Stub(Proc):
     """The stub vehicle sending to 127.0.0.1:port; ``address`` is where it receives."""
 
     def __init__(self, port: int, *extra: str) -> None:
-        super().__init__([PY, "-m", "sitl_stub", "--connect", f"udpout:127.0.0.1:{port}",
-                          *extra])
+        super().__init__([PY, "-m", "sitl_stub", "--connect", f"udpout:127.0.0.1:{port}", *extra])
         m = self.wait_for(r"from udp [\d.]+:(\d+)", 30.0)
         self.address = ("127.0.0.1", int(m.group(1)))
 
 
 def fly(port: int, tmp: Path, *extra: str) -> Proc:
-    return Proc([PY, "-m", "offboard", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-                 "--log", str(tmp / "log"), "--json", str(tmp / "summary.json"),
-                 "--connect-timeout", "30", *extra])
+    return Proc(
+        [
+            PY,
+            "-m",
+            "offboard",
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--log",
+            str(tmp / "log"),
+            "--json",
+            str(tmp / "summary.json"),
+            "--connect-timeout",
+            "30",
+            *extra,
+        ]
+    )
 
 
 def summary(tmp: Path) -> dict:
@@ -132,9 +155,21 @@ def sent_setpoint_times(tlog: Path) -> list[float]:
     return out
 
 
-SUMMARY_KEYS = {"reached", "time_to_target_s", "final_distance_m", "max_thrust", "min_thrust",
-                "nan_commands", "seed", "steps", "controller_step_ms", "commands_sent",
-                "loop_latency_ms", "deadline_misses", "failsafe"}
+SUMMARY_KEYS = {
+    "reached",
+    "time_to_target_s",
+    "final_distance_m",
+    "max_thrust",
+    "min_thrust",
+    "nan_commands",
+    "seed",
+    "steps",
+    "controller_step_ms",
+    "commands_sent",
+    "loop_latency_ms",
+    "deadline_misses",
+    "failsafe",
+}
 
 
 # --- the paper's flight in lockstep, through `offboard demo` --------------------------------------
@@ -146,8 +181,23 @@ def demo_flight(tmp_path_factory):
     # 25 s of vehicle time: against the stub (motor lag, PX4-like rate PID and mixer the
     # controller's model does not have) the flight settles later than the 15 s of the headless
     # paper scenario.
-    proc = Proc([PY, "-m", "offboard", "demo", "--seed", "1", "--duration", "25", "--log",
-                 str(tmp / "log"), "--json", str(tmp / "summary.json"), "--plot"])
+    proc = Proc(
+        [
+            PY,
+            "-m",
+            "offboard",
+            "demo",
+            "--seed",
+            "1",
+            "--duration",
+            "25",
+            "--log",
+            str(tmp / "log"),
+            "--json",
+            str(tmp / "summary.json"),
+            "--plot",
+        ]
+    )
     code = proc.wait(FLIGHT_TIMEOUT_S)
     return tmp, proc, code
 
@@ -206,8 +256,13 @@ def test_tlog_readable_by_pymavlink_with_every_command(demo_flight):
     assert run["config"]["filter"]["particles"] == 20
     dump = shutil.which("mavlogdump.py")
     if dump:
-        out = subprocess.run([PY, dump, "--types", "SET_ATTITUDE_TARGET", str(tlog)],
-                             capture_output=True, text=True, timeout=120, env=ENV)
+        out = subprocess.run(
+            [PY, dump, "--types", "SET_ATTITUDE_TARGET", str(tlog)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            env=ENV,
+        )
         assert out.returncode == 0
         assert out.stdout.count("SET_ATTITUDE_TARGET") == s["commands_sent"]
 
@@ -221,8 +276,9 @@ def test_replaying_the_tlog_reproduces_every_command(demo_flight):
     assert len(controlled) == run["summary"]["steps"]
     for i, sample in enumerate(controlled):
         cmd = ctrl.update(sample.obs)
-        final, _ = convert.finalize_command(cmd, ctrl.hover_command(sample.obs.t_s),
-                                            cfg.vehicle.max_rate_rad_s, sample.obs.t_s)
+        final, _ = convert.finalize_command(
+            cmd, ctrl.hover_command(sample.obs.t_s), cfg.vehicle.max_rate_rad_s, sample.obs.t_s
+        )
         got, want = convert.as_sent(final), sample.recorded
         assert got.thrust == want.thrust and got.t_s == want.t_s, i
         np.testing.assert_array_equal(got.rates_frd_rad_s, want.rates_frd_rad_s, err_msg=str(i))
@@ -231,8 +287,9 @@ def test_replaying_the_tlog_reproduces_every_command(demo_flight):
 # --- real time, lossy link ----------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("link", [[], ["--drop", "0.2", "--latency-ms", "30"]],
-                         ids=["clean", "lossy"])
+@pytest.mark.parametrize(
+    "link", [[], ["--drop", "0.2", "--latency-ms", "30"]], ids=["clean", "lossy"]
+)
 def test_reaches_in_real_time(tmp_path, link):
     port = free_udp_port()
     stub = Stub(port, "--seed", "2", *link)
@@ -276,8 +333,9 @@ def test_third_party_mode_switch_stops_commanding_within_half_a_second(tmp_path)
     try:
         f.wait_for(r"^armed", 60)
         f.wait_for(r"distance", 60)
-        gcs = mavutil.mavlink_connection(f"udpout:{stub.address[0]}:{stub.address[1]}",
-                                         source_system=250, source_component=190)
+        gcs = mavutil.mavlink_connection(
+            f"udpout:{stub.address[0]}:{stub.address[1]}", source_system=250, source_component=190
+        )
         # the pilot's ground station asks for AUTO.LOITER (its ACK goes to the stub's peer, us)
         t_switch = time.time()
         gcs.mav.command_long_send(1, 1, 176, 0, 1, 4, 3, 0, 0, 0, 0)
@@ -327,11 +385,14 @@ def keys(tmp_path):
     return a, b
 
 
-@pytest.mark.parametrize(("stub_key", "fly_key", "words"), [
-    ("a", "b", "signing keys differ"),
-    (None, "a", "does not sign"),
-    ("a", None, "signs its packets"),
-])
+@pytest.mark.parametrize(
+    ("stub_key", "fly_key", "words"),
+    [
+        ("a", "b", "signing keys differ"),
+        (None, "a", "does not sign"),
+        ("a", None, "signs its packets"),
+    ],
+)
 def test_mismatched_signing_is_refused(tmp_path, keys, stub_key, fly_key, words):
     key = {"a": keys[0], "b": keys[1], None: None}
     port = free_udp_port()
@@ -363,28 +424,44 @@ def test_matching_signing_keys_fly(tmp_path):
 
 
 def test_no_vehicle_is_a_connect_timeout(tmp_path):
-    f = Proc([PY, "-m", "offboard", "fly", "--connect", f"udpin:127.0.0.1:{free_udp_port()}",
-              "--connect-timeout", "1", "--log", str(tmp_path / "log")])
+    f = Proc(
+        [
+            PY,
+            "-m",
+            "offboard",
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{free_udp_port()}",
+            "--connect-timeout",
+            "1",
+            "--log",
+            str(tmp_path / "log"),
+        ]
+    )
     assert f.wait(60) == 3
     assert "no heartbeat" in f.stderr and "Traceback" not in f.stderr
 
 
-@pytest.mark.parametrize("args", [
-    ["fly", "--target", "1,2"],
-    ["fly", "--target", "1,2,nan"],
-    ["fly", "--bogus"],
-    ["fly", "--connect", "nonsense"],
-    ["fly", "--particles", "0"],
-    ["fly", "--duration", "-1"],
-    ["fly", "--config", "/nonexistent/x.toml"],
-    ["fly", "--signing-key", "/nonexistent/key"],
-    ["fly", "--seed", "-3"],
-    ["demo", "--seed", "x"],
-    ["demo", "--duration", "0"],
-])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["fly", "--target", "1,2"],
+        ["fly", "--target", "1,2,nan"],
+        ["fly", "--bogus"],
+        ["fly", "--connect", "nonsense"],
+        ["fly", "--particles", "0"],
+        ["fly", "--duration", "-1"],
+        ["fly", "--config", "/nonexistent/x.toml"],
+        ["fly", "--signing-key", "/nonexistent/key"],
+        ["fly", "--seed", "-3"],
+        ["demo", "--seed", "x"],
+        ["demo", "--duration", "0"],
+    ],
+)
 def test_bad_flags_are_one_line_usage_errors(args):
-    out = subprocess.run([PY, "-m", "offboard", *args], capture_output=True, text=True,
-                         timeout=120, env=ENV)
+    out = subprocess.run(
+        [PY, "-m", "offboard", *args], capture_output=True, text=True, timeout=120, env=ENV
+    )
     assert out.returncode == 2, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
     assert "error" in out.stderr and "Traceback" not in out.stderr

@@ -46,16 +46,25 @@ class Cascade:
 
 
 def _fly(tmp_path: Path, port: int, **kw) -> tuple:
-    opts = FlyOptions(cfg=Config(), url=f"udpin:127.0.0.1:{port}", target_ned_m=(6.0, 0.0, -3.0),
-                      log_dir=tmp_path / "log", connect_timeout_s=30.0,
-                      controller_factory=Cascade, **kw)
+    opts = FlyOptions(
+        cfg=Config(),
+        url=f"udpin:127.0.0.1:{port}",
+        target_ned_m=(6.0, 0.0, -3.0),
+        log_dir=tmp_path / "log",
+        connect_timeout_s=30.0,
+        controller_factory=Cascade,
+        **kw,
+    )
     out, err = io.StringIO(), io.StringIO()
     result = fly(opts, Output(1, out, err))
     return result, out.getvalue(), err.getvalue()
 
 
-@pytest.mark.parametrize("stub_args", [["--lockstep"], [], ["--drop", "0.2", "--latency-ms", "30"]],
-                         ids=["lockstep", "realtime", "lossy"])
+@pytest.mark.parametrize(
+    "stub_args",
+    [["--lockstep"], [], ["--drop", "0.2", "--latency-ms", "30"]],
+    ids=["lockstep", "realtime", "lossy"],
+)
 def test_loop_flies_a_simple_controller_to_the_target(tmp_path, stub_args):
     lockstep = "--lockstep" in stub_args
     port = free_udp_port()
@@ -80,14 +89,21 @@ def test_controller_exceptions_and_nans_are_never_sent(tmp_path):
             self.steps += 1
             if self.steps % 3 == 0:
                 raise RuntimeError("boom")
-            return Command(obs.t_s, float("nan") if self.steps % 3 == 1 else 2.0,
-                           np.array([9.0, 0.0, 0.0]))
+            return Command(
+                obs.t_s, float("nan") if self.steps % 3 == 1 else 2.0, np.array([9.0, 0.0, 0.0])
+            )
 
     port = free_udp_port()
     stub = Stub(port, "--lockstep")
     try:
-        opts = FlyOptions(cfg=Config(), url=f"udpin:127.0.0.1:{port}", log_dir=tmp_path / "log",
-                          connect_timeout_s=30.0, controller_factory=Broken, duration_s=0.5)
+        opts = FlyOptions(
+            cfg=Config(),
+            url=f"udpin:127.0.0.1:{port}",
+            log_dir=tmp_path / "log",
+            connect_timeout_s=30.0,
+            controller_factory=Broken,
+            duration_s=0.5,
+        )
         result = fly(opts, Output(0, io.StringIO(), io.StringIO()))
     finally:
         stub.stop()
@@ -107,10 +123,16 @@ def test_land_at_the_end_lands_and_disarms(tmp_path):
     port = free_udp_port()
     stub = Stub(port, "--lockstep")
     try:
-        opts = FlyOptions(cfg=Config(), url=f"udpin:127.0.0.1:{port}",
-                          target_ned_m=(0.0, 0.0, -1.0), log_dir=tmp_path / "log",
-                          connect_timeout_s=30.0,
-                          controller_factory=Cascade, duration_s=2.0, land=True)
+        opts = FlyOptions(
+            cfg=Config(),
+            url=f"udpin:127.0.0.1:{port}",
+            target_ned_m=(0.0, 0.0, -1.0),
+            log_dir=tmp_path / "log",
+            connect_timeout_s=30.0,
+            controller_factory=Cascade,
+            duration_s=2.0,
+            land=True,
+        )
         out = io.StringIO()
         result = fly(opts, Output(1, out, io.StringIO()))
     finally:

@@ -34,8 +34,9 @@ class ModelVehicle(threading.Thread):
         super().__init__(daemon=True)
         self.cfg = Config()
         self.rng = np.random.default_rng(seed)
-        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
-                                               source_component=1)
+        self.conn = mavutil.mavlink_connection(
+            f"udpout:127.0.0.1:{port}", source_system=1, source_component=1
+        )
         self.mode = convert.px4_custom_mode(4, 3)
         self.armed = False
         self.x = dynamics.hover_state(np.zeros(3))
@@ -74,11 +75,13 @@ class ModelVehicle(threading.Thread):
                     self.armed = m.param1 == 1
                 self.conn.mav.command_ack_send(m.command, 0, 0, 0, 245, 191)
                 self._heartbeat()
-            elif (m.get_type() == "SET_ATTITUDE_TARGET" and m.type_mask == 128
-                  and m.time_boot_ms == self.t_ms):
+            elif (
+                m.get_type() == "SET_ATTITUDE_TARGET"
+                and m.type_mask == 128
+                and m.time_boot_ms == self.t_ms
+            ):
                 if self.armed and convert.px4_mode(self.mode)[0] == 6:
-                    u = np.array([[m.thrust, m.body_roll_rate, m.body_pitch_rate,
-                                   m.body_yaw_rate]])
+                    u = np.array([[m.thrust, m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate]])
                     xi = (self.rng.standard_normal(6) * xi_std)[None, :]
                     self.x = dynamics.step(self.x, u, v, dt, xi)
                 self.t_ms += 10
@@ -92,10 +95,27 @@ def test_pf_mpc_over_mavlink_reaches_against_its_own_model(tmp_path):
     vehicle.start()
     try:
         out = subprocess.run(
-            [sys.executable, "-m", "offboard", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-             "--duration", "14", "--seed", "1", "--log", str(tmp_path / "log"), "--json",
-             str(tmp_path / "s.json")],
-            capture_output=True, text=True, timeout=300, env={**os.environ, "MAVLINK20": "1"})
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "fly",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--duration",
+                "14",
+                "--seed",
+                "1",
+                "--log",
+                str(tmp_path / "log"),
+                "--json",
+                str(tmp_path / "s.json"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env={**os.environ, "MAVLINK20": "1"},
+        )
     finally:
         vehicle.stop.set()
         vehicle.join(5)

@@ -29,10 +29,16 @@ def wire(msg, sysid=1, compid=1, v1=False):
 OFFBOARD = convert.px4_custom_mode(6)
 
 
-def heartbeat(custom_mode=OFFBOARD, base_mode=129, sysid=1, compid=1,
-              autopilot=mavlink.MAV_AUTOPILOT_PX4):
-    return wire(mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_QUADROTOR, autopilot, base_mode, custom_mode, 4, 3), sysid, compid)
+def heartbeat(
+    custom_mode=OFFBOARD, base_mode=129, sysid=1, compid=1, autopilot=mavlink.MAV_AUTOPILOT_PX4
+):
+    return wire(
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, autopilot, base_mode, custom_mode, 4, 3
+        ),
+        sysid,
+        compid,
+    )
 
 
 def lpn(t_ms, x=1.0, y=2.0, z=-3.0, sysid=1):
@@ -80,8 +86,17 @@ def test_old_or_nonfinite_attitude_is_dropped():
 
 
 def test_assembler_is_a_function_of_the_sequence():
-    seq = [lpn(100), heartbeat(sysid=1), attitude(110), lpn(110), lpn(110), lpn(105),
-           lpn(120, sysid=2), attitude(120), lpn(120)]
+    seq = [
+        lpn(100),
+        heartbeat(sysid=1),
+        attitude(110),
+        lpn(110),
+        lpn(110),
+        lpn(105),
+        lpn(120, sysid=2),
+        attitude(120),
+        lpn(120),
+    ]
 
     def run():
         a = TelemetryAssembler()
@@ -111,21 +126,26 @@ def test_assembler_ignores_non_autopilot_heartbeats_and_follows_mode():
 
 def test_clamp_and_finalize():
     hover = Command(0.0, 0.5, np.zeros(3))
-    c, bad = convert.finalize_command(Command(1.0, 1.7, np.array([9.0, -9.0, 1.0])), hover,
-                                      MAX_RATE, 1.0)
+    c, bad = convert.finalize_command(
+        Command(1.0, 1.7, np.array([9.0, -9.0, 1.0])), hover, MAX_RATE, 1.0
+    )
     assert not bad and c.thrust == 1.0
     np.testing.assert_allclose(c.rates_frd_rad_s, [3.84, -3.84, 1.0])
     c, bad = convert.finalize_command(Command(1.0, -0.2, np.zeros(3)), hover, MAX_RATE, 1.0)
     assert c.thrust == 0.0
-    for nonfinite in (Command(2.0, float("nan"), np.zeros(3)),
-                      Command(2.0, 0.4, np.array([0.0, float("inf"), 0.0]))):
+    for nonfinite in (
+        Command(2.0, float("nan"), np.zeros(3)),
+        Command(2.0, 0.4, np.array([0.0, float("inf"), 0.0])),
+    ):
         c, bad = convert.finalize_command(nonfinite, hover, MAX_RATE, 2.0)
         assert bad and c.thrust == 0.5 and c.t_s == 2.0
         np.testing.assert_array_equal(c.rates_frd_rad_s, np.zeros(3))
 
 
-@given(st.floats(allow_nan=True, allow_infinity=True),
-       st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=3, max_size=3))
+@given(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=3, max_size=3),
+)
 def test_finalized_commands_are_always_sendable(thrust, rates):
     hover = Command(0.0, 0.5, np.zeros(3))
     c, _ = convert.finalize_command(Command(0.0, thrust, np.array(rates)), hover, MAX_RATE, 0.5)
@@ -147,8 +167,9 @@ def test_set_attitude_target_round_trip():
 def test_level_attitude_target():
     msg = wire(convert.level_attitude_target(1.0, math.pi / 2, 0.55, 1, 1))
     assert msg.type_mask == 7
-    np.testing.assert_allclose(msg.q, [math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)],
-                               rtol=1e-6)
+    np.testing.assert_allclose(
+        msg.q, [math.cos(math.pi / 4), 0, 0, math.sin(math.pi / 4)], rtol=1e-6
+    )
     assert convert.command_from_attitude_target(msg) is None
 
 
@@ -161,9 +182,11 @@ def test_tlog_written_is_read_by_pymavlink_and_by_us(tmp_path):
 
     path = tmp_path / "x.tlog"
     tx = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
-    msgs = [mavlink.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3),
-            mavlink.MAVLink_local_position_ned_message(10, 1, 2, 3, 0, 0, 0),
-            convert.set_attitude_target(Command(0.01, 0.5, np.zeros(3)), 1, 1)]
+    msgs = [
+        mavlink.MAVLink_heartbeat_message(2, 12, 1, 0, 3, 3),
+        mavlink.MAVLink_local_position_ned_message(10, 1, 2, 3, 0, 0, 0),
+        convert.set_attitude_target(Command(0.01, 0.5, np.zeros(3)), 1, 1),
+    ]
     with TlogWriter(path) as w:
         for i, m in enumerate(msgs):
             w.write(m.pack(tx, force_mavlink1=(i == 1)), 1.7e9 + i)
@@ -171,8 +194,11 @@ def test_tlog_written_is_read_by_pymavlink_and_by_us(tmp_path):
     got = []
     while (m := conn.recv_msg()) is not None:
         got.append((m.get_type(), m._timestamp))
-    assert got == [("HEARTBEAT", 1.7e9), ("LOCAL_POSITION_NED", 1.7e9 + 1),
-                   ("SET_ATTITUDE_TARGET", 1.7e9 + 2)]
+    assert got == [
+        ("HEARTBEAT", 1.7e9),
+        ("LOCAL_POSITION_NED", 1.7e9 + 1),
+        ("SET_ATTITUDE_TARGET", 1.7e9 + 2),
+    ]
     ours = [(m.get_type(), t) for t, m in iter_messages(path)]
     assert ours == got
 
@@ -199,19 +225,22 @@ def test_tlog_reader_skips_garbage_and_truncation(tmp_path):
 # --- connection helpers --------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("url", "expected"), [
-    ("udpin:0.0.0.0:14540", "udpin:0.0.0.0:14540"),
-    ("udpin://0.0.0.0:14540", "udpin:0.0.0.0:14540"),
-    ("udp://:14540", "udpin:0.0.0.0:14540"),
-    ("udp://127.0.0.1:14541", "udpin:127.0.0.1:14541"),
-    ("udpout://127.0.0.1:14580", "udpout:127.0.0.1:14580"),
-    ("udpout:127.0.0.1:14580", "udpout:127.0.0.1:14580"),
-    ("tcp://127.0.0.1:5760", "tcp:127.0.0.1:5760"),
-    ("tcp:localhost:5760", "tcp:localhost:5760"),
-    ("serial:///dev/ttyUSB0:57600", "/dev/ttyUSB0,57600"),
-    ("/dev/ttyACM0", "/dev/ttyACM0"),
-    ("/dev/ttyUSB0,921600", "/dev/ttyUSB0,921600"),
-])
+@pytest.mark.parametrize(
+    ("url", "expected"),
+    [
+        ("udpin:0.0.0.0:14540", "udpin:0.0.0.0:14540"),
+        ("udpin://0.0.0.0:14540", "udpin:0.0.0.0:14540"),
+        ("udp://:14540", "udpin:0.0.0.0:14540"),
+        ("udp://127.0.0.1:14541", "udpin:127.0.0.1:14541"),
+        ("udpout://127.0.0.1:14580", "udpout:127.0.0.1:14580"),
+        ("udpout:127.0.0.1:14580", "udpout:127.0.0.1:14580"),
+        ("tcp://127.0.0.1:5760", "tcp:127.0.0.1:5760"),
+        ("tcp:localhost:5760", "tcp:localhost:5760"),
+        ("serial:///dev/ttyUSB0:57600", "/dev/ttyUSB0,57600"),
+        ("/dev/ttyACM0", "/dev/ttyACM0"),
+        ("/dev/ttyUSB0,921600", "/dev/ttyUSB0,921600"),
+    ],
+)
 def test_urls(url, expected):
     assert normalize_url(url) == expected
 

@@ -44,14 +44,22 @@ class Vehicle:
         return self.rx.parse_buffer(msg.pack(self.tx))[0]
 
     def heartbeat(self):
-        return self.wire(mavlink.MAVLink_heartbeat_message(
-            mavlink.MAV_TYPE_QUADROTOR, self.autopilot, self.base_mode, self.custom_mode,
-            mavlink.MAV_STATE_STANDBY, 3))
+        return self.wire(
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_QUADROTOR,
+                self.autopilot,
+                self.base_mode,
+                self.custom_mode,
+                mavlink.MAV_STATE_STANDBY,
+                3,
+            )
+        )
 
     def position(self, dt_ms: int = 10):
         self.t_ms += dt_ms
-        return self.wire(mavlink.MAVLink_local_position_ned_message(
-            self.t_ms, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3))
+        return self.wire(
+            mavlink.MAVLink_local_position_ned_message(self.t_ms, 1.0, 2.0, -3.0, 0.1, 0.2, 0.3)
+        )
 
     def attitude(self):
         return self.wire(mavlink.MAVLink_attitude_message(self.t_ms, 0.01, 0.02, 0.5, 0, 0, 0))
@@ -64,8 +72,11 @@ class Vehicle:
 
 
 def commands(out, command: int | None = None):
-    return [m for m in out if m.get_type() == "COMMAND_LONG"
-            and (command is None or m.command == command)]
+    return [
+        m
+        for m in out
+        if m.get_type() == "COMMAND_LONG" and (command is None or m.command == command)
+    ]
 
 
 def setpoints(out):
@@ -77,9 +88,17 @@ class Clock:
         self.now = 0.0
 
 
-def drive(session: Session, vehicle: Vehicle, clock: Clock, seconds: float, *,
-          telemetry: bool = True, ack: bool = True, result: int = mavlink.MAV_RESULT_ACCEPTED,
-          on_command=None) -> list:
+def drive(
+    session: Session,
+    vehicle: Vehicle,
+    clock: Clock,
+    seconds: float,
+    *,
+    telemetry: bool = True,
+    ack: bool = True,
+    result: int = mavlink.MAV_RESULT_ACCEPTED,
+    on_command=None,
+) -> list:
     """Run the session for `seconds` at 100 Hz; the vehicle ACKs commands and obeys modes."""
     sent = []
     end = clock.now + seconds
@@ -175,8 +194,11 @@ def test_ground_station_heartbeat_is_not_an_autopilot():
     s = Session(0.5)
     s.start(0.0)
     gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
-    msg = mavlink.MAVLink(None).parse_buffer(mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3).pack(gcs))[0]
+    msg = mavlink.MAVLink(None).parse_buffer(
+        mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0, 3
+        ).pack(gcs)
+    )[0]
     s.receive(msg, 0.1)
     assert s.phase == Phase.CONNECTING
 
@@ -393,8 +415,12 @@ def test_messages_of_other_systems_are_ignored():
 _floats = st.floats(allow_nan=True, allow_infinity=True, width=32)
 _modes = st.sampled_from([OFFBOARD, POSCTL, LOITER, LAND, 20, 0, 5])
 _events = st.one_of(
-    st.tuples(st.just("hb"), _modes, st.sampled_from([ARMED, DISARMED]),
-              st.sampled_from([mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA])),
+    st.tuples(
+        st.just("hb"),
+        _modes,
+        st.sampled_from([ARMED, DISARMED]),
+        st.sampled_from([mavlink.MAV_AUTOPILOT_PX4, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA]),
+    ),
     st.tuples(st.just("pos"), st.integers(0, 2**32 - 1), _floats, _floats, _floats),
     st.tuples(st.just("att"), st.integers(0, 2**32 - 1), _floats, _floats, _floats),
     st.tuples(st.just("ack"), st.sampled_from([176, 400, 511, 1]), st.integers(0, 6)),
@@ -419,8 +445,9 @@ def test_fuzzed_sessions_never_raise_and_send_only_finite_setpoints(events, land
             v.custom_mode, v.base_mode, v.autopilot = ev[1], ev[2], ev[3]
             msg = v.heartbeat()
         elif kind == "pos":
-            msg = v.wire(mavlink.MAVLink_local_position_ned_message(ev[1], ev[2], ev[3], ev[4],
-                                                                     0, 0, 0))
+            msg = v.wire(
+                mavlink.MAVLink_local_position_ned_message(ev[1], ev[2], ev[3], ev[4], 0, 0, 0)
+            )
         elif kind == "att":
             msg = v.wire(mavlink.MAVLink_attitude_message(ev[1], ev[2], ev[3], ev[4], 0, 0, 0))
         elif kind == "ack":

@@ -32,10 +32,18 @@ def packer(version: int = 2, sysid: int = 1, compid: int = 1, key: bytes | None 
     return d, mav
 
 
-def flight_records(seconds: float = 3.0, rate_hz: float = 20.0, version: int = 2,
-                   key: bytes | None = None, sysid: int = 1, autopilot: int = PX4,
-                   positions: bool = True, link_bits: int = 0, t0_us: int = T0_UNIX_US,
-                   boot_ms0: int = 10_000) -> list[tuple[int, bytes]]:
+def flight_records(
+    seconds: float = 3.0,
+    rate_hz: float = 20.0,
+    version: int = 2,
+    key: bytes | None = None,
+    sysid: int = 1,
+    autopilot: int = PX4,
+    positions: bool = True,
+    link_bits: int = 0,
+    t0_us: int = T0_UNIX_US,
+    boot_ms0: int = 10_000,
+) -> list[tuple[int, bytes]]:
     """A vehicle's telemetry: HEARTBEAT at 1 Hz, ATTITUDE and LOCAL_POSITION_NED at rate_hz,
     a slow climb north. Returns (record µs, packet bytes); link_bits go in the low 2 bits."""
     d, mav = packer(version, sysid, 1, key)
@@ -48,23 +56,28 @@ def flight_records(seconds: float = 3.0, rate_hz: float = 20.0, version: int = 2
             hb = d.MAVLink_heartbeat_message(QUAD, autopilot, 1, 0, 4, 3)
             out.append(((t_us | link_bits), bytes(hb.pack(mav))))
         x = 0.1 * k / rate_hz
-        att = d.MAVLink_attitude_message(t_ms, 0.01, -0.02, 0.1 * math.sin(k / 10), 0.0, 0.0,
-                                         0.0)
+        att = d.MAVLink_attitude_message(t_ms, 0.01, -0.02, 0.1 * math.sin(k / 10), 0.0, 0.0, 0.0)
         out.append(((t_us + 100) | link_bits, bytes(att.pack(mav))))
         if positions:
-            lpn = d.MAVLink_local_position_ned_message(t_ms, x, 0.0, -0.05 * k / rate_hz, 0.1,
-                                                      0.0, -0.05)
+            lpn = d.MAVLink_local_position_ned_message(
+                t_ms, x, 0.0, -0.05 * k / rate_hz, 0.1, 0.0, -0.05
+            )
             out.append(((t_us + 200) | link_bits, bytes(lpn.pack(mav))))
     return out
 
 
-def gcs_records(seconds: float = 3.0, version: int = 2, sysid: int = 255,
-                t0_us: int = T0_UNIX_US) -> list[tuple[int, bytes]]:
+def gcs_records(
+    seconds: float = 3.0, version: int = 2, sysid: int = 255, t0_us: int = T0_UNIX_US
+) -> list[tuple[int, bytes]]:
     """A ground station's HEARTBEAT at 1 Hz (autopilot INVALID, type GCS)."""
     d, mav = packer(version, sysid, 190)
-    return [(t0_us + k * 1_000_000 + 500,
-             bytes(d.MAVLink_heartbeat_message(GCS, INVALID, 0, 0, 4, 3).pack(mav)))
-            for k in range(int(seconds))]
+    return [
+        (
+            t0_us + k * 1_000_000 + 500,
+            bytes(d.MAVLink_heartbeat_message(GCS, INVALID, 0, 0, 4, 3).pack(mav)),
+        )
+        for k in range(int(seconds))
+    ]
 
 
 def merge(*streams: list[tuple[int, bytes]]) -> list[tuple[int, bytes]]:

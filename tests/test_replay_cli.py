@@ -23,16 +23,27 @@ from test_replay_build import (
 
 from offboard.cli import main
 
-CONTRACT = {"messages", "by_type", "bad_data", "position_samples", "rows_written", "span_s",
-            "commands_compared", "commands_matched", "first_mismatch", "warnings",
-            "messages_per_s"}
+CONTRACT = {
+    "messages",
+    "by_type",
+    "bad_data",
+    "position_samples",
+    "rows_written",
+    "span_s",
+    "commands_compared",
+    "commands_matched",
+    "first_mismatch",
+    "warnings",
+    "messages_per_s",
+}
 
 
 def replay(tmp_path: Path, tlog: Path, *extra: str) -> tuple[int, dict | None]:
     js = tmp_path / "r.json"
     js.unlink(missing_ok=True)
-    code = main(["replay", str(tlog), "--out", str(tmp_path / "out"), "--json", str(js),
-                 "--quiet", *extra])
+    code = main(
+        ["replay", str(tlog), "--out", str(tmp_path / "out"), "--json", str(js), "--quiet", *extra]
+    )
     return code, (json.loads(js.read_text()) if js.exists() else None)
 
 
@@ -56,20 +67,46 @@ def test_bad_input_is_one_line_exit_2(tmp_path, kind):
     elif kind == "directory":
         path.mkdir()
     for extra in ([], ["--summary-only"]):
-        p = subprocess.run([sys.executable, "-m", "offboard", "replay", str(path),
-                            "--out", str(tmp_path / "o"), *extra],
-                           capture_output=True, text=True, timeout=60)
+        p = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "offboard",
+                "replay",
+                str(path),
+                "--out",
+                str(tmp_path / "o"),
+                *extra,
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
         assert p.returncode == 2, (kind, p.stderr)
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
         assert lines[0].startswith("offboard replay: error: ")
-        words = {"empty": "empty", "missing": "no such file", "text": "not a tlog",
-                 "random": "not a tlog", "directory": "directory"}[kind]
+        words = {
+            "empty": "empty",
+            "missing": "no such file",
+            "text": "not a tlog",
+            "random": "not a tlog",
+            "directory": "directory",
+        }[kind]
         assert words in lines[0]
 
 
-@pytest.mark.parametrize("args", [["--particles", "0"], ["--system", "300"], ["--seed", "-1"],
-                                  ["--seed", "x"], ["--target", "1,2"], ["--bogus"]])
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["--particles", "0"],
+        ["--system", "300"],
+        ["--seed", "-1"],
+        ["--seed", "x"],
+        ["--target", "1,2"],
+        ["--bogus"],
+    ],
+)
 def test_bad_flags_are_usage_errors(tmp_path, args, capsys):
     tlog = write_tlog(tmp_path / "f.tlog", flight_records(1.0))
     with pytest.raises(SystemExit) as e:
@@ -92,8 +129,9 @@ def test_a_bad_config_file_is_a_usage_error(tmp_path, capsys):
 # --- logs of other systems: MAVLink 1 and 2, signed, damaged --------------------------------------
 
 
-@pytest.mark.parametrize("version,key", [(1, None), (2, None), (2, KEY)], ids=["v1", "v2",
-                                                                              "signed"])
+@pytest.mark.parametrize(
+    "version,key", [(1, None), (2, None), (2, KEY)], ids=["v1", "v2", "signed"]
+)
 def test_a_foreign_log_replays_one_row_per_position_sample(tmp_path, version, key):
     tlog = write_tlog(tmp_path / "f.tlog", flight_records(3.0, version=version, key=key))
     code, r = replay(tmp_path, tlog)
@@ -151,8 +189,9 @@ def test_bad_crc_packets_are_counted_as_bad_data_and_skipped(tmp_path):
 
 
 def test_no_local_position_is_exit_2_naming_what_it_has_summary_still_works(tmp_path, capsys):
-    tlog = write_tlog(tmp_path / "n.tlog", merge(flight_records(2.0, positions=False),
-                                                 gcs_records(2.0)))
+    tlog = write_tlog(
+        tmp_path / "n.tlog", merge(flight_records(2.0, positions=False), gcs_records(2.0))
+    )
     code, r = replay(tmp_path, tlog)
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -166,8 +205,17 @@ def test_no_local_position_is_exit_2_naming_what_it_has_summary_still_works(tmp_
 
 def test_summary_only_scans_and_writes_no_rows(tmp_path, capsys):
     recs = merge(flight_records(3.0, sysid=1), gcs_records(3.0))
-    code = main(["replay", str(write_tlog(tmp_path / "s.tlog", recs)), "--summary-only",
-                 "--json", str(tmp_path / "s.json"), "--out", str(tmp_path / "out")])
+    code = main(
+        [
+            "replay",
+            str(write_tlog(tmp_path / "s.tlog", recs)),
+            "--summary-only",
+            "--json",
+            str(tmp_path / "s.json"),
+            "--out",
+            str(tmp_path / "out"),
+        ]
+    )
     assert code == 0
     r = json.loads((tmp_path / "s.json").read_text())
     assert CONTRACT <= set(r) and r["rows_written"] == 0 and r["messages"] == len(recs)
@@ -175,8 +223,16 @@ def test_summary_only_scans_and_writes_no_rows(tmp_path, capsys):
     assert r["messages_per_s"] > 0
     sc = r["scan"]
     assert sc["by_system"] == {"1/1": len(recs) - 3, "255/190": 3}
-    assert {"rates_hz", "largest_gaps", "position_gaps", "mavlink_versions", "bad_crc",
-            "garbage_bytes", "truncated_bytes", "autopilots"} <= set(sc)
+    assert {
+        "rates_hz",
+        "largest_gaps",
+        "position_gaps",
+        "mavlink_versions",
+        "bad_crc",
+        "garbage_bytes",
+        "truncated_bytes",
+        "autopilots",
+    } <= set(sc)
     assert not (tmp_path / "out").exists()
     out = capsys.readouterr().out
     assert "messages/s" in out and "LOCAL_POSITION_NED" in out
@@ -186,9 +242,12 @@ def test_summary_only_scans_and_writes_no_rows(tmp_path, capsys):
 
 
 def test_the_autopilot_with_positions_is_chosen_and_system_selects(tmp_path, capsys):
-    recs = merge(flight_records(2.0, sysid=3, positions=False, autopilot=ARDUPILOT),
-                 flight_records(2.0, sysid=1, version=1),
-                 flight_records(3.0, sysid=2, boot_ms0=50_000), gcs_records(3.0))
+    recs = merge(
+        flight_records(2.0, sysid=3, positions=False, autopilot=ARDUPILOT),
+        flight_records(2.0, sysid=1, version=1),
+        flight_records(3.0, sysid=2, boot_ms0=50_000),
+        gcs_records(3.0),
+    )
     tlog = write_tlog(tmp_path / "m.tlog", recs)
     code, r = replay(tmp_path, tlog)
     assert code == 0 and r["system_id"] == 1 and r["rows_written"] == 40

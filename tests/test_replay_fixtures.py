@@ -19,8 +19,10 @@ ARDUSUB = FIXTURES / "ardusub-no-local-position.tlog"
 
 def need(path: Path) -> Path:
     if not path.exists():
-        pytest.skip(f"real-log fixture {path.name} not present (expected in {FIXTURES}; a "
-                    "clone without ../shared has none)")
+        pytest.skip(
+            f"real-log fixture {path.name} not present (expected in {FIXTURES}; a "
+            "clone without ../shared has none)"
+        )
     return path
 
 
@@ -64,8 +66,10 @@ def test_arducopter_full_replay_steps_the_controller_on_every_sample(tmp_path):
     assert all(b > a for a, b in itertools.pairwise(t))
     for x in rows:
         assert 0.0 <= float(x["thrust"]) <= 1.0 and x["est_n_m"] != ""
-    sys.stderr.write(f"\n[arducopter replay: {r['controller_steps']} steps, step p50 "
-                     f"{r['controller_step_ms']['p50']:.1f} ms]\n")
+    sys.stderr.write(
+        f"\n[arducopter replay: {r['controller_steps']} steps, step p50 "
+        f"{r['controller_step_ms']['p50']:.1f} ms]\n"
+    )
 
 
 def test_ardusub_without_local_position(tmp_path, capsys):

@@ -37,15 +37,29 @@ FLIGHT_TIMEOUT_S = 240.0
 
 
 def _run(args: list[str], timeout: float = FLIGHT_TIMEOUT_S) -> subprocess.CompletedProcess:
-    return subprocess.run(args, capture_output=True, text=True, timeout=timeout, env=ENV,
-                          stdin=subprocess.DEVNULL)
+    return subprocess.run(
+        args, capture_output=True, text=True, timeout=timeout, env=ENV, stdin=subprocess.DEVNULL
+    )
 
 
 @pytest.fixture(scope="module")
 def demo_log(tmp_path_factory) -> Path:
     log = tmp_path_factory.mktemp("replay-demo") / "log"
-    p = _run([PY, "-m", "offboard", "demo", "--seed", "2", "--duration", "4", "--log", str(log),
-              "--quiet"])
+    p = _run(
+        [
+            PY,
+            "-m",
+            "offboard",
+            "demo",
+            "--seed",
+            "2",
+            "--duration",
+            "4",
+            "--log",
+            str(log),
+            "--quiet",
+        ]
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     return log
 
@@ -54,17 +68,51 @@ def demo_log(tmp_path_factory) -> Path:
 def signed_log(tmp_path_factory) -> Path:
     log = tmp_path_factory.mktemp("replay-signed") / "log"
     port = free_udp_port()
-    stub = subprocess.Popen([PY, "-m", "sitl_stub", "--connect", f"udpout:127.0.0.1:{port}",
-                             "--lockstep", "--seed", "4", "--signing-passphrase", "pw"],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            stdin=subprocess.DEVNULL, env=ENV)
+    stub = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "sitl_stub",
+            "--connect",
+            f"udpout:127.0.0.1:{port}",
+            "--lockstep",
+            "--seed",
+            "4",
+            "--signing-passphrase",
+            "pw",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        env=ENV,
+    )
     try:
         assert stub.stderr is not None
         stub.stderr.readline()  # started
-        p = _run([PY, "-m", "offboard", "fly", "--connect", f"udpin:127.0.0.1:{port}",
-                  "--signing-passphrase", "pw", "--duration", "2", "--seed", "9",
-                  "--target", "2,1,-3", "--log", str(log), "--connect-timeout", "30",
-                  "--quiet"])
+        p = _run(
+            [
+                PY,
+                "-m",
+                "offboard",
+                "fly",
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--signing-passphrase",
+                "pw",
+                "--duration",
+                "2",
+                "--seed",
+                "9",
+                "--target",
+                "2,1,-3",
+                "--log",
+                str(log),
+                "--connect-timeout",
+                "30",
+                "--quiet",
+            ]
+        )
         assert p.returncode == 0, p.stderr[-3000:]
     finally:
         stub.terminate()
@@ -78,8 +126,9 @@ def signed_log(tmp_path_factory) -> Path:
 
 def replay_json(tmp_path: Path, tlog: Path, *extra: str) -> tuple[int, dict]:
     js = tmp_path / "r.json"
-    code = main(["replay", str(tlog), "--out", str(tmp_path / "out"), "--json", str(js),
-                 "--quiet", *extra])
+    code = main(
+        ["replay", str(tlog), "--out", str(tmp_path / "out"), "--json", str(js), "--quiet", *extra]
+    )
     return code, json.loads(js.read_text())
 
 
@@ -93,8 +142,9 @@ def test_replay_of_our_flight_reproduces_every_command(demo_log, tmp_path):
     assert r["first_mismatch"] is None and r["own_log"] is True
     assert r["setup_from"] == "run.json" and r["seed"] == 2 and r["controller_steps"] == steps
     assert r["position_samples"] == r["rows_written"] == run["summary"]["telemetry_samples"]
-    sys.stderr.write(f"\n[own flight: {r['commands_matched']} of {r['commands_compared']} "
-                     "commands matched]\n")
+    sys.stderr.write(
+        f"\n[own flight: {r['commands_matched']} of {r['commands_compared']} commands matched]\n"
+    )
 
 
 def test_pairing_is_read_flights(demo_log):
@@ -126,8 +176,11 @@ def test_another_seed_is_a_mismatch_with_both_values(demo_log, tmp_path, capsys)
     assert code == 1
     fm = r["first_mismatch"]
     assert fm["index"] == 0 and r["commands_matched"] < r["commands_compared"]
-    assert set(fm["computed"]) == set(fm["recorded"]) == {"t_s", "thrust", "p_rad_s",
-                                                          "q_rad_s", "r_rad_s"}
+    assert (
+        set(fm["computed"])
+        == set(fm["recorded"])
+        == {"t_s", "thrust", "p_rad_s", "q_rad_s", "r_rad_s"}
+    )
     assert fm["computed"] != fm["recorded"]
     err = capsys.readouterr().err
     assert "replaces the flight's seed 2" in err and "command 0" in err and "differs" in err
@@ -138,8 +191,9 @@ def test_one_altered_recorded_command_is_found_at_its_index(demo_log, tmp_path):
     src = demo_log / "offboard.tlog"
     ix = tlog_scan.scan_bytes(src.read_bytes())
     own = (convert.OWN_SYSTEM_ID, convert.OWN_COMPONENT_ID)
-    controlled = [s for s in flight_samples(decode_messages(ix, 1, own), 1, own).samples
-                  if s.controlled]
+    controlled = [
+        s for s in flight_samples(decode_messages(ix, 1, own), 1, own).samples if s.controlled
+    ]
     target_ms = convert.time_boot_ms(controlled[10].obs.t_s)
     mav_rx = d2.MAVLink(None)
     mav_tx = d2.MAVLink(None, srcSystem=own[0], srcComponent=own[1])
@@ -147,8 +201,7 @@ def test_one_altered_recorded_command_is_found_at_its_index(demo_log, tmp_path):
     done = False
     for k in range(ix.count):
         pkt = ix.packet(k)
-        if (not done and ix.msgid[k] == tlog_scan.MSG_SET_ATTITUDE_TARGET
-                and ix.sysid[k] == own[0]):
+        if not done and ix.msgid[k] == tlog_scan.MSG_SET_ATTITUDE_TARGET and ix.sysid[k] == own[0]:
             m = mav_rx.decode(bytearray(pkt))
             if m.time_boot_ms == target_ms and m.type_mask == convert.TYPE_MASK_RATES:
                 m.thrust = min(1.0, m.thrust + 0.125)
@@ -199,8 +252,23 @@ def test_replay_with_another_controller_says_so_and_differs(demo_log, tmp_path, 
 
 def test_a_pid_demo_flight_replays_exactly(tmp_path):
     log = tmp_path / "log"
-    p = _run([PY, "-m", "offboard", "demo", "--controller", "pid", "--seed", "1",
-              "--duration", "3", "--log", str(log), "--quiet"])
+    p = _run(
+        [
+            PY,
+            "-m",
+            "offboard",
+            "demo",
+            "--controller",
+            "pid",
+            "--seed",
+            "1",
+            "--duration",
+            "3",
+            "--log",
+            str(log),
+            "--quiet",
+        ]
+    )
     assert p.returncode == 0, p.stderr[-3000:]
     assert json.loads((log / "run.json").read_text())["config"]["controller"] == "pid"
     code, r = replay_json(tmp_path, log / "offboard.tlog")

@@ -24,13 +24,17 @@ from offboard.link import tlog_scan as ts
 def _conserved(ix: ts.TlogIndex) -> None:
     """Every byte is a record, garbage or the truncated tail."""
     assert 8 * ix.count + int(ix.length.sum()) + ix.garbage_bytes + ix.truncated_bytes == len(
-        ix.data)
+        ix.data
+    )
 
 
 def test_v1_v2_and_signed_records_are_indexed_with_their_headers():
-    recs = merge(flight_records(2.0, version=1, sysid=1),
-                 flight_records(2.0, version=2, sysid=2, key=KEY),
-                 flight_records(2.0, version=2, sysid=3), gcs_records(2.0))
+    recs = merge(
+        flight_records(2.0, version=1, sysid=1),
+        flight_records(2.0, version=2, sysid=2, key=KEY),
+        flight_records(2.0, version=2, sysid=3),
+        gcs_records(2.0),
+    )
     ix = ts.scan_bytes(tlog_bytes(recs))
     _conserved(ix)
     assert ix.count == len(recs) and ix.garbage_bytes == 0 and ix.truncated_bytes == 0
@@ -40,12 +44,15 @@ def test_v1_v2_and_signed_records_are_indexed_with_their_headers():
     assert set(ix.version[ix.sysid == 1]) == {1} and set(ix.version[ix.sysid != 1]) == {2}
     assert ix.signed[ix.sysid == 2].all() and not ix.signed[ix.sysid != 2].any()
     s = ts.summarize(ix)
-    assert s.mavlink_versions == {"1": int((ix.sysid == 1).sum()),
-                                  "2": int((ix.sysid != 1).sum())}
+    assert s.mavlink_versions == {"1": int((ix.sysid == 1).sum()), "2": int((ix.sysid != 1).sum())}
     assert s.signed == int((ix.sysid == 2).sum())
     assert s.by_type["LOCAL_POSITION_NED"] == 120 and s.by_type["HEARTBEAT"] == 8
-    assert s.by_system == {"1/1": int((ix.sysid == 1).sum()), "2/1": int((ix.sysid == 2).sum()),
-                           "3/1": int((ix.sysid == 3).sum()), "255/190": 2}
+    assert s.by_system == {
+        "1/1": int((ix.sysid == 1).sum()),
+        "2/1": int((ix.sysid == 2).sum()),
+        "3/1": int((ix.sysid == 3).sum()),
+        "255/190": 2,
+    }
     assert [a.system_id for a in ts.autopilots(ix)] == [1, 2, 3]  # the GCS is not one
 
 
@@ -82,8 +89,9 @@ def test_garbage_in_the_middle_is_skipped_and_every_record_is_kept():
         pieces.append(struct.pack(">Q", t) + p)
         if k in (10, 50, 51, 100):
             # random bytes, including start bytes that do not line up
-            g = bytes(rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(rng.randrange(
-                1, 300)))
+            g = bytes(
+                rng.choice([0xFD, 0xFE, rng.randrange(256)]) for _ in range(rng.randrange(1, 300))
+            )
             pieces.append(g)
             garbage += len(g)
     ix = ts.scan_bytes(b"".join(pieces))
@@ -111,12 +119,17 @@ def test_mavproxy_link_bits_in_the_timestamps_change_nothing_but_the_timestamps(
 
 
 def test_autopilot_choice_needs_compid_1_a_real_autopilot_and_positions():
-    recs = merge(flight_records(2.0, sysid=1, positions=False, autopilot=ARDUPILOT),
-                 flight_records(2.0, sysid=7), gcs_records(2.0))
+    recs = merge(
+        flight_records(2.0, sysid=1, positions=False, autopilot=ARDUPILOT),
+        flight_records(2.0, sysid=7),
+        gcs_records(2.0),
+    )
     ix = ts.scan_bytes(tlog_bytes(recs))
     aps = ts.autopilots(ix)
     assert [(a.system_id, a.autopilot, a.position_samples) for a in aps] == [
-        (1, ARDUPILOT, 0), (7, 12, 40)]
+        (1, ARDUPILOT, 0),
+        (7, 12, 40),
+    ]
     s = ts.summarize(ix)
     assert s.position_samples == 40 and s.rates_hz["LOCAL_POSITION_NED"] > 0
     assert ts.summarize(ix, system_id=1).position_samples == 0
@@ -124,8 +137,10 @@ def test_autopilot_choice_needs_compid_1_a_real_autopilot_and_positions():
 
 def test_largest_gaps_are_reported_largest_first():
     recs = flight_records(4.0, rate_hz=10)
-    recs = [(t + (3_000_000 if k > 20 else 0) + (7_000_000 if k > 60 else 0), p)
-            for k, (t, p) in enumerate(recs)]
+    recs = [
+        (t + (3_000_000 if k > 20 else 0) + (7_000_000 if k > 60 else 0), p)
+        for k, (t, p) in enumerate(recs)
+    ]
     s = ts.summarize(ts.scan_bytes(tlog_bytes(recs)))
     assert s.largest_gaps[0]["gap_s"] > 7.0 and 3.0 < s.largest_gaps[1]["gap_s"] < 3.2
     assert s.position_gaps[0]["gap_s"] > 7.0
@@ -140,8 +155,9 @@ def test_any_bytes_scan_without_an_exception(data):
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 150), st.binary(max_size=60)), max_size=6),
-       st.integers(0, 40))
+@given(
+    st.lists(st.tuples(st.integers(0, 150), st.binary(max_size=60)), max_size=6), st.integers(0, 40)
+)
 def test_garbage_anywhere_keeps_scanning(inserts, cut):
     recs = flight_records(1.0, rate_hz=10)
     blobs = [struct.pack(">Q", t) + p for t, p in recs]

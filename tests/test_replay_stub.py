@@ -72,10 +72,26 @@ def test_replay_plays_at_the_recorded_timing_and_acks_commands(tmp_path):
     port = sock.getsockname()[1]
     js = tmp_path / "stub.json"
     t0 = time.monotonic()
-    proc = subprocess.Popen([PY, "-m", "sitl_stub", "--replay", str(tlog), "--speed", "4",
-                             "--connect", f"udpout:127.0.0.1:{port}", "--json", str(js)],
-                            stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
-                            stdin=subprocess.DEVNULL, env=ENV)
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "sitl_stub",
+            "--replay",
+            str(tlog),
+            "--speed",
+            "4",
+            "--connect",
+            f"udpout:127.0.0.1:{port}",
+            "--json",
+            str(js),
+        ],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        env=ENV,
+    )
     try:
         assert proc.stderr is not None
         line = proc.stderr.readline()
@@ -85,10 +101,18 @@ def test_replay_plays_at_the_recorded_timing_and_acks_commands(tmp_path):
         data, stub_addr = sock.recvfrom(65535)  # the first packet
         first = rx.parse_buffer(data)
         _, tx = packer(2, 245, 191)
-        sock.sendto(bytes(d2.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0)
-                          .pack(tx)), stub_addr)
-        sock.sendto(bytes(d2.MAVLink_set_attitude_target_message(
-            10, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.5).pack(tx)), stub_addr)
+        sock.sendto(
+            bytes(d2.MAVLink_command_long_message(1, 1, 176, 0, 1, 6, 0, 0, 0, 0, 0).pack(tx)),
+            stub_addr,
+        )
+        sock.sendto(
+            bytes(
+                d2.MAVLink_set_attitude_target_message(
+                    10, 1, 1, 128, [1, 0, 0, 0], 0, 0, 0, 0.5
+                ).pack(tx)
+            ),
+            stub_addr,
+        )
         got = [m for m, _ in _receive_all(sock, 3.0)] + list(first or [])
         assert proc.wait(30) == 0
         elapsed = time.monotonic() - t0
@@ -112,10 +136,24 @@ def test_replay_plays_at_the_recorded_timing_and_acks_commands(tmp_path):
 
 def test_udpin_replay_waits_for_a_peer(tmp_path):
     tlog = recorded_log(tmp_path)
-    proc = subprocess.Popen([PY, "-m", "sitl_stub", "--replay", str(tlog), "--speed", "20",
-                             "--connect", "udpin:127.0.0.1:0"], stderr=subprocess.PIPE,
-                            stdout=subprocess.DEVNULL, text=True, stdin=subprocess.DEVNULL,
-                            env=ENV)
+    proc = subprocess.Popen(
+        [
+            PY,
+            "-m",
+            "sitl_stub",
+            "--replay",
+            str(tlog),
+            "--speed",
+            "20",
+            "--connect",
+            "udpin:127.0.0.1:0",
+        ],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+        stdin=subprocess.DEVNULL,
+        env=ENV,
+    )
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     try:
         assert proc.stderr is not None
@@ -124,8 +162,9 @@ def test_udpin_replay_waits_for_a_peer(tmp_path):
         time.sleep(0.3)
         assert proc.poll() is None  # nobody talked yet: nothing played, still waiting
         _, tx = packer(2, 245, 191)
-        sock.sendto(bytes(d2.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3).pack(tx)),
-                    ("127.0.0.1", port))
+        sock.sendto(
+            bytes(d2.MAVLink_heartbeat_message(18, 8, 0, 0, 4, 3).pack(tx)), ("127.0.0.1", port)
+        )
         got = _receive_all(sock, 3.0)
         assert proc.wait(30) == 0
     finally:
@@ -136,20 +175,24 @@ def test_udpin_replay_waits_for_a_peer(tmp_path):
     assert sum(1 for m, _ in got if m.get_type() == "LOCAL_POSITION_NED") == 40
 
 
-@pytest.mark.parametrize("args,words", [
-    (["--replay", "/nonexistent.tlog"], "cannot read"),
-    (["--replay", "EMPTY"], "empty"),
-    (["--replay", "REC", "--speed", "0"], "--speed"),
-    (["--replay", "REC", "--system", "7"], "no autopilot with system id 7"),
-    (["--speed", "2"], "need --replay"),
-])
+@pytest.mark.parametrize(
+    "args,words",
+    [
+        (["--replay", "/nonexistent.tlog"], "cannot read"),
+        (["--replay", "EMPTY"], "empty"),
+        (["--replay", "REC", "--speed", "0"], "--speed"),
+        (["--replay", "REC", "--system", "7"], "no autopilot with system id 7"),
+        (["--speed", "2"], "need --replay"),
+    ],
+)
 def test_replay_bad_input_is_one_line_exit_2(tmp_path, args, words):
     empty = tmp_path / "empty.tlog"
     empty.write_bytes(b"")
     rec = recorded_log(tmp_path)
     args = [str(empty) if a == "EMPTY" else str(rec) if a == "REC" else a for a in args]
-    p = subprocess.run([PY, "-m", "sitl_stub", *args], capture_output=True, text=True,
-                       timeout=60, env=ENV)
+    p = subprocess.run(
+        [PY, "-m", "sitl_stub", *args], capture_output=True, text=True, timeout=60, env=ENV
+    )
     assert p.returncode == 2
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and words in lines[0] and "Traceback" not in p.stderr

@@ -127,18 +127,30 @@ def from_gcs(msg: mavlink2.MAVLink_message) -> mavlink2.MAVLink_message:
     return msg
 
 
-def sp_msg(thrust: float, mask: int = 128, q: list[float] | None = None,
-           rates: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> mavlink2.MAVLink_message:
-    return from_gcs(mavlink2.MAVLink_set_attitude_target_message(
-        0, 1, 1, mask, q or [1.0, 0.0, 0.0, 0.0], *rates, thrust))
+def sp_msg(
+    thrust: float,
+    mask: int = 128,
+    q: list[float] | None = None,
+    rates: tuple[float, float, float] = (0.0, 0.0, 0.0),
+) -> mavlink2.MAVLink_message:
+    return from_gcs(
+        mavlink2.MAVLink_set_attitude_target_message(
+            0, 1, 1, mask, q or [1.0, 0.0, 0.0, 0.0], *rates, thrust
+        )
+    )
 
 
 def cmd_msg(command: int, *p: float) -> mavlink2.MAVLink_message:
     return from_gcs(mavlink2.MAVLink_command_long_message(1, 1, command, 0, *params(*p)))
 
 
-def run(v: Vehicle, seconds: float, thrust: float | None = None, mask: int = 128,
-        q: list[float] | None = None) -> None:
+def run(
+    v: Vehicle,
+    seconds: float,
+    thrust: float | None = None,
+    mask: int = 128,
+    q: list[float] | None = None,
+) -> None:
     for i in range(round(seconds * 1000)):
         if thrust is not None and i % 20 == 0:
             assert v.handle(sp_msg(thrust, mask, q))[1] is None
@@ -175,8 +187,9 @@ def test_vehicle_rejects_bad_setpoints_without_applying_them() -> None:
         "thrust_out_of_range": sp_msg(1.5),
         "thrust_ignored": sp_msg(0.5, mask=128 | 64),
         "bad_quaternion": sp_msg(0.5, mask=7, q=[0.0, 0.0, 0.0, 0.0]),
-        "other_target": from_gcs(mavlink2.MAVLink_set_attitude_target_message(
-            0, 2, 1, 128, [1.0, 0, 0, 0], 0, 0, 0, 0.5)),
+        "other_target": from_gcs(
+            mavlink2.MAVLink_set_attitude_target_message(0, 2, 1, 128, [1.0, 0, 0, 0], 0, 0, 0, 0.5)
+        ),
     }
     inf_rates = sp_msg(0.5, rates=(math.inf, 0.0, 0.0))
     for reason, msg in cases.items():

@@ -17,8 +17,10 @@ from stub_helpers import Client, StubProcess, fly_lockstep, mav, read_truth, stu
 from offboard.model.params import VehicleParams
 from sitl_stub.__main__ import main
 
-TRUTH_COLUMNS = ("t_s,pos_n_m,pos_e_m,pos_d_m,vel_n_m_s,vel_e_m_s,vel_d_m_s,roll_rad,pitch_rad,"
-                 "yaw_rad,thrust_cmd,mode,armed").split(",")
+TRUTH_COLUMNS = (
+    "t_s,pos_n_m,pos_e_m,pos_d_m,vel_n_m_s,vel_e_m_s,vel_d_m_s,roll_rad,pitch_rad,"
+    "yaw_rad,thrust_cmd,mode,armed"
+).split(",")
 
 
 @pytest.mark.parametrize(
@@ -43,8 +45,9 @@ TRUTH_COLUMNS = ("t_s,pos_n_m,pos_e_m,pos_d_m,vel_n_m_s,vel_e_m_s,vel_d_m_s,roll
         ["--no-such-flag"],
     ],
 )
-def test_bad_flags_are_one_line_and_exit_2(argv: list[str], capsys: pytest.CaptureFixture[str],
-                                           tmp_path: Path) -> None:
+def test_bad_flags_are_one_line_and_exit_2(
+    argv: list[str], capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
     try:
         code = main(argv)
     except SystemExit as exc:
@@ -85,8 +88,9 @@ def test_config_gives_the_vehicle_its_true_parameters(tmp_path: Path) -> None:
             return 0.0, (0.0, 0.0, 0.0)
         return (0.8 if t_ms < 1500 else nominal), (0.0, 0.0, 0.0)
 
-    with stub_thread("--lockstep", "--config", str(cfg), "--no-noise", "--log",
-                     str(tmp_path)) as srv:
+    with stub_thread(
+        "--lockstep", "--config", str(cfg), "--no-noise", "--log", str(tmp_path)
+    ) as srv:
         assert srv.vehicle.p.mass_kg == 0.5
         fly_lockstep(Client(srv.local_address[1]), policy, until_ms=4000)
     rows = read_truth(tmp_path / "truth.csv")
@@ -125,7 +129,8 @@ def test_process_records_and_sigterm(tmp_path: Path) -> None:
     assert len(rows) > 20 and rows[-1]["mode"] == "OFFBOARD" and rows[-1]["armed"] == "1"
     # the tlog: both directions, readable by pymavlink and by mavlogdump
     conn = __import__("pymavlink.mavutil", fromlist=["x"]).mavlink_connection(
-        str(log / "vehicle.tlog"))
+        str(log / "vehicle.tlog")
+    )
     seen: dict[tuple[str, int], int] = {}
     stamps = []
     while (m := conn.recv_match()) is not None:
@@ -138,9 +143,13 @@ def test_process_records_and_sigterm(tmp_path: Path) -> None:
     assert seen[("SET_ATTITUDE_TARGET", 255)] == 30 and seen[("COMMAND_ACK", 1)] >= 2
     assert seen[("LOCAL_POSITION_NED", 1)] > 20
     assert stamps == sorted(stamps) and abs(stamps[-1] - time.time()) < 60
-    dump = subprocess.run(["mavlogdump.py", "--types", "COMMAND_ACK", str(log / "vehicle.tlog")],
-                          capture_output=True, text=True, timeout=60,
-                          env={**os.environ, "MAVLINK20": "1"})
+    dump = subprocess.run(
+        ["mavlogdump.py", "--types", "COMMAND_ACK", str(log / "vehicle.tlog")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env={**os.environ, "MAVLINK20": "1"},
+    )
     assert dump.returncode == 0 and "COMMAND_ACK" in dump.stdout
 
 
@@ -168,16 +177,41 @@ def test_signed_tlog_has_signatures_stripped(tmp_path: Path) -> None:
 
 def test_duration_and_sigint(tmp_path: Path) -> None:
     out = tmp_path / "a.json"
-    proc = subprocess.run([sys.executable, "-m", "sitl_stub", "--connect", "udpin:127.0.0.1:0",
-                           "--duration", "0.3", "--json", str(out)],
-                          capture_output=True, text=True, timeout=30)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "sitl_stub",
+            "--connect",
+            "udpin:127.0.0.1:0",
+            "--duration",
+            "0.3",
+            "--json",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
     assert proc.returncode == 0 and proc.stderr.count("\n") == 1
     assert json.loads(out.read_text())["sim_time_s"] == pytest.approx(0.3)
     # SIGINT (Ctrl-C) ends it cleanly too; udpout to a port nobody listens on is fine
     out2 = tmp_path / "b.json"
-    p = subprocess.Popen([sys.executable, "-m", "sitl_stub", "--connect", "udpout:127.0.0.1:9",
-                          "--json", str(out2), "--log", str(tmp_path / "b")],
-                         stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "sitl_stub",
+            "--connect",
+            "udpout:127.0.0.1:9",
+            "--json",
+            str(out2),
+            "--log",
+            str(tmp_path / "b"),
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     assert p.stderr is not None
     line = p.stderr.readline()
     assert "sending to udp 127.0.0.1:9" in line

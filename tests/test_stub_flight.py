@@ -73,9 +73,19 @@ def test_offboard_loss_trips_the_failsafe_on_time(tmp_path: Path) -> None:
     """Lockstep, a controller that stops answering: the failsafe trips 1.0 s (simulated) after
     the last setpoint, shows in HEARTBEAT, holds, then lands and disarms."""
     timeout_s = 1.0
-    with stub_thread("--lockstep", "--seed", "2", "--log", str(tmp_path), "--failsafe-hold-s",
-                     "0.5", "--offboard-loss-timeout", str(timeout_s),
-                     "--lockstep-timeout-s", "0.3") as srv:
+    with stub_thread(
+        "--lockstep",
+        "--seed",
+        "2",
+        "--log",
+        str(tmp_path),
+        "--failsafe-hold-s",
+        "0.5",
+        "--offboard-loss-timeout",
+        str(timeout_s),
+        "--lockstep-timeout-s",
+        "0.3",
+    ) as srv:
         c = Client(srv.local_address[1])
         last_ms = fly_lockstep(c, takeoff_policy(0.7, 1500, HOVER), until_ms=2000)
         hb = c.wait_heartbeat(timeout=10, pred=lambda m: m.custom_mode == LOITER)
@@ -142,16 +152,14 @@ def test_lockstep_is_deterministic(tmp_path: Path) -> None:
 
 def test_lockstep_is_deterministic_with_link_faults(tmp_path: Path) -> None:
     """Loss, duplication and latency are seeded and paced by the simulated clock too."""
-    extra = ["--seed", "7", "--drop", "0.05", "--duplicate", "0.05", "--latency-ms", "20",
-             "--json"]
+    extra = ["--seed", "7", "--drop", "0.05", "--duplicate", "0.05", "--latency-ms", "20", "--json"]
     a = _scripted_run(tmp_path / "a", [*extra, str(tmp_path / "a.json")])
     b = _scripted_run(tmp_path / "b", [*extra, str(tmp_path / "b.json")])
     assert (tmp_path / "a" / "truth.csv").read_text() == (tmp_path / "b" / "truth.csv").read_text()
     assert a == b
     doc = json.loads((tmp_path / "a.json").read_text())
     assert doc["lockstep_fallbacks"] == 0
-    for key in ("link_dropped_in", "link_dropped_out", "link_duplicated_in",
-                "link_duplicated_out"):
+    for key in ("link_dropped_in", "link_dropped_out", "link_duplicated_in", "link_duplicated_out"):
         assert doc[key] > 0, key
     # Everything but packets_sent is paced by simulated time; before the first setpoint the
     # vehicle heartbeats on the wall clock, so a loaded machine may send one more.

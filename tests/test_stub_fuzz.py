@@ -67,8 +67,13 @@ def _idle_server() -> Server:
 
 def _state(srv: Server) -> tuple[object, ...]:
     a = srv.vehicle.autopilot
-    return (a.armed, a.mode_name, a.failsafe, a.counters.setpoints_valid,
-            tuple(srv.vehicle.plant.s.tolist()))
+    return (
+        a.armed,
+        a.mode_name,
+        a.failsafe,
+        a.counters.setpoints_valid,
+        tuple(srv.vehicle.plant.s.tolist()),
+    )
 
 
 @pytest.fixture(scope="module")
@@ -82,8 +87,12 @@ def idle() -> Iterator[Server]:
 PEER = ("127.0.0.1", 9)  # discard port: replies go nowhere
 
 
-@settings(max_examples=600, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=600,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(data=datagrams)
 def test_fuzzed_datagrams_are_counted_and_change_nothing(idle: Server, data: bytes) -> None:
     before = _state(idle)
@@ -100,13 +109,21 @@ def test_fuzzed_datagrams_are_counted_and_change_nothing(idle: Server, data: byt
 finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=32)
 
 
-@settings(max_examples=300, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(thrust=finite_or_not, rates=st.tuples(finite_or_not, finite_or_not, finite_or_not),
-       q=st.tuples(finite_or_not, finite_or_not, finite_or_not, finite_or_not),
-       mask=st.sampled_from([0, 7, 128, 128 | 64, 255]))
-def test_setpoint_fields_are_validated(idle: Server, thrust: float, rates: tuple[float, ...],
-                                       q: tuple[float, ...], mask: int) -> None:
+@settings(
+    max_examples=300,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
+@given(
+    thrust=finite_or_not,
+    rates=st.tuples(finite_or_not, finite_or_not, finite_or_not),
+    q=st.tuples(finite_or_not, finite_or_not, finite_or_not, finite_or_not),
+    mask=st.sampled_from([0, 7, 128, 128 | 64, 255]),
+)
+def test_setpoint_fields_are_validated(
+    idle: Server, thrust: float, rates: tuple[float, ...], q: tuple[float, ...], mask: int
+) -> None:
     """Valid packets with NaN/inf/huge fields: counted as rejected, never applied."""
     msg = mavlink2.MAVLink_set_attitude_target_message(0, 1, 1, mask, list(q), *rates, thrust)
     a = idle.vehicle.autopilot
@@ -137,8 +154,12 @@ def live() -> Iterator[Server]:
         yield srv
 
 
-@settings(max_examples=150, deadline=None, database=None,
-          suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(
+    max_examples=150,
+    deadline=None,
+    database=None,
+    suppress_health_check=[HealthCheck.function_scoped_fixture],
+)
 @given(data=st.lists(datagrams, min_size=1, max_size=5))
 def test_fuzz_over_udp_leaves_the_vehicle_running(live: Server, data: list[bytes]) -> None:
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)

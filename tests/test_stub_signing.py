@@ -47,8 +47,9 @@ def test_unsigned_and_wrong_key_are_rejected(stub: Server) -> None:
 def test_replayed_packets_are_rejected(stub: Server) -> None:
     c = Client(stub.local_address[1], key=KEY)
     c.heartbeat()
-    packet = c.mav.command_long_encode(1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0,
-                                       0, 0).pack(c.mav)
+    packet = c.mav.command_long_encode(
+        1, 1, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+    ).pack(c.mav)
     c.raw(packet)
     ack = c.recv("COMMAND_ACK")
     assert ack is not None and ack.result == mav.MAV_RESULT_ACCEPTED

@@ -109,8 +109,10 @@ def test_every_command_gets_an_ack(stub: Server, client: Client) -> None:
     assert ack is not None and ack.command == c.MAV_CMD_NAV_LOITER_UNLIM and ack.result == ACCEPTED
     assert ack.target_system == 255 and ack.target_component == 190
     # a command for another system is not ours: no ACK, counted
-    assert client.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(2, 1), timeout=0.3,
-                          retries=1) is None
+    assert (
+        client.command(c.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(2, 1), timeout=0.3, retries=1)
+        is None
+    )
     assert stub.stats.packets_rejected.get("other_target", 0) >= 1
     assert not stub.vehicle.autopilot.armed
 
@@ -170,8 +172,9 @@ def test_message_interval_changes_are_measured(stub: Server, client: Client) -> 
     assert _spacing_ms(client, "ATTITUDE") == 10
 
 
-def test_offboard_denied_without_a_stream_and_accepted_with_one(stub: Server,
-                                                                client: Client) -> None:
+def test_offboard_denied_without_a_stream_and_accepted_with_one(
+    stub: Server, client: Client
+) -> None:
     port = stub.local_address[1]
     assert client.set_mode(6) == mav.MAV_RESULT_TEMPORARILY_REJECTED
     # a stream that ignores thrust is no proof of life

@@ -38,8 +38,13 @@ ABLATIONS = {
     "without disturbance observer": {"improved.disturbance_time_constant_s": 0.0},
 }
 ABLATION_SCENARIOS = ("paper", "wind", "mismatch")
-ABLATION_FIGURES = ("time_to_target_s", "rms_path_error_m", "final_distance_m",
-                    "saturated_fraction", "input_total_variation")
+ABLATION_FIGURES = (
+    "time_to_target_s",
+    "rms_path_error_m",
+    "final_distance_m",
+    "saturated_fraction",
+    "input_total_variation",
+)
 BENCH_PARTICLES = (20, 100, 1000)
 LABELS = {
     "time_to_target_s": "time to target s",
@@ -180,8 +185,13 @@ def main() -> int:
                                     keep_paths=True)  # fmt: skip
     ablation = {"improved (all changes)": {n: results["improved"][n] for n in ABLATION_SCENARIOS}}
     for name, over in ABLATIONS.items():
-        res, _ = run_comparison(with_overrides(cfg, **over), ["improved"],
-                                [SCENARIOS[n] for n in ABLATION_SCENARIOS], seeds, args.jobs)
+        res, _ = run_comparison(
+            with_overrides(cfg, **over),
+            ["improved"],
+            [SCENARIOS[n] for n in ABLATION_SCENARIOS],
+            seeds,
+            args.jobs,
+        )
         ablation[name] = res["improved"]
     compare_s = time.perf_counter() - t0
     timings = bench(cfg)

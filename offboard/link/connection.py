@@ -81,8 +81,9 @@ def signing_key(key_file: str | None, passphrase: str | None) -> bytes | None:
         except OSError as exc:
             raise LinkError(f"cannot read the signing key {key_file}: {exc.strerror}") from None
         if len(key) != 32:
-            raise LinkError(f"the signing key {key_file} must hold exactly 32 raw bytes, "
-                            f"it has {len(key)}")
+            raise LinkError(
+                f"the signing key {key_file} must hold exactly 32 raw bytes, it has {len(key)}"
+            )
         return key
     return None
 
@@ -106,7 +107,9 @@ class Connection:
         self.received = 0
         try:
             self.conn = mavutil.mavlink_connection(
-                self.url, source_system=source_system, source_component=source_component,
+                self.url,
+                source_system=source_system,
+                source_component=source_component,
                 autoreconnect=False,
             )
         except OSError as exc:
@@ -116,8 +119,13 @@ class Connection:
         self.conn.mav.robust_parsing = True
         if key is not None:
             # sign what we send; accept only correctly signed packets
-            self.conn.setup_signing(key, sign_outgoing=True, allow_unsigned_callback=None,
-                                    initial_timestamp=None, link_id=0)
+            self.conn.setup_signing(
+                key,
+                sign_outgoing=True,
+                allow_unsigned_callback=None,
+                initial_timestamp=None,
+                link_id=0,
+            )
 
     def fileno(self) -> int | None:
         fd = getattr(self.conn, "fd", None)

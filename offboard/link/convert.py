@@ -40,11 +40,25 @@ TYPE_MASK_ATTITUDE = IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE  # 7
 # --- PX4 modes ------------------------------------------------------------------------------
 
 PX4_MAIN_MODES = {
-    1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED",
-    8: "RATTITUDE", 9: "SIMPLE", 10: "TERMINATION",
+    1: "MANUAL",
+    2: "ALTCTL",
+    3: "POSCTL",
+    4: "AUTO",
+    5: "ACRO",
+    6: "OFFBOARD",
+    7: "STABILIZED",
+    8: "RATTITUDE",
+    9: "SIMPLE",
+    10: "TERMINATION",
 }
 PX4_AUTO_SUB_MODES = {
-    1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
+    1: "READY",
+    2: "TAKEOFF",
+    3: "LOITER",
+    4: "MISSION",
+    5: "RTL",
+    6: "LAND",
+    8: "FOLLOW_TARGET",
     9: "PRECLAND",
 }
 PX4_MAIN_OFFBOARD = 6
@@ -55,9 +69,23 @@ PX4_SUB_LAND = 6
 # --- ArduPilot Copter modes --------------------------------------------------------------------
 
 ARDUPILOT_MODES = {
-    0: "STABILIZE", 1: "ACRO", 2: "ALT_HOLD", 3: "AUTO", 4: "GUIDED", 5: "LOITER", 6: "RTL",
-    7: "CIRCLE", 9: "LAND", 11: "DRIFT", 13: "SPORT", 15: "AUTOTUNE", 16: "POSHOLD", 17: "BRAKE",
-    18: "THROW", 20: "GUIDED_NOGPS", 21: "SMART_RTL",
+    0: "STABILIZE",
+    1: "ACRO",
+    2: "ALT_HOLD",
+    3: "AUTO",
+    4: "GUIDED",
+    5: "LOITER",
+    6: "RTL",
+    7: "CIRCLE",
+    9: "LAND",
+    11: "DRIFT",
+    13: "SPORT",
+    15: "AUTOTUNE",
+    16: "POSHOLD",
+    17: "BRAKE",
+    18: "THROW",
+    20: "GUIDED_NOGPS",
+    21: "SMART_RTL",
 }
 ARDUPILOT_GUIDED_NOGPS = 20
 ARDUPILOT_LOITER = 5
@@ -65,8 +93,13 @@ ARDUPILOT_LAND = 9
 ARDUPILOT_GUID_OPTIONS_REAL_THRUST = 8  # GUID_OPTIONS bit 3: thrust is thrust, not climb rate
 
 MAV_RESULT_NAMES = {
-    0: "ACCEPTED", 1: "TEMPORARILY_REJECTED", 2: "DENIED", 3: "UNSUPPORTED", 4: "FAILED",
-    5: "IN_PROGRESS", 6: "CANCELLED",
+    0: "ACCEPTED",
+    1: "TEMPORARILY_REJECTED",
+    2: "DENIED",
+    3: "UNSUPPORTED",
+    4: "FAILED",
+    5: "IN_PROGRESS",
+    6: "CANCELLED",
 }
 
 
@@ -195,8 +228,11 @@ def finalize_command(
     """
     rates = np.asarray(cmd.rates_frd_rad_s, dtype=float)
     bad = rates.shape != (3,) or not cmd.is_finite()
-    chosen = Command(t_s, hover.thrust, hover.rates_frd_rad_s) if bad else Command(
-        t_s, float(cmd.thrust), rates)
+    chosen = (
+        Command(t_s, hover.thrust, hover.rates_frd_rad_s)
+        if bad
+        else Command(t_s, float(cmd.thrust), rates)
+    )
     return clamp_command(chosen, max_rate_rad_s), bad
 
 
@@ -215,8 +251,15 @@ def set_attitude_target(cmd: Command, target_system: int, target_component: int)
     """
     p, q, r = (float(x) for x in cmd.rates_frd_rad_s)
     return mavlink.MAVLink_set_attitude_target_message(
-        time_boot_ms(cmd.t_s), target_system, target_component, TYPE_MASK_RATES,
-        [1.0, 0.0, 0.0, 0.0], p, q, r, float(cmd.thrust),
+        time_boot_ms(cmd.t_s),
+        target_system,
+        target_component,
+        TYPE_MASK_RATES,
+        [1.0, 0.0, 0.0, 0.0],
+        p,
+        q,
+        r,
+        float(cmd.thrust),
     )
 
 
@@ -231,8 +274,15 @@ def level_attitude_target(
     yaw = yaw_rad if math.isfinite(yaw_rad) else 0.0
     q = [math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)]
     return mavlink.MAVLink_set_attitude_target_message(
-        time_boot_ms(t_s), target_system, target_component, TYPE_MASK_ATTITUDE, q,
-        0.0, 0.0, 0.0, float(min(max(thrust, 0.0), 1.0)),
+        time_boot_ms(t_s),
+        target_system,
+        target_component,
+        TYPE_MASK_ATTITUDE,
+        q,
+        0.0,
+        0.0,
+        0.0,
+        float(min(max(thrust, 0.0), 1.0)),
     )
 
 
@@ -262,8 +312,12 @@ def as_sent(cmd: Command) -> Command:
 def heartbeat() -> Any:
     """Our HEARTBEAT: an onboard controller, no autopilot of its own, active."""
     return mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
-        mavlink.MAV_STATE_ACTIVE, 3,
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+        mavlink.MAV_AUTOPILOT_INVALID,
+        0,
+        0,
+        mavlink.MAV_STATE_ACTIVE,
+        3,
     )
 
 
@@ -284,7 +338,8 @@ class CommandLong:
 def set_message_interval(msg_id: int, rate_hz: float, name: str) -> CommandLong:
     interval_us = 1e6 / rate_hz
     return CommandLong(
-        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (float(msg_id), interval_us, 0, 0, 0, 0, 0),
+        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+        (float(msg_id), interval_us, 0, 0, 0, 0, 0),
         f"stream {name} at {rate_hz:g} Hz",
     )
 
@@ -295,7 +350,8 @@ def set_mode(params: tuple[float, float, float], label: str) -> CommandLong:
 
 def arm_disarm(arm: bool) -> CommandLong:
     return CommandLong(
-        mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0),
+        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        (1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0),
         "arm" if arm else "disarm",
     )
 

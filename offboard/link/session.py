@@ -155,7 +155,11 @@ class Session:
     def streaming(self) -> bool:
         """Whether setpoints are to go out now (each sample answered, keep-alive running)."""
         return self.phase in (
-            Phase.STREAMING, Phase.OFFBOARD, Phase.ARMING, Phase.ACTIVE, Phase.LEAVING
+            Phase.STREAMING,
+            Phase.OFFBOARD,
+            Phase.ARMING,
+            Phase.ACTIVE,
+            Phase.LEAVING,
         )
 
     def telemetry_age_s(self, now: float) -> float:
@@ -269,8 +273,12 @@ class Session:
         if v is None or not (v.offboard or self.phase in (Phase.ACTIVE, Phase.ARMING)):
             self._finish(now, EXIT_INTERRUPTED if interrupted else EXIT_OK, None)
             return
-        self._set_phase(Phase.LEAVING, now, f"leaving {convert.offboard_label(v.kind)}: "
-                        f"asking for {'land' if self.s.land else 'hold'}")
+        self._set_phase(
+            Phase.LEAVING,
+            now,
+            f"leaving {convert.offboard_label(v.kind)}: "
+            f"asking for {'land' if self.s.land else 'hold'}",
+        )
         self._clear_commands()
         self._request(self._exit_request(), self._on_leave_ack)
 
@@ -295,8 +303,9 @@ class Session:
         self.exit_code = code
         self.reason = reason
         self._clear_commands()
-        self._set_phase(Phase.FAILED if code not in (EXIT_OK, EXIT_INTERRUPTED) else Phase.DONE,
-                        now)
+        self._set_phase(
+            Phase.FAILED if code not in (EXIT_OK, EXIT_INTERRUPTED) else Phase.DONE, now
+        )
         if reason and code not in (EXIT_OK, EXIT_INTERRUPTED):
             self._event("error", reason)
 
@@ -396,8 +405,12 @@ class Session:
             self._offboard_confirmed(now)
         elif ph == Phase.ARMING:
             if not v.offboard:
-                self._fail(now, EXIT_REFUSED, f"the vehicle left {convert.offboard_label(v.kind)} "
-                                              f"before it was armed (now {v.mode})")
+                self._fail(
+                    now,
+                    EXIT_REFUSED,
+                    f"the vehicle left {convert.offboard_label(v.kind)} "
+                    f"before it was armed (now {v.mode})",
+                )
             elif v.armed:
                 self._armed(now)
         elif ph == Phase.ACTIVE:
@@ -421,17 +434,26 @@ class Session:
     def _connected(self, now: float) -> None:
         v = self.vehicle
         arm = "armed" if v.armed else "disarmed"
-        self._set_phase(Phase.STREAMING, now,
-                        f"connected: {v.autopilot_name} system {v.system_id}, mode {v.mode}, {arm}")
+        self._set_phase(
+            Phase.STREAMING,
+            now,
+            f"connected: {v.autopilot_name} system {v.system_id}, mode {v.mode}, {arm}",
+        )
         if v.kind is None:
-            self._fail(now, EXIT_REFUSED,
-                       f"the autopilot is neither PX4 nor ArduPilot (MAV_AUTOPILOT {v.autopilot}): "
-                       "its modes are unknown, refusing to fly it")
+            self._fail(
+                now,
+                EXIT_REFUSED,
+                f"the autopilot is neither PX4 nor ArduPilot (MAV_AUTOPILOT {v.autopilot}): "
+                "its modes are unknown, refusing to fly it",
+            )
             return
         if v.offboard and v.armed:
-            self._fail(now, EXIT_REFUSED,
-                       f"the vehicle is already armed in {v.mode}: another program may be flying "
-                       "it; refusing to take over (switch it to a hold mode first)")
+            self._fail(
+                now,
+                EXIT_REFUSED,
+                f"the vehicle is already armed in {v.mode}: another program may be flying "
+                "it; refusing to take over (switch it to a hold mode first)",
+            )
             return
         if v.kind == convert.ARDUPILOT:
             self._event(
@@ -440,8 +462,9 @@ class Session:
                 "demand (0.5 = hold altitude) unless GUID_OPTIONS bit 3 (value 8) is set; this "
                 "controller sends real normalized thrust, so set GUID_OPTIONS=8 first",
             )
-            self._outbox.append(convert.param_request_read(v.system_id, v.component_id,
-                                                           "GUID_OPTIONS"))
+            self._outbox.append(
+                convert.param_request_read(v.system_id, v.component_id, "GUID_OPTIONS")
+            )
         if self.banner:
             self._outbox.append(convert.statustext(self.banner))
         rate = self.s.control_rate_hz
@@ -461,8 +484,10 @@ class Session:
             self._fail(now, EXIT_REFUSED, self._refusal(req.label, result, ""))
             return
         what = "no answer" if result is None else convert.MAV_RESULT_NAMES.get(result, str(result))
-        self._event("warning", f"the vehicle did not accept '{req.label}' ({what}); "
-                               "flying with its default rate")
+        self._event(
+            "warning",
+            f"the vehicle did not accept '{req.label}' ({what}); flying with its default rate",
+        )
 
     def _timers(self, now: float) -> None:
         ph = self.phase
@@ -473,14 +498,21 @@ class Session:
         if ph == Phase.STREAMING:
             if self._last_sample_at is None:
                 if now - self._phase_since > self.s.telemetry_timeout_s:
-                    self._fail(now, EXIT_REFUSED,
-                               f"no LOCAL_POSITION_NED from the vehicle in "
-                               f"{self.s.telemetry_timeout_s:g} s: it needs a local position "
-                               "estimate (PX4: EKF2 with a position source; ArduPilot: EKF origin "
-                               "set)" + self._signing_hint())
+                    self._fail(
+                        now,
+                        EXIT_REFUSED,
+                        f"no LOCAL_POSITION_NED from the vehicle in "
+                        f"{self.s.telemetry_timeout_s:g} s: it needs a local position "
+                        "estimate (PX4: EKF2 with a position source; ArduPilot: EKF origin "
+                        "set)" + self._signing_hint(),
+                    )
                 return
-            ready = (now - self._phase_since >= self.s.setpoint_lead_s
-                     and age <= self.s.stale_hover_s and self._pending is None and not self._queue)
+            ready = (
+                now - self._phase_since >= self.s.setpoint_lead_s
+                and age <= self.s.stale_hover_s
+                and self._pending is None
+                and not self._queue
+            )
             if ready:
                 self._request_offboard(now)
             return
@@ -488,31 +520,47 @@ class Session:
             if self._confirm_deadline is not None and now > self._confirm_deadline:
                 v = self.vehicle
                 what = f"mode {v.mode}" if ph == Phase.OFFBOARD else "disarmed"
-                self._fail(now, EXIT_REFUSED,
-                           f"the vehicle accepted '{self._confirm_label}' but its heartbeat still "
-                           f"reports {what} after {self.s.confirm_timeout_s:g} s")
+                self._fail(
+                    now,
+                    EXIT_REFUSED,
+                    f"the vehicle accepted '{self._confirm_label}' but its heartbeat still "
+                    f"reports {what} after {self.s.confirm_timeout_s:g} s",
+                )
                 return
             if age > self.s.stale_abort_s:
-                self._fail(now, EXIT_REFUSED, f"telemetry lost during the {ph.value} step "
-                                              f"(no LOCAL_POSITION_NED for {age:.1f} s)")
+                self._fail(
+                    now,
+                    EXIT_REFUSED,
+                    f"telemetry lost during the {ph.value} step "
+                    f"(no LOCAL_POSITION_NED for {age:.1f} s)",
+                )
             return
         if ph == Phase.ACTIVE:
             if age > self.s.stale_abort_s:
-                self._failsafe(now, f"telemetry lost: no LOCAL_POSITION_NED for {age:.1f} s "
-                                    "(vehicle gone or link down)")
+                self._failsafe(
+                    now,
+                    f"telemetry lost: no LOCAL_POSITION_NED for {age:.1f} s "
+                    "(vehicle gone or link down)",
+                )
             return
         if ph == Phase.LEAVING and now - self._phase_since > self.s.leave_timeout_s:
             v = self.vehicle
-            self._finish(now, EXIT_REFUSED,
-                         f"the vehicle stayed in {v.mode} {self.s.leave_timeout_s:g} s after "
-                         "being asked to leave; stopped streaming, its offboard-loss failsafe "
-                         "takes over")
+            self._finish(
+                now,
+                EXIT_REFUSED,
+                f"the vehicle stayed in {v.mode} {self.s.leave_timeout_s:g} s after "
+                "being asked to leave; stopped streaming, its offboard-loss failsafe "
+                "takes over",
+            )
             return
         if ph == Phase.LANDING:
             self._check_landed(now)
             if not self.finished and now - self._phase_since > self.s.land_timeout_s:
-                self._finish(now, EXIT_REFUSED, f"not landed {self.s.land_timeout_s:g} s after "
-                                                "the land request")
+                self._finish(
+                    now,
+                    EXIT_REFUSED,
+                    f"not landed {self.s.land_timeout_s:g} s after the land request",
+                )
 
     def _connecting_timers(self, now: float) -> None:
         waited = now - (self._started if self._started is not None else now)
@@ -524,25 +572,34 @@ class Session:
             if bad is not None:
                 self._fail(now, EXIT_REFUSED, self._signature_message())
                 return
-            self._fail(now, EXIT_NO_VEHICLE,
-                       f"no heartbeat from an autopilot within {self.s.connect_timeout_s:g} s: is "
-                       "the vehicle running, and sending to this address and port?")
+            self._fail(
+                now,
+                EXIT_NO_VEHICLE,
+                f"no heartbeat from an autopilot within {self.s.connect_timeout_s:g} s: is "
+                "the vehicle running, and sending to this address and port?",
+            )
 
     def _signature_message(self) -> str:
         c = self.counters
         if c.bad_signatures and self.signing:
-            return (f"refused: {c.bad_signatures} packets from the vehicle carry a signature that "
-                    "does not match our key: the signing keys differ (check --signing-key / "
-                    "--signing-passphrase against the vehicle's)")
-        return (f"refused: {c.unsigned_rejected} unsigned packets from the vehicle were rejected "
-                "because a signing key was given; the vehicle does not sign (set up signing on "
-                "the vehicle or fly without a key)")
+            return (
+                f"refused: {c.bad_signatures} packets from the vehicle carry a signature that "
+                "does not match our key: the signing keys differ (check --signing-key / "
+                "--signing-passphrase against the vehicle's)"
+            )
+        return (
+            f"refused: {c.unsigned_rejected} unsigned packets from the vehicle were rejected "
+            "because a signing key was given; the vehicle does not sign (set up signing on "
+            "the vehicle or fly without a key)"
+        )
 
     def _signing_hint(self) -> str:
         v = self.vehicle
         if v is not None and v.signed and not self.signing:
-            return ("; the vehicle signs its packets and we have no key, so it ignores us: pass "
-                    "--signing-key or --signing-passphrase")
+            return (
+                "; the vehicle signs its packets and we have no key, so it ignores us: pass "
+                "--signing-key or --signing-passphrase"
+            )
         return ""
 
     def _keepalive(self, now: float) -> None:
@@ -558,16 +615,18 @@ class Session:
                 self._stale_warned = True
                 self._event("warning", f"telemetry late ({age:.2f} s): commanding a level hover")
             yaw = float(obs.euler_rad[2]) if obs is not None and obs.euler_rad is not None else 0.0
-            msg = convert.level_attitude_target(t_s, yaw, self.hover_thrust, v.system_id,
-                                                v.component_id)
+            msg = convert.level_attitude_target(
+                t_s, yaw, self.hover_thrust, v.system_id, v.component_id
+            )
             self.counters.stale_hovers += 1
         elif self.controlling and self._last_command is not None:
             msg = convert.set_attitude_target(self._last_command, v.system_id, v.component_id)
             self.counters.keepalive_resends += 1
         elif self.phase in (Phase.LEAVING, Phase.ACTIVE):
             yaw = float(obs.euler_rad[2]) if obs is not None and obs.euler_rad is not None else 0.0
-            msg = convert.level_attitude_target(t_s, yaw, self.hover_thrust, v.system_id,
-                                                v.component_id)
+            msg = convert.level_attitude_target(
+                t_s, yaw, self.hover_thrust, v.system_id, v.component_id
+            )
             self.counters.keepalive_resends += 1
         else:
             msg = convert.set_attitude_target(self.hover(t_s), v.system_id, v.component_id)
@@ -604,17 +663,23 @@ class Session:
     def _offboard_hint(self) -> str:
         v = self.vehicle
         if v.kind == convert.ARDUPILOT:
-            return ("check that the copter is ready for GUIDED_NOGPS (pre-arm checks, EKF) and "
-                    "that SET_ATTITUDE_TARGET reaches it")
-        return ("PX4 needs a steady SET_ATTITUDE_TARGET stream before OFFBOARD and a valid local "
-                "position; check the link rate and COM_RC_IN_MODE / the position estimate")
+            return (
+                "check that the copter is ready for GUIDED_NOGPS (pre-arm checks, EKF) and "
+                "that SET_ATTITUDE_TARGET reaches it"
+            )
+        return (
+            "PX4 needs a steady SET_ATTITUDE_TARGET stream before OFFBOARD and a valid local "
+            "position; check the link rate and COM_RC_IN_MODE / the position estimate"
+        )
 
     def _refusal(self, label: str, result: int | None, hint: str) -> str:
         said = self.telemetry.last_statustext
         tail = f"; the vehicle last said: '{said}'" if said else ""
         if result is None:
-            return (f"the vehicle did not answer '{label}' after {self.s.ack_attempts} tries: "
-                    "check the link (and signing)" + self._signing_hint() + tail)
+            return (
+                f"the vehicle did not answer '{label}' after {self.s.ack_attempts} tries: "
+                "check the link (and signing)" + self._signing_hint() + tail
+            )
         name = convert.MAV_RESULT_NAMES.get(result, str(result))
         return f"the vehicle refused to {label} ({name}): {hint}{tail}"
 
@@ -637,9 +702,16 @@ class Session:
             if result == mavlink.MAV_RESULT_ACCEPTED:
                 self._confirm_deadline = t + self.s.confirm_timeout_s
                 return
-            self._fail(t, EXIT_REFUSED, self._refusal(
-                "arm", result, "check the pre-arm checks (the vehicle must be landed, healthy "
-                "and in a mode that allows arming)"))
+            self._fail(
+                t,
+                EXIT_REFUSED,
+                self._refusal(
+                    "arm",
+                    result,
+                    "check the pre-arm checks (the vehicle must be landed, healthy "
+                    "and in a mode that allows arming)",
+                ),
+            )
 
         self._request(req, done)
 
@@ -652,9 +724,15 @@ class Session:
         if result == mavlink.MAV_RESULT_ACCEPTED:
             return  # the heartbeat confirms the switch (see _heartbeat)
         v = self.vehicle
-        self._finish(now, EXIT_REFUSED, self._refusal(
-            self._exit_request().label, result,
-            f"it stays in {v.mode}; stopped streaming, its offboard-loss failsafe takes over"))
+        self._finish(
+            now,
+            EXIT_REFUSED,
+            self._refusal(
+                self._exit_request().label,
+                result,
+                f"it stays in {v.mode}; stopped streaming, its offboard-loss failsafe takes over",
+            ),
+        )
 
     def _check_landed(self, now: float) -> None:
         v = self.vehicle
@@ -668,7 +746,8 @@ class Session:
 
             def done(result: int | None, t: float) -> None:
                 if result != mavlink.MAV_RESULT_ACCEPTED:
-                    self._finish(t, EXIT_REFUSED, self._refusal("disarm", result,
-                                                                "disarm it by hand"))
+                    self._finish(
+                        t, EXIT_REFUSED, self._refusal("disarm", result, "disarm it by hand")
+                    )
 
             self._request(convert.arm_disarm(False), done)

@@ -165,20 +165,29 @@ class FlightSample:
     recorded: Any | None = None  # offboard.interfaces.Command
 
 
-def read_flight(path: str | Path, own_system: int | None = None, own_component: int | None = None,
-                system_id: int | None = None) -> list[FlightSample]:
+def read_flight(
+    path: str | Path,
+    own_system: int | None = None,
+    own_component: int | None = None,
+    system_id: int | None = None,
+) -> list[FlightSample]:
     """The telemetry samples of a tlog, each paired with our command that answered it
     (``pair_samples`` over the file's messages)."""
     from offboard.link import convert
 
-    own = (own_system if own_system is not None else convert.OWN_SYSTEM_ID,
-           own_component if own_component is not None else convert.OWN_COMPONENT_ID)
+    own = (
+        own_system if own_system is not None else convert.OWN_SYSTEM_ID,
+        own_component if own_component is not None else convert.OWN_COMPONENT_ID,
+    )
     return pair_samples(iter_messages(path), own, system_id)[0]
 
 
-def pair_samples(messages: Iterable[tuple[float, Any]], own: tuple[int, int],
-                 system_id: int | None = None,
-                 on_own: Callable[[Any], None] | None = None) -> tuple[list[FlightSample], Any]:
+def pair_samples(
+    messages: Iterable[tuple[float, Any]],
+    own: tuple[int, int],
+    system_id: int | None = None,
+    on_own: Callable[[Any], None] | None = None,
+) -> tuple[list[FlightSample], Any]:
     """Telemetry samples of a message sequence paired with our commands; -> (samples, assembler).
 
     Messages from the autopilot go through the same TelemetryAssembler as in ``offboard fly``;

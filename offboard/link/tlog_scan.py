@@ -76,8 +76,11 @@ def packet_crc_ok(packet: bytes | bytearray | memoryview) -> bool:
     if packet[0] == V1:
         mid, hl, sig = packet[5], 6, 0
     elif packet[0] == V2 and len(packet) >= 12:
-        mid, hl, sig = packet[7] | packet[8] << 8 | packet[9] << 16, 10, (
-            SIG_LEN if packet[2] & 1 else 0)
+        mid, hl, sig = (
+            packet[7] | packet[8] << 8 | packet[9] << 16,
+            10,
+            (SIG_LEN if packet[2] & 1 else 0),
+        )
     else:
         return False
     if not _KNOWN[mid]:
@@ -157,9 +160,10 @@ def _walk(data: bytes) -> tuple[list[int], list[int], int, int, int]:
             if length > 0 and end <= n:
                 nxt = end + TS_LEN
                 ts = int.from_bytes(data[i:j], "big")
-                if ((nxt >= n or data[nxt] == V2 or data[nxt] == V1)
-                        and (last_ts < 0 or abs(ts - last_ts) <= MAX_TS_JUMP_US)
-                        ) or packet_crc_ok(data[j:end]):
+                if (
+                    (nxt >= n or data[nxt] == V2 or data[nxt] == V1)
+                    and (last_ts < 0 or abs(ts - last_ts) <= MAX_TS_JUMP_US)
+                ) or packet_crc_ok(data[j:end]):
                     add_off(j)
                     add_len(length)
                     last_ts = ts
@@ -197,8 +201,9 @@ def _walk(data: bytes) -> tuple[list[int], list[int], int, int, int]:
     return offs, lens, garbage, runs, truncated
 
 
-def _crc_all(arr: np.ndarray, off: np.ndarray, length: np.ndarray, signed: np.ndarray,
-             msgid: np.ndarray) -> np.ndarray:
+def _crc_all(
+    arr: np.ndarray, off: np.ndarray, length: np.ndarray, signed: np.ndarray, msgid: np.ndarray
+) -> np.ndarray:
     """CRC check of every packet at once: one numpy pass per byte column, longest first.
 
     Column c of packet k is byte 1 + c of the packet while c < covered (header after the start
@@ -244,9 +249,11 @@ def scan_bytes(data: bytes) -> TlogIndex:
         signed = v2 & ((arr[np.minimum(off + 2, arr.size - 1)] & 1) == 1)
         sysid = np.where(v2, arr[np.minimum(off + 5, arr.size - 1)], arr[off + 3])
         compid = np.where(v2, arr[np.minimum(off + 6, arr.size - 1)], arr[off + 4])
-        mid2 = (arr[np.minimum(off + 7, arr.size - 1)].astype(np.int64)
-                | arr[np.minimum(off + 8, arr.size - 1)].astype(np.int64) << 8
-                | arr[np.minimum(off + 9, arr.size - 1)].astype(np.int64) << 16)
+        mid2 = (
+            arr[np.minimum(off + 7, arr.size - 1)].astype(np.int64)
+            | arr[np.minimum(off + 8, arr.size - 1)].astype(np.int64) << 8
+            | arr[np.minimum(off + 9, arr.size - 1)].astype(np.int64) << 16
+        )
         msgid = np.where(v2, mid2, arr[off + 5].astype(np.int64))
         ts_bytes = arr[(off - TS_LEN)[:, None] + np.arange(TS_LEN)[None, :]]
         t_us = np.ascontiguousarray(ts_bytes).view(">u8").reshape(n).astype(np.int64)
@@ -256,9 +263,23 @@ def scan_bytes(data: bytes) -> TlogIndex:
         version = sysid = compid = np.zeros(0, dtype=np.uint8)
         signed = known = crc_ok = np.zeros(0, dtype=bool)
         msgid = t_us = np.zeros(0, dtype=np.int64)
-    return TlogIndex(data, off, length, t_us, version, sysid.astype(np.uint8),
-                     compid.astype(np.uint8), msgid, signed, known, crc_ok, garbage, runs,
-                     truncated, len(data))
+    return TlogIndex(
+        data,
+        off,
+        length,
+        t_us,
+        version,
+        sysid.astype(np.uint8),
+        compid.astype(np.uint8),
+        msgid,
+        signed,
+        known,
+        crc_ok,
+        garbage,
+        runs,
+        truncated,
+        len(data),
+    )
 
 
 # --- summary of a scan ---------------------------------------------------------------------------
@@ -291,8 +312,7 @@ def autopilots(ix: TlogIndex) -> list[AutopilotInfo]:
         if ap == MAV_AUTOPILOT_INVALID or vtype in _NOT_AUTOPILOT_TYPES:
             continue
         lpn = good & (ix.msgid == MSG_LOCAL_POSITION_NED) & (ix.sysid == sysid) & (ix.compid == 1)
-        found[sysid] = AutopilotInfo(sysid, int(ap), int(vtype), int(np.count_nonzero(lpn)),
-                                     int(k))
+        found[sysid] = AutopilotInfo(sysid, int(ap), int(vtype), int(np.count_nonzero(lpn)), int(k))
     return list(found.values())
 
 
@@ -302,8 +322,10 @@ def _gaps(t_us: np.ndarray, top: int) -> list[dict[str, float]]:
         return []
     d = np.diff(t_us)
     idx = np.argsort(-d, kind="stable")[:top]
-    return [{"gap_s": round(float(d[i]) / 1e6, 6),
-             "after_s": round(float(t_us[i] - t_us[0]) / 1e6, 6)} for i in idx]
+    return [
+        {"gap_s": round(float(d[i]) / 1e6, 6), "after_s": round(float(t_us[i] - t_us[0]) / 1e6, 6)}
+        for i in idx
+    ]
 
 
 @dataclass
@@ -337,8 +359,10 @@ def summarize(ix: TlogIndex, system_id: int | None = None, top_gaps: int = 5) ->
     """Counts by type and system, rates, gaps, bad data, span and versions of a scan."""
     good = ix.good
     ids, counts = np.unique(ix.msgid[good], return_counts=True)
-    by_type = {type_name(i): int(c) for i, c in sorted(zip(ids, counts, strict=True),
-                                                       key=lambda x: (-x[1], int(x[0])))}
+    by_type = {
+        type_name(i): int(c)
+        for i, c in sorted(zip(ids, counts, strict=True), key=lambda x: (-x[1], int(x[0])))
+    }
     keys = ix.sysid[good].astype(np.int64) * 256 + ix.compid[good].astype(np.int64)
     sk, sc = np.unique(keys, return_counts=True)
     by_system = {f"{int(k) >> 8}/{int(k) & 255}": int(c) for k, c in zip(sk, sc, strict=True)}
@@ -347,8 +371,11 @@ def summarize(ix: TlogIndex, system_id: int | None = None, top_gaps: int = 5) ->
     t = ix.t_us
     span_s = float(t.max() - t.min()) / 1e6 if t.size else 0.0
     aps = autopilots(ix)
-    chosen = next((a for a in aps if a.system_id == system_id), None) if system_id else next(
-        (a for a in aps if a.position_samples), aps[0] if aps else None)
+    chosen = (
+        next((a for a in aps if a.system_id == system_id), None)
+        if system_id
+        else next((a for a in aps if a.position_samples), aps[0] if aps else None)
+    )
     rates: dict[str, float] = {}
     position_gaps: list[dict[str, float]] = []
     if chosen is not None:
@@ -358,16 +385,34 @@ def summarize(ix: TlogIndex, system_id: int | None = None, top_gaps: int = 5) ->
             rates[type_name(i)] = round(int(c) / span_s, 3) if span_s > 0 else 0.0
         lp = t[mine & (ix.msgid == MSG_LOCAL_POSITION_NED) & (ix.compid == 1)]
         position_gaps = _gaps(lp, top_gaps)
-    versions = {"1": int(np.count_nonzero(ix.version == 1)),
-                "2": int(np.count_nonzero(ix.version == 2))}
+    versions = {
+        "1": int(np.count_nonzero(ix.version == 1)),
+        "2": int(np.count_nonzero(ix.version == 2)),
+    }
     return ScanSummary(
-        messages=ix.count, by_type=by_type, by_system=by_system, bad_data=bad_crc + unknown,
-        bad_crc=bad_crc, unknown_ids=unknown, garbage_bytes=ix.garbage_bytes,
-        garbage_runs=ix.garbage_runs, truncated_bytes=ix.truncated_bytes, span_s=span_s,
-        mavlink_versions={k: v for k, v in versions.items() if v}, signed=int(ix.signed.sum()),
-        rates_hz=rates, largest_gaps=_gaps(np.sort(t), top_gaps), position_gaps=position_gaps,
-        autopilots=[{"system_id": a.system_id, "autopilot": a.autopilot,
-                     "type": a.vehicle_type, "position_samples": a.position_samples}
-                    for a in aps],
+        messages=ix.count,
+        by_type=by_type,
+        by_system=by_system,
+        bad_data=bad_crc + unknown,
+        bad_crc=bad_crc,
+        unknown_ids=unknown,
+        garbage_bytes=ix.garbage_bytes,
+        garbage_runs=ix.garbage_runs,
+        truncated_bytes=ix.truncated_bytes,
+        span_s=span_s,
+        mavlink_versions={k: v for k, v in versions.items() if v},
+        signed=int(ix.signed.sum()),
+        rates_hz=rates,
+        largest_gaps=_gaps(np.sort(t), top_gaps),
+        position_gaps=position_gaps,
+        autopilots=[
+            {
+                "system_id": a.system_id,
+                "autopilot": a.autopilot,
+                "type": a.vehicle_type,
+                "position_samples": a.position_samples,
+            }
+            for a in aps
+        ],
         position_samples=chosen.position_samples if chosen is not None else 0,
     )
