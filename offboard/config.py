@@ -23,6 +23,11 @@ Vec6 = tuple[float, float, float, float, float, float]
 
 RESAMPLING_SCHEMES = ("systematic", "stratified", "multinomial")
 CONTROLLERS = ("paper", "improved", "pid")
+PAPER_TARGET_NED_M = (20.0, 0.0, -5.0)
+"""The paper's target (20, 0, 5) z-up, in local NED m."""
+REACH_RADIUS_M = 0.5
+REACH_HOLD_S = 1.0
+"""A flight reached its target when it came within REACH_RADIUS_M and stayed REACH_HOLD_S."""
 
 
 class ConfigError(ValueError):

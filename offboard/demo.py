@@ -8,26 +8,18 @@ when matplotlib is installed.
 
 from __future__ import annotations
 
-import argparse
 import contextlib
 import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 
 from offboard.fly import (
-    PAPER_TARGET_NED_M,
     FlightResult,
     FlyOptions,
-    Output,
-    add_common_arguments,
-    default_log_dir,
-    fly,
-    options_from_args,
 )
 
 EXIT_STUB = 1
@@ -87,7 +79,7 @@ def stop_stub(proc: subprocess.Popen, timeout_s: float = 10.0) -> int | None:
     return proc.returncode
 
 
-def _tail(path: Path, lines: int = 5) -> str:
+def tail(path: Path, lines: int = 5) -> str:
     try:
         text = path.read_text(encoding="utf-8", errors="replace").strip().splitlines()
     except OSError:
@@ -132,67 +124,3 @@ def plot_flight(result: FlightResult, opts: FlyOptions, path: Path) -> str | Non
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return None
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from offboard.cli import positive_float
-
-    p.add_argument(
-        "--lockstep",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="the stub advances time only when our setpoint answers its telemetry "
-        "(fast, reproducible; default on)",
-    )
-    p.add_argument(
-        "--duration",
-        type=positive_float,
-        default=20.0,
-        metavar="S",
-        help="vehicle seconds to fly from entering offboard (default 20)",
-    )
-    p.add_argument("--plot", action="store_true", help="write DIR/flight.png (needs matplotlib)")
-    add_common_arguments(p)
-
-
-def run(args: argparse.Namespace) -> int:
-    args.connect = "udpin:127.0.0.1:14540"  # replaced below by a free port
-    opts = options_from_args(args)
-    opts.target_ned_m = PAPER_TARGET_NED_M
-    opts.connect_timeout_s = 30.0  # the stub process needs a moment to start
-    out = Output(opts.verbosity, prefix="offboard demo")
-    log_dir = opts.log_dir or default_log_dir()
-    try:
-        log_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        out.error(f"cannot create the log directory {log_dir}: {exc.strerror or exc}")
-        return EXIT_STUB
-    opts.log_dir = log_dir
-    port = free_udp_port()
-    opts.url = f"udpin:127.0.0.1:{port}"
-    cmd = stub_command(port, opts.seed, log_dir, args.lockstep)
-    out.line(
-        f"starting the stub vehicle ({'lockstep' if args.lockstep else 'real time'}) "
-        f"on udp 127.0.0.1:{port}"
-    )
-    stub_log = log_dir / "vehicle.log"
-    try:
-        proc = start_stub(cmd, stub_log)
-    except OSError as exc:
-        out.error(f"cannot start the stub vehicle: {exc.strerror or exc}")
-        return EXIT_STUB
-    try:
-        time.sleep(0.2)
-        if proc.poll() is not None:
-            out.error(f"the stub vehicle exited at once ({proc.returncode}): {_tail(stub_log)}")
-            return EXIT_STUB
-        result = fly(opts, out)
-    finally:
-        code = stop_stub(proc)
-    if code not in (0, None, -signal.SIGINT, 130):
-        out.warning(f"the stub vehicle ended with {code}: {_tail(stub_log)}")
-    if args.plot:
-        why = plot_flight(result, opts, log_dir / "flight.png")
-        out.line(why if why else f"plot: {log_dir / 'flight.png'}")
-    out.line(f"vehicle records: {log_dir / 'vehicle.tlog'}, {log_dir / 'truth.csv'}")
-    return result.exit_code

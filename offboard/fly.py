@@ -9,7 +9,6 @@ time comes from the telemetry (time_boot_ms), so replaying ``DIR/offboard.tlog``
 
 from __future__ import annotations
 
-import argparse
 import datetime as _dt
 import json
 import signal
@@ -23,19 +22,23 @@ from typing import Any, TextIO
 import numpy as np
 
 from offboard import __version__
-from offboard.config import CONTROLLERS, Config, config_to_dict, to_toml
+from offboard.config import (
+    PAPER_TARGET_NED_M,
+    REACH_HOLD_S,
+    REACH_RADIUS_M,
+    Config,
+    config_to_dict,
+    to_toml,
+)
 from offboard.interfaces import Command, Observation
 from offboard.link import convert
-from offboard.link.connection import Connection, LinkError, normalize_url, signing_key
+from offboard.link.connection import Connection, LinkError
 from offboard.link.session import EXIT_INTERRUPTED, Session, SessionSettings
 from offboard.link.tlog import TlogWriter
 from offboard.metrics import percentiles_ms, target_stay
 
 DEFAULT_URL = "udpin:0.0.0.0:14540"
-PAPER_TARGET_NED_M = (20.0, 0.0, -5.0)
 EXIT_IO = 1
-REACH_RADIUS_M = 0.5
-REACH_HOLD_S = 1.0
 MAX_BATCH = 500  # messages drained per pass at most
 
 
@@ -470,118 +473,3 @@ def _print_summary(out: Output, s: dict[str, Any], code: int) -> None:
     if s.get("failsafe"):
         out.line(f"failsafe: {s['failsafe']}")
     out.line(f"exit {code}; logs in {s.get('log_dir')}")
-
-
-# --- CLI -----------------------------------------------------------------------------------------
-
-
-def add_common_arguments(p: argparse.ArgumentParser) -> None:
-    """Flags that fly and demo share."""
-    from offboard.cli import positive_float, positive_int
-
-    p.add_argument("--seed", type=int, default=0, help="seed of the controller (default 0)")
-    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
-    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
-    p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
-    p.add_argument(
-        "--controller",
-        choices=CONTROLLERS,
-        help="paper (PF-MPC as written), improved (the default) or pid (cascaded baseline)",
-    )
-    p.add_argument("--log", metavar="DIR", help="log directory (default runs/<timestamp>/)")
-    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
-    p.add_argument("--land", action="store_true", help="land and disarm at the end")
-    p.add_argument(
-        "--control-rate",
-        type=positive_float,
-        metavar="HZ",
-        help="telemetry rate asked of the vehicle (default 1/dt_s = 100 Hz)",
-    )
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--quiet", action="store_true", help="print nothing but errors")
-    g.add_argument("--verbose", action="store_true", help="also print vehicle messages and retries")
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from offboard.cli import parse_vec3, positive_float
-
-    p.add_argument(
-        "--connect",
-        default=DEFAULT_URL,
-        metavar="URL",
-        help=f"pymavlink or MAVSDK-style connection (default {DEFAULT_URL})",
-    )
-    p.add_argument(
-        "--target",
-        type=parse_vec3,
-        default=PAPER_TARGET_NED_M,
-        metavar="N,E,D",
-        help="target in local NED metres (default the paper's 20,0,-5)",
-    )
-    p.add_argument(
-        "--duration",
-        type=positive_float,
-        metavar="S",
-        help="vehicle seconds to fly from entering offboard (default: until Ctrl-C)",
-    )
-    p.add_argument(
-        "--connect-timeout",
-        type=positive_float,
-        default=10.0,
-        metavar="S",
-        help="seconds to wait for the autopilot's heartbeat (default 10)",
-    )
-    p.add_argument(
-        "--system-id",
-        type=int,
-        metavar="ID",
-        help="fly this autopilot system id (default: the first autopilot heard)",
-    )
-    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key, 32 raw bytes")
-    p.add_argument(
-        "--signing-passphrase",
-        metavar="TEXT",
-        help="MAVLink 2 signing key as SHA-256 of TEXT (as MAVProxy)",
-    )
-    add_common_arguments(p)
-
-
-def options_from_args(args: argparse.Namespace) -> FlyOptions:
-    """FlyOptions from parsed flags; UsageError for a bad value."""
-    from offboard.cli import UsageError
-    from offboard.simulate import config_from_args
-
-    cfg = config_from_args(args)
-    url = getattr(args, "connect", DEFAULT_URL)
-    try:
-        normalize_url(url)
-        key = signing_key(
-            getattr(args, "signing_key", None), getattr(args, "signing_passphrase", None)
-        )
-    except LinkError as exc:
-        raise UsageError(str(exc)) from None
-    sysid = getattr(args, "system_id", None)
-    if sysid is not None and not 1 <= sysid <= 255:
-        raise UsageError(f"--system-id must be within 1..255, got {sysid}")
-    if args.seed < 0:
-        raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
-    return FlyOptions(
-        cfg=cfg,
-        url=url,
-        target_ned_m=tuple(getattr(args, "target", PAPER_TARGET_NED_M)),  # type: ignore[arg-type]
-        seed=args.seed,
-        duration_s=getattr(args, "duration", None),
-        log_dir=Path(args.log) if args.log else None,
-        json_path=Path(args.json) if args.json else None,
-        land=args.land,
-        key=key,
-        connect_timeout_s=getattr(args, "connect_timeout", 10.0),
-        control_rate_hz=args.control_rate,
-        system_id=sysid,
-        verbosity=0 if args.quiet else (2 if args.verbose else 1),
-    )
-
-
-def run(args: argparse.Namespace) -> int:
-    opts = options_from_args(args)
-    return fly(opts).exit_code

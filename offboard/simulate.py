@@ -7,12 +7,9 @@ one sample per dt_s. No ground: the vehicle starts at rest, hovering, at the sta
 
 from __future__ import annotations
 
-import argparse
 import csv
 import dataclasses
-import json
 import math
-import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -21,13 +18,13 @@ from typing import Any
 
 import numpy as np
 
-from offboard.config import CONTROLLERS, Config, ConfigError, load_config, with_overrides
+from offboard.config import PAPER_TARGET_NED_M, Config
 from offboard.controller import make_controller
 from offboard.interfaces import Observation
 from offboard.metrics import percentiles_ms, target_stay
 from offboard.model import dynamics
+from offboard.sim.world import World
 
-PAPER_TARGET_NED_M = (20.0, 0.0, -5.0)
 CSV_COLUMNS = (
     "t_s",
     "true_n_m", "true_e_m", "true_d_m",
@@ -37,26 +34,6 @@ CSV_COLUMNS = (
     "thrust", "p_rad_s", "q_rad_s", "r_rad_s",
     "ess",
 )  # fmt: skip
-
-
-@dataclass(frozen=True)
-class World:
-    """How the simulated world departs from what the controller believes (all off by default).
-
-    wind_ned_m_s: steady wind, m/s NED; gust_std_m_s (3,) and gust_time_constant_s: a
-    first-order (Ornstein-Uhlenbeck) gust on top, stationary std m/s per axis. The wind acts
-    through the translational drag K of eq. 3, on the air-relative velocity.
-    mass_factor: true mass / the mass the controller's model has.
-    telemetry_loss: probability that a sample never arrives; latency_s: delay of each sample
-    (rounded to whole steps of dt_s), stamped with its measurement time as MAVLink's are.
-    """
-
-    wind_ned_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_std_m_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    gust_time_constant_s: float = 2.0
-    mass_factor: float = 1.0
-    telemetry_loss: float = 0.0
-    latency_s: float = 0.0
 
 
 @dataclass
@@ -209,88 +186,3 @@ def write_csv(result: SimResult, path: str | Path) -> None:
         )
         for row in cols:
             w.writerow([f"{v:.6g}" for v in row])
-
-
-def config_from_args(args: argparse.Namespace) -> Config:
-    """The Config of --config plus --particles / --horizon overrides."""
-    try:
-        cfg = load_config(args.config) if args.config else Config()
-        overrides: dict[str, Any] = {}
-        if getattr(args, "particles", None) is not None:
-            overrides["filter.particles"] = args.particles
-        if getattr(args, "horizon", None) is not None:
-            overrides["planner.horizon"] = args.horizon
-        if getattr(args, "controller", None) is not None:
-            overrides["controller"] = args.controller
-        return with_overrides(cfg, **overrides) if overrides else cfg
-    except ConfigError as exc:
-        from offboard.cli import UsageError
-
-        raise UsageError(str(exc)) from None
-
-
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    from offboard.cli import parse_vec3, positive_float, positive_int
-
-    p.add_argument(
-        "--target",
-        type=parse_vec3,
-        default=PAPER_TARGET_NED_M,
-        metavar="N,E,D",
-        help="target in local NED metres (default: the paper's 20,0,-5)",
-    )
-    p.add_argument(
-        "--start",
-        type=parse_vec3,
-        default=(0.0, 0.0, 0.0),
-        metavar="N,E,D",
-        help="start position in local NED metres (default: the origin)",
-    )
-    p.add_argument("--seed", type=int, default=0, help="seed of truth and controller (default 0)")
-    p.add_argument(
-        "--duration",
-        type=positive_float,
-        default=20.0,
-        metavar="SECONDS",
-        help="simulated seconds to fly (default 20)",
-    )
-    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
-    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
-    p.add_argument("--config", metavar="FILE.toml", help="configuration file")
-    p.add_argument(
-        "--controller",
-        choices=CONTROLLERS,
-        help="paper (PF-MPC as written), improved (PF-MPC, the default) or pid (cascaded baseline)",
-    )
-    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
-    p.add_argument("--csv", metavar="PATH", help="write the time series as CSV")
-    p.add_argument("--quiet", action="store_true", help="print nothing but errors")  # fmt: skip
-
-
-def run(args: argparse.Namespace) -> int:
-    cfg = config_from_args(args)
-    result = simulate(cfg, args.target, args.seed, args.duration, args.start)
-    s = result.summary
-    try:
-        if args.json:
-            Path(args.json).write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
-        if args.csv:
-            write_csv(result, args.csv)
-    except OSError as exc:
-        sys.stderr.write(f"offboard simulate: error: cannot write output: {exc}\n")
-        return 1
-    if not args.quiet:
-        tt = s["time_to_target_s"]
-        policy = "cascaded PID" if s["controller"] == "pid" else f"{s['controller']} PF-MPC"
-        sizes = f"M={s['particles']}"
-        if s["controller"] != "pid":
-            sizes += f", N_P={s['horizon']}"
-        print(
-            f"{policy}, target {tuple(s['target_ned_m'])} NED m, seed {s['seed']}, {sizes}: "
-            f"{'reached' if s['reached'] else 'NOT reached'}"
-            + (f" at {tt:.2f} s" if tt is not None else "")
-            + f", final distance {s['final_distance_m']:.3f} m, thrust "
-            f"[{s['min_thrust']:.3f}, {s['max_thrust']:.3f}], step p50 "
-            f"{s['controller_step_ms']['p50']:.2f} ms p99 {s['controller_step_ms']['p99']:.2f} ms"
-        )
-    return 0

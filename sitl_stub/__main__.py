@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import NoReturn
 
-from offboard.cli import parse_vec3
+from offboard.cli.args import parse_vec3
 from offboard.config import Config, ConfigError, load_config
 from sitl_stub.autopilot import AutopilotParams
 from sitl_stub.mavlink import key_from_passphrase

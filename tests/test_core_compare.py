@@ -16,8 +16,9 @@ from offboard.compare import aggregate, reference_of
 from offboard.config import Config, with_overrides
 from offboard.estimation.disturbance import DisturbanceObserver
 from offboard.metrics import rms, saturated_fraction, total_variation_per_s
-from offboard.scenarios import SCENARIOS
-from offboard.simulate import World, simulate
+from offboard.sim.scenarios import SCENARIOS
+from offboard.sim.world import World
+from offboard.simulate import simulate
 
 LO = np.array([0.0, -0.4, -0.4, -0.05])
 HI = np.array([1.0, 0.4, 0.4, 0.05])

@@ -11,7 +11,8 @@ from offboard.config import Config, ConfigError, PidParams, config_from_dict, wi
 from offboard.control.pid import CascadedPid
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
-from offboard.simulate import World, simulate
+from offboard.sim.world import World
+from offboard.simulate import simulate
 
 V = VehicleParams()
 

@@ -26,7 +26,7 @@ from offboard import plotting
 from offboard.bench import time_controller_step
 from offboard.compare import FIGURES, plot_paths, run_comparison
 from offboard.config import CONTROLLERS, Config, with_overrides
-from offboard.scenarios import SCENARIOS
+from offboard.sim.scenarios import SCENARIOS
 from offboard.simulate import simulate
 
 FIG4_STEPS = (10, 100, 200)

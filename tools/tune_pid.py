@@ -25,7 +25,7 @@ import numpy as np
 
 from offboard.compare import run_comparison
 from offboard.config import Config, with_overrides
-from offboard.scenarios import SCENARIOS
+from offboard.sim.scenarios import SCENARIOS
 
 GRID = {
     "pid.att_gain": [(1.0, 1.0, 1.0), (2.0, 2.0, 1.0), (3.0, 3.0, 1.5)],

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from offboard.simulate import PAPER_TARGET_NED_M, World
+from offboard.config import PAPER_TARGET_NED_M
+from offboard.sim.world import World
 
 Vec3 = tuple[float, float, float]
 

@@ -1,0 +1,63 @@
+"""The ``offboard`` command: fly | demo | simulate | replay | bench | compare.
+
+Each subcommand lives in its own module of this package exposing ``add_arguments(parser)`` and
+``run(args) -> int``; this module only dispatches. Usage errors are one line on stderr, exit 2.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+from offboard import __version__
+from offboard.cli.args import (
+    OneLineParser,
+    UsageError,
+    parse_vec3,
+    positive_float,
+    positive_int,
+)
+
+__all__ = ["COMMANDS", "UsageError", "main", "parse_vec3", "positive_float", "positive_int"]
+
+COMMANDS: dict[str, str] = {
+    "simulate": "fly the controller core headless against the model",
+    "bench": "time one controller step for several particle counts",
+    "fly": "take a vehicle into offboard control and fly it to a target",
+    "demo": "fly the paper's scenario against the bundled stub vehicle",
+    "replay": "run the controller over a recorded tlog (or only scan it)",
+    "compare": "fly every controller on every scenario and seed; tabulate",
+}
+
+
+def build_parser() -> OneLineParser:
+    parser = OneLineParser(prog="offboard", description=(__doc__ or "").splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"offboard {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    for name, help_text in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module = importlib.import_module(f"offboard.cli.{name}")
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help(sys.stderr)
+        return 2
+    try:
+        return int(args._run(args))
+    except UsageError as exc:
+        sys.stderr.write(f"offboard {args.command}: error: {exc}\n")
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

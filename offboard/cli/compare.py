@@ -1,0 +1,122 @@
+"""``offboard compare``: fly every controller on every scenario and seed headless; tabulate.
+
+The command-line side: flags, the words on the terminal, the exit code. The work itself is in
+``offboard.compare``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from offboard import plotting
+from offboard.cli.args import UsageError, config_from_args, positive_float, positive_int
+from offboard.compare import format_table, plot_paths, run_comparison
+from offboard.config import CONTROLLERS
+from offboard.sim.scenarios import SCENARIOS
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+
+    p.add_argument(
+        "--controllers",
+        default=",".join(CONTROLLERS),
+        metavar="LIST",
+        help=f"comma-separated controllers (default {','.join(CONTROLLERS)})",
+    )
+    p.add_argument(
+        "--scenarios",
+        default=",".join(SCENARIOS),
+        metavar="LIST",
+        help=f"comma-separated scenarios (default {','.join(SCENARIOS)})",
+    )
+    p.add_argument(
+        "--seeds",
+        type=positive_int,
+        default=10,
+        metavar="N",
+        help="fly seeds first-seed .. first-seed + N - 1 (default 10)",
+    )
+    p.add_argument("--first-seed", type=int, default=0, metavar="S", help="default 0")
+    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--plot", metavar="DIR", help="write DIR/paths_<scenario>.png (matplotlib)")
+    p.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=1,
+        metavar="J",
+        help="flights in parallel processes (default 1)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="fly every scenario for S seconds instead of its own duration",
+    )
+    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
+    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
+    p.add_argument("--config", metavar="FILE.toml", help="configuration file")
+    p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def _names(text: str, known: dict[str, Any] | tuple[str, ...], what: str) -> list[str]:
+
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise UsageError(f"--{what} needs at least one name")
+    for n in names:
+        if n not in known:
+            raise UsageError(f"unknown {what[:-1]} {n!r} (known: {', '.join(known)})")
+    if len(set(names)) != len(names):
+        raise UsageError(f"--{what} names one twice: {text!r}")
+    return names
+
+
+def run(args: argparse.Namespace) -> int:
+
+    controllers = _names(args.controllers, CONTROLLERS, "controllers")
+    scenarios = [SCENARIOS[n] for n in _names(args.scenarios, SCENARIOS, "scenarios")]
+    args.controller = None
+    cfg = config_from_args(args)
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    if args.plot and plotting.pyplot() is None:
+        sys.stderr.write(f"offboard compare: {plotting.MISSING}: no plots will be written\n")
+    t0 = time.perf_counter()
+
+    def progress(done: int, total: int) -> None:
+        if not args.quiet and sys.stderr.isatty():
+            sys.stderr.write(f"\r{done}/{total} flights")
+            sys.stderr.flush()
+
+    results, paths = run_comparison(
+        cfg, controllers, scenarios, seeds, args.jobs, args.duration, bool(args.plot), progress
+    )
+    out = {
+        "seeds": seeds,
+        "results": results,
+        "scenarios": {sc.name: sc.description for sc in scenarios},
+        "duration_s": {sc.name: args.duration or sc.duration_s for sc in scenarios},
+        "particles": cfg.filter.particles,
+        "horizon": cfg.planner.horizon,
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    try:
+        if args.json:
+            Path(args.json).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+        written = plot_paths(Path(args.plot), cfg, scenarios, paths, seeds[0]) if args.plot else []
+    except OSError as exc:
+        sys.stderr.write(f"offboard compare: error: cannot write output: {exc}\n")
+        return 1
+    if not args.quiet:
+        if sys.stderr.isatty():
+            sys.stderr.write("\n")
+        print(f"{len(seeds)} seeds ({seeds[0]}..{seeds[-1]}), M={cfg.filter.particles}, "
+              f"N_P={cfg.planner.horizon}, {out['wall_s']} s")  # fmt: skip
+        print(format_table(results))
+        for path in written:
+            print(f"wrote {path}")
+    return 0

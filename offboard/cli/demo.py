@@ -1,0 +1,88 @@
+"""``offboard demo``: fly the paper's scenario against the bundled stub vehicle, no set-up needed.
+
+The command-line side: flags, the words on the terminal, the exit code. The work itself is in
+``offboard.demo``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import signal
+import time
+
+from offboard.cli.args import positive_float
+from offboard.cli.fly import add_common_arguments, options_from_args
+from offboard.config import PAPER_TARGET_NED_M
+from offboard.demo import (
+    EXIT_STUB,
+    free_udp_port,
+    plot_flight,
+    start_stub,
+    stop_stub,
+    stub_command,
+    tail,
+)
+from offboard.fly import Output, default_log_dir, fly
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+
+    p.add_argument(
+        "--lockstep",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the stub advances time only when our setpoint answers its telemetry "
+        "(fast, reproducible; default on)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        default=20.0,
+        metavar="S",
+        help="vehicle seconds to fly from entering offboard (default 20)",
+    )
+    p.add_argument("--plot", action="store_true", help="write DIR/flight.png (needs matplotlib)")
+    add_common_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    args.connect = "udpin:127.0.0.1:14540"  # replaced below by a free port
+    opts = options_from_args(args)
+    opts.target_ned_m = PAPER_TARGET_NED_M
+    opts.connect_timeout_s = 30.0  # the stub process needs a moment to start
+    out = Output(opts.verbosity, prefix="offboard demo")
+    log_dir = opts.log_dir or default_log_dir()
+    try:
+        log_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        out.error(f"cannot create the log directory {log_dir}: {exc.strerror or exc}")
+        return EXIT_STUB
+    opts.log_dir = log_dir
+    port = free_udp_port()
+    opts.url = f"udpin:127.0.0.1:{port}"
+    cmd = stub_command(port, opts.seed, log_dir, args.lockstep)
+    out.line(
+        f"starting the stub vehicle ({'lockstep' if args.lockstep else 'real time'}) "
+        f"on udp 127.0.0.1:{port}"
+    )
+    stub_log = log_dir / "vehicle.log"
+    try:
+        proc = start_stub(cmd, stub_log)
+    except OSError as exc:
+        out.error(f"cannot start the stub vehicle: {exc.strerror or exc}")
+        return EXIT_STUB
+    try:
+        time.sleep(0.2)
+        if proc.poll() is not None:
+            out.error(f"the stub vehicle exited at once ({proc.returncode}): {tail(stub_log)}")
+            return EXIT_STUB
+        result = fly(opts, out)
+    finally:
+        code = stop_stub(proc)
+    if code not in (0, None, -signal.SIGINT, 130):
+        out.warning(f"the stub vehicle ended with {code}: {tail(stub_log)}")
+    if args.plot:
+        why = plot_flight(result, opts, log_dir / "flight.png")
+        out.line(why if why else f"plot: {log_dir / 'flight.png'}")
+    out.line(f"vehicle records: {log_dir / 'vehicle.tlog'}, {log_dir / 'truth.csv'}")
+    return result.exit_code

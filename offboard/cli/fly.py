@@ -1,0 +1,123 @@
+"""``offboard fly``: take a vehicle into offboard control and fly the PF-MPC core to a target.
+
+The command-line side: flags, their checks, the exit code. The flight itself is in
+``offboard.fly``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from offboard.cli.args import UsageError, config_from_args, parse_vec3, positive_float, positive_int
+from offboard.config import CONTROLLERS, PAPER_TARGET_NED_M
+from offboard.fly import DEFAULT_URL, FlyOptions, fly
+from offboard.link.connection import LinkError, normalize_url, signing_key
+
+
+def add_common_arguments(p: argparse.ArgumentParser) -> None:
+    """Flags that fly and demo share."""
+
+    p.add_argument("--seed", type=int, default=0, help="seed of the controller (default 0)")
+    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
+    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
+    p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
+    p.add_argument(
+        "--controller",
+        choices=CONTROLLERS,
+        help="paper (PF-MPC as written), improved (the default) or pid (cascaded baseline)",
+    )
+    p.add_argument("--log", metavar="DIR", help="log directory (default runs/<timestamp>/)")
+    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--land", action="store_true", help="land and disarm at the end")
+    p.add_argument(
+        "--control-rate",
+        type=positive_float,
+        metavar="HZ",
+        help="telemetry rate asked of the vehicle (default 1/dt_s = 100 Hz)",
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    g.add_argument("--verbose", action="store_true", help="also print vehicle messages and retries")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+
+    p.add_argument(
+        "--connect",
+        default=DEFAULT_URL,
+        metavar="URL",
+        help=f"pymavlink or MAVSDK-style connection (default {DEFAULT_URL})",
+    )
+    p.add_argument(
+        "--target",
+        type=parse_vec3,
+        default=PAPER_TARGET_NED_M,
+        metavar="N,E,D",
+        help="target in local NED metres (default the paper's 20,0,-5)",
+    )
+    p.add_argument(
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="vehicle seconds to fly from entering offboard (default: until Ctrl-C)",
+    )
+    p.add_argument(
+        "--connect-timeout",
+        type=positive_float,
+        default=10.0,
+        metavar="S",
+        help="seconds to wait for the autopilot's heartbeat (default 10)",
+    )
+    p.add_argument(
+        "--system-id",
+        type=int,
+        metavar="ID",
+        help="fly this autopilot system id (default: the first autopilot heard)",
+    )
+    p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key, 32 raw bytes")
+    p.add_argument(
+        "--signing-passphrase",
+        metavar="TEXT",
+        help="MAVLink 2 signing key as SHA-256 of TEXT (as MAVProxy)",
+    )
+    add_common_arguments(p)
+
+
+def options_from_args(args: argparse.Namespace) -> FlyOptions:
+    """FlyOptions from parsed flags; UsageError for a bad value."""
+
+    cfg = config_from_args(args)
+    url = getattr(args, "connect", DEFAULT_URL)
+    try:
+        normalize_url(url)
+        key = signing_key(
+            getattr(args, "signing_key", None), getattr(args, "signing_passphrase", None)
+        )
+    except LinkError as exc:
+        raise UsageError(str(exc)) from None
+    sysid = getattr(args, "system_id", None)
+    if sysid is not None and not 1 <= sysid <= 255:
+        raise UsageError(f"--system-id must be within 1..255, got {sysid}")
+    if args.seed < 0:
+        raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
+    return FlyOptions(
+        cfg=cfg,
+        url=url,
+        target_ned_m=tuple(getattr(args, "target", PAPER_TARGET_NED_M)),  # type: ignore[arg-type]
+        seed=args.seed,
+        duration_s=getattr(args, "duration", None),
+        log_dir=Path(args.log) if args.log else None,
+        json_path=Path(args.json) if args.json else None,
+        land=args.land,
+        key=key,
+        connect_timeout_s=getattr(args, "connect_timeout", 10.0),
+        control_rate_hz=args.control_rate,
+        system_id=sysid,
+        verbosity=0 if args.quiet else (2 if args.verbose else 1),
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    opts = options_from_args(args)
+    return fly(opts).exit_code
