@@ -10,7 +10,6 @@ time comes from the telemetry (time_boot_ms), so replaying ``DIR/offboard.tlog``
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import signal
 import sys
 import time
@@ -21,21 +20,20 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from offboard import __version__
 from offboard.config import (
     PAPER_TARGET_NED_M,
-    REACH_HOLD_S,
-    REACH_RADIUS_M,
     Config,
-    config_to_dict,
     to_toml,
 )
-from offboard.interfaces import Command, Observation
+from offboard.flight.provenance import RUN_JSON, RunRecord, write_json
+from offboard.flight.step import step_on_wire
+from offboard.flight.summary import summarize_flight
+from offboard.interfaces import Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError
 from offboard.link.session import EXIT_INTERRUPTED, Session, SessionSettings
 from offboard.link.tlog import TlogWriter
-from offboard.metrics import percentiles_ms, target_stay
+from offboard.metrics import percentiles_ms
 
 DEFAULT_URL = "udpin:0.0.0.0:14540"
 EXIT_IO = 1
@@ -144,29 +142,20 @@ def default_log_dir(base: Path = Path("runs")) -> Path:
     return path
 
 
-def run_record(opts: FlyOptions, rate_hz: float) -> dict[str, Any]:
+def run_record(opts: FlyOptions, rate_hz: float) -> RunRecord:
     """What run.json holds before the flight: enough to rebuild the controller exactly."""
-    return {
-        "program": "offboard fly",
-        "version": __version__,
-        "controller": "offboard.controller.make_controller",
-        "seed": opts.seed,
-        "target_ned_m": [float(x) for x in opts.target_ned_m],
-        "config": config_to_dict(opts.cfg),
-        "control_rate_hz": rate_hz,
-        "connect": opts.url,
-        "source_system": convert.OWN_SYSTEM_ID,
-        "source_component": convert.OWN_COMPONENT_ID,
-        "duration_s": opts.duration_s,
-        "land": opts.land,
-        "signed": opts.key is not None,
-        "tlog": "offboard.tlog",
-        "started_utc": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
-    }
-
-
-def _write_json(path: Path, data: Any) -> None:
-    path.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+    return RunRecord(
+        seed=opts.seed,
+        target_ned_m=opts.target_ned_m,
+        config=opts.cfg,
+        source_system=convert.OWN_SYSTEM_ID,
+        source_component=convert.OWN_COMPONENT_ID,
+        control_rate_hz=rate_hz,
+        connect=opts.url,
+        duration_s=opts.duration_s,
+        land=opts.land,
+        signed=opts.key is not None,
+    )
 
 
 def deadline_misses(t_s: list[float], period_s: float) -> int:
@@ -184,42 +173,37 @@ def summarize(
     period_s: float,
 ) -> dict[str, Any]:
     """The --json summary (keys as ``offboard simulate`` plus the live-link ones)."""
-    target = np.asarray(opts.target_ned_m, dtype=float)
-    t = np.asarray(rec.t_s, dtype=float)
-    n = t.size
-    dist = np.linalg.norm(np.asarray(rec.pos_ned_m) - target, axis=1) if n else np.zeros(0)
-    reached, t_enter = (
-        target_stay(t, dist, REACH_RADIUS_M, REACH_HOLD_S, period_s) if n else (False, None)
-    )
-    t0 = session.offboard_t_s if session.offboard_t_s is not None else (t[0] if n else None)
+    n = len(rec.t_s)
+    t0 = session.offboard_t_s if session.offboard_t_s is not None else (rec.t_s[0] if n else None)
     v = session.vehicle
-    return {
-        "reached": bool(reached),
-        "time_to_target_s": (float(t_enter - t0) if reached and t0 is not None else None),
-        "final_distance_m": float(dist[-1]) if n else None,
-        "max_thrust": float(max(rec.thrust)) if n else None,
-        "min_thrust": float(min(rec.thrust)) if n else None,
-        "nan_commands": rec.nan_commands,
-        "seed": opts.seed,
-        "steps": n,
-        "controller_step_ms": percentiles_ms(np.asarray(rec.step_ms)),
+    link = {
         "commands_sent": session.counters.setpoints,
         "loop_latency_ms": percentiles_ms(np.asarray(rec.latency_ms)),
         "deadline_misses": deadline_misses(rec.t_s, period_s),
         "failsafe": session.failsafe,
-        "target_ned_m": [float(x) for x in target],
-        "flown_s": float(t[-1] - t0) if n and t0 is not None else 0.0,
+        "flown_s": float(rec.t_s[-1] - t0) if n and t0 is not None else 0.0,
         "exit_code": session.exit_code,
         "reason": session.reason,
         "autopilot": v.autopilot_name if v is not None else None,
-        "particles": opts.cfg.filter.particles,
-        "horizon": opts.cfg.planner.horizon,
         "telemetry_samples": session.telemetry.samples,
         "skipped_samples": rec.skipped,
         "keepalive_resends": session.counters.keepalive_resends,
         "stale_hovers": session.counters.stale_hovers,
         "bad_packets": session.counters.bad_packets,
     }
+    return summarize_flight(
+        rec.t_s,
+        np.asarray(rec.pos_ned_m, dtype=float).reshape(n, 3),
+        rec.thrust,
+        opts.target_ned_m,
+        dt_s=period_s,
+        t0_s=t0,
+        step_ms=rec.step_ms,
+        nan_commands=rec.nan_commands,
+        seed=opts.seed,
+        cfg=opts.cfg,
+        extra=link,
+    ).to_json()
 
 
 class _Interrupts:
@@ -265,8 +249,9 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     log_dir = opts.log_dir or default_log_dir()
     try:
         log_dir.mkdir(parents=True, exist_ok=True)
-        record = run_record(opts, rate_hz)
-        _write_json(log_dir / "run.json", record)
+        provenance = run_record(opts, rate_hz)
+        record = provenance.to_json()
+        write_json(log_dir / RUN_JSON, record)
         (log_dir / "config.toml").write_text(to_toml(cfg), encoding="utf-8")
         tlog = TlogWriter(log_dir / "offboard.tlog")
     except OSError as exc:
@@ -276,13 +261,12 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     settings = SessionSettings(
         control_rate_hz=rate_hz, connect_timeout_s=opts.connect_timeout_s, land=opts.land
     )
-    tgt = ",".join(f"{x:g}" for x in opts.target_ned_m)
     session = Session(
         hover_thrust,
         settings,
         system_id=opts.system_id,
         signing=opts.key is not None,
-        banner=f"offboard {__version__} seed={opts.seed} target={tgt}",
+        banner=provenance.banner(),
     )
     rec = FlightRecord()
     try:
@@ -312,9 +296,9 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     record["summary"] = summary
     record["vehicle"] = _vehicle_record(session)
     try:
-        _write_json(log_dir / "run.json", record)
+        write_json(log_dir / RUN_JSON, record)
         if opts.json_path:
-            _write_json(opts.json_path, summary)
+            write_json(opts.json_path, summary)
     except OSError as exc:
         out.error(f"cannot write the summary: {exc.strerror or exc}")
         code = code or EXIT_IO
@@ -413,22 +397,17 @@ def _control(
     max_rate: Any,
     now: float,
 ) -> None:
-    t0 = time.perf_counter()
-    try:
-        cmd = controller.update(obs)
-    except Exception as exc:
-        session.note("warning", f"controller failed ({type(exc).__name__}: {exc}); hover sent")
-        cmd = Command(obs.t_s, float("nan"), np.zeros(3))
-    t1 = time.perf_counter()
-    final, bad = convert.finalize_command(cmd, controller.hover_command(obs.t_s), max_rate, obs.t_s)
-    conn.send(session.command(final, now))
+    step = step_on_wire(controller, obs, max_rate)
+    if step.error is not None:
+        session.note("warning", f"controller failed ({step.error}); hover sent")
+    conn.send(session.command(step.command, now))
     t2 = time.perf_counter()
     rec.t_s.append(obs.t_s)
     rec.pos_ned_m.append(obs.pos_ned_m)
-    rec.thrust.append(final.thrust)
-    rec.step_ms.append((t1 - t0) * 1e3)
+    rec.thrust.append(step.command.thrust)
+    rec.step_ms.append(step.step_ms)
     rec.latency_ms.append((t2 - arrived) * 1e3)
-    if bad:
+    if step.nonfinite:
         rec.nan_commands += 1
 
 

@@ -18,9 +18,7 @@ from __future__ import annotations
 import argparse
 import csv
 import datetime as _dt
-import json
 import math
-import re
 import sys
 import time
 from collections.abc import Iterable, Iterator
@@ -33,10 +31,11 @@ import numpy as np
 from offboard.config import (
     Config,
     ConfigError,
-    config_from_dict,
     load_config,
     with_overrides,
 )
+from offboard.flight.provenance import RunRecord, RunRecordError, parse_banner
+from offboard.flight.step import step_on_wire
 from offboard.interfaces import Command, Observation
 from offboard.link import convert, tlog_scan
 from offboard.link.telemetry import TelemetryAssembler
@@ -58,8 +57,6 @@ CSV_COLUMNS = (
     "rec_thrust", "rec_p_rad_s", "rec_q_rad_s", "rec_r_rad_s",
     "match",
 )  # fmt: skip
-
-_BANNER = re.compile(r"^offboard \S+ seed=(-?\d+) target=([-+0-9.eE]+),([-+0-9.eE]+),([-+0-9.eE]+)")
 
 
 class ReplayInputError(Exception):
@@ -225,7 +222,7 @@ def flight_samples(
             counts["commands"] += msg.type_mask == convert.TYPE_MASK_RATES
         elif kind == "STATUSTEXT" and not banner:
             text = convert.text_of(msg.text)
-            if _BANNER.match(text):
+            if parse_banner(text) is not None:
                 banner.append(text)
 
     samples, asm = pair_samples(messages, own, system_id, on_own)
@@ -254,43 +251,6 @@ class Setup:
     notes: list[str] = field(default_factory=list)
 
 
-def find_run_record(path: Path) -> dict[str, Any] | None:
-    """``run.json`` of ``offboard fly`` beside the tlog, else None (see ``run_record_applies``)."""
-    rp = path.parent / "run.json"
-    try:
-        run = json.loads(rp.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return None
-    if not isinstance(run, dict) or run.get("program") != "offboard fly":
-        return None
-    return run
-
-
-def run_record_applies(run: dict[str, Any], path: Path, banner: str | None) -> bool:
-    """run.json describes this log: it names the file, or the log's banner has its seed and
-    target (the stub's own vehicle.tlog of the same flight, say)."""
-    if run.get("tlog") == path.name:
-        return True
-    parsed = parse_banner(banner) if banner else None
-    if parsed is None:
-        return False
-    try:
-        return parsed == (int(run["seed"]), tuple(float(x) for x in run["target_ned_m"]))
-    except (KeyError, TypeError, ValueError):
-        return False
-
-
-def parse_banner(text: str) -> tuple[int, tuple[float, float, float]] | None:
-    m = _BANNER.match(text)
-    if m is None:
-        return None
-    try:
-        tgt = tuple(float(x) for x in m.group(2, 3, 4))
-    except ValueError:
-        return None
-    return int(m.group(1)), tgt  # type: ignore[return-value]
-
-
 def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.Namespace) -> Setup:
     """Config, seed and target: flags override the log, the log overrides the defaults."""
     notes: list[str] = []
@@ -301,12 +261,11 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
     own = (convert.OWN_SYSTEM_ID, convert.OWN_COMPONENT_ID)
     if run is not None:
         try:
-            cfg = config_from_dict(run.get("config") or {})
-            seed = int(run["seed"])
-            target = tuple(float(x) for x in run["target_ned_m"])  # type: ignore[assignment]
-            own = (int(run.get("source_system", own[0])), int(run.get("source_component", own[1])))
+            rec = RunRecord.from_json(run, own)
+            cfg, seed, target = rec.config, rec.seed, rec.target_ned_m
+            own = (rec.source_system, rec.source_component)
             origin = "run.json"
-        except (ConfigError, KeyError, TypeError, ValueError) as exc:
+        except RunRecordError as exc:
             notes.append(f"run.json beside the log is unusable ({exc}); using the banner/flags")
             run = None
     if run is None and banner is not None:
@@ -415,7 +374,6 @@ def replay_samples(
     ctrl = make_controller(cfg, np.asarray(target_ned_m, dtype=float), seed)
     max_rate = cfg.vehicle.max_rate_rad_s
     out = ReplayOutcome(rows=[])
-    perf = time.perf_counter
     for i, s in enumerate(samples):
         if progress is not None:
             progress(i, len(samples))
@@ -423,16 +381,11 @@ def replay_samples(
             out.rows.append(Row(s, ran=False))
             continue
         obs: Observation = s.obs
-        t0 = perf()
-        try:
-            cmd = ctrl.update(obs)
-        except Exception:  # as fly: an exception becomes the hover command
-            out.controller_errors += 1
-            cmd = Command(obs.t_s, float("nan"), np.zeros(3))
-        out.step_ms.append((perf() - t0) * 1e3)
-        final, bad = convert.finalize_command(cmd, ctrl.hover_command(obs.t_s), max_rate, obs.t_s)
-        out.nan_commands += bad
-        sent = convert.as_sent(final)
+        step = step_on_wire(ctrl, obs, max_rate)
+        out.controller_errors += step.error is not None
+        out.step_ms.append(step.step_ms)
+        out.nan_commands += step.nonfinite
+        sent = convert.as_sent(step.command)
         row = Row(s, ran=True, estimate=ctrl.estimate(), ess=float(ctrl.filter.ess), computed=sent)
         out.steps += 1
         if s.recorded is not None:

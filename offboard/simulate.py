@@ -20,8 +20,8 @@ import numpy as np
 
 from offboard.config import PAPER_TARGET_NED_M, Config
 from offboard.controller import make_controller
+from offboard.flight.summary import summarize_flight
 from offboard.interfaces import Observation
-from offboard.metrics import percentiles_ms, target_stay
 from offboard.model import dynamics
 from offboard.sim.world import World
 
@@ -142,27 +142,16 @@ def simulate(
         xi[:3] += drag_over_m * wind[k]
         x = dynamics.step(x, u, v_true, dt, xi[None, :])
         gust = gust * gust_decay + gust_drive * truth_rng.standard_normal(3)
-    dist = np.linalg.norm(true - target, axis=1)
-    reached, t_enter = target_stay(t_s, dist, radius_m=0.5, hold_s=1.0, dt_s=dt)
     all_finite = bool(np.all(np.isfinite(true)) and np.all(np.isfinite(est)))
-    summary = {
-        "reached": reached,
-        "time_to_target_s": t_enter,
-        "final_distance_m": float(dist[-1]) if steps else None,
-        "max_thrust": float(np.max(cmds[:, 0])) if steps else None,
-        "min_thrust": float(np.min(cmds[:, 0])) if steps else None,
-        "nan_commands": int(nonfinite + ctrl.nan_commands),
-        "seed": seed,
-        "steps": steps,
-        "controller_step_ms": percentiles_ms(np.asarray(step_ms)),
-        "target_ned_m": [float(c) for c in target],
-        "duration_s": steps * dt,
-        "particles": cfg.filter.particles,
-        "horizon": cfg.planner.horizon,
-        "controller": cfg.controller,
-        "states_finite": all_finite,
-        "filter_resamples": ctrl.filter.resample_count,
-    }
+    summary = summarize_flight(
+        t_s, true, cmds[:, 0], target_ned_m, dt_s=dt, t0_s=0.0, step_ms=step_ms,
+        nan_commands=nonfinite + ctrl.nan_commands, seed=seed, cfg=cfg,
+        extra={
+            "duration_s": steps * dt,
+            "states_finite": all_finite,
+            "filter_resamples": ctrl.filter.resample_count,
+        },
+    ).to_json()  # fmt: skip
     return SimResult(
         summary, t_s, true, true_state, est, meas, est_vel, cmds, ess, sent, wind,
         np.asarray(step_ms), push, plans,

@@ -7,6 +7,7 @@ The command-line side: flags, the words on the terminal, the exit code. The work
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -16,6 +17,7 @@ import numpy as np
 
 from offboard.cli.args import UsageError, parse_vec3, positive_int
 from offboard.config import CONTROLLERS
+from offboard.flight.provenance import RunRecord, RunRecordError, find_run_json, run_json_applies
 from offboard.link import convert
 from offboard.replay import (
     EXIT_BAD_INPUT,
@@ -31,11 +33,9 @@ from offboard.replay import (
     choose_system,
     decode_messages,
     default_out_dir,
-    find_run_record,
     flight_samples,
     read_tlog_bytes,
     replay_samples,
-    run_record_applies,
     scan_tlog,
     write_csv,
     write_plot,
@@ -168,15 +168,14 @@ def run(args: argparse.Namespace) -> int:
             report["error"] = str(exc)
             _finish(args, report, EXIT_BAD_INPUT)
         return EXIT_BAD_INPUT
-    run_rec = find_run_record(path)
+    run_rec = find_run_json(path)
     own = (convert.OWN_SYSTEM_ID, convert.OWN_COMPONENT_ID)
     if run_rec is not None:
-        own = (
-            int(run_rec.get("source_system", own[0])),
-            int(run_rec.get("source_component", own[1])),
-        )
+        with contextlib.suppress(RunRecordError):  # build_setup says why it is unusable
+            rec = RunRecord.from_json(run_rec, own)
+            own = (rec.source_system, rec.source_component)
     log = flight_samples(decode_messages(scan.index, sysid, own), sysid, own)
-    if run_rec is not None and not run_record_applies(run_rec, path, log.banner):
+    if run_rec is not None and not run_json_applies(run_rec, path, log.banner):
         run_rec = None
     setup = build_setup(run_rec, log.banner, args)
     ours = log.own_setpoints > 0
