@@ -213,13 +213,13 @@ class Config:
         ):
             if not all(math.isfinite(v) and v >= 0 for v in values):
                 raise ConfigError(f"{name} must be non-negative numbers, got {values}")
-        for name, values in (
+        for name, triple in (
             ("filter.position_var", f.position_var),
             ("filter.attitude_var", f.attitude_var),
             ("filter.rate_var", f.rate_var),
         ):
-            if not all(math.isfinite(v) and v > 0 for v in values):
-                raise ConfigError(f"{name} must be positive numbers, got {values}")
+            if not all(math.isfinite(v) and v > 0 for v in triple):
+                raise ConfigError(f"{name} must be positive numbers, got {triple}")
 
 
 def _check_pid(pid: PidParams) -> None:

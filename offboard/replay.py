@@ -303,7 +303,7 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
             notes.append(f"--seed {args.seed} replaces the flight's seed {seed}")
         seed = args.seed
     if args.target is not None:
-        target = tuple(args.target)  # type: ignore[assignment]
+        target = args.target  # parse_vec3 made it three finite floats
     return Setup(cfg, seed, target, origin, own, notes)
 
 
@@ -461,7 +461,7 @@ def write_plot(path: Path, rows: list[Row], target: tuple[float, float, float]) 
     fig, ax = plt.subplots(3, 1, figsize=(9, 10), constrained_layout=True)
     ax[0].plot(meas[:, 1], meas[:, 0], ".", ms=2, label="measured")
     if ran:
-        est = np.array([r.estimate[:3] for r in ran])
+        est = np.array([r.estimate[:3] for r in ran if r.estimate is not None])
         ax[0].plot(est[:, 1], est[:, 0], "-", lw=1, label="estimated")
     ax[0].plot([target[1]], [target[0]], "x", label="target")
     ax[0].set(xlabel="east, m", ylabel="north, m", title="trajectory (NED)")
@@ -470,15 +470,15 @@ def write_plot(path: Path, rows: list[Row], target: tuple[float, float, float]) 
     ax[1].set(xlabel="vehicle time, s", ylabel="m")
     ax[1].legend()
     if ran:
-        tc = np.array([r.sample.obs.t_s for r in ran])
-        cmd = np.array([[r.computed.thrust, *r.computed.rates_frd_rad_s] for r in ran])
+        tc = np.array([r.sample.obs.t_s for r in ran if r.computed is not None])
+        cmd = np.array([[c.thrust, *c.rates_frd_rad_s] for r in ran if (c := r.computed)])
         for j, name in enumerate(("thrust", "p rad/s", "q rad/s", "r rad/s")):
             ax[2].plot(tc, cmd[:, j], lw=1, label=name)
-        rec = [r for r in ran if r.sample.recorded is not None]
+        rec = [(r.sample.obs.t_s, c.thrust) for r in ran if (c := r.sample.recorded)]
         if rec:
             ax[2].plot(
-                [r.sample.obs.t_s for r in rec],
-                [r.sample.recorded.thrust for r in rec],
+                [t for t, _ in rec],
+                [thrust for _, thrust in rec],
                 ".",
                 ms=2,
                 label="recorded thrust",

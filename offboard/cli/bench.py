@@ -39,7 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
-    counts = PARTICLE_COUNTS
+    counts: tuple[int, ...] = PARTICLE_COUNTS
     if args.particles:
         try:
             counts = tuple(int(c) for c in args.particles.split(","))

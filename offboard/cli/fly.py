@@ -104,7 +104,7 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
     return FlyOptions(
         cfg=cfg,
         url=url,
-        target_ned_m=tuple(getattr(args, "target", PAPER_TARGET_NED_M)),  # type: ignore[arg-type]
+        target_ned_m=getattr(args, "target", PAPER_TARGET_NED_M),
         seed=args.seed,
         duration_s=getattr(args, "duration", None),
         log_dir=Path(args.log) if args.log else None,

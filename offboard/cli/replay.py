@@ -188,7 +188,8 @@ def run(args: argparse.Namespace) -> int:
         )
         sys.stderr.write(f"offboard replay: error: {msg}\n")
         return EXIT_BAD_INPUT
-    target = setup.target_ned_m or tuple(float(x) for x in samples[0].obs.pos_ned_m)
+    n, e, d = setup.target_ned_m or (float(x) for x in samples[0].obs.pos_ned_m)
+    target = (n, e, d)
     warnings = report["warnings"]
     warnings.extend(setup.notes)
     if ours and setup.origin == "flags/defaults":
