@@ -82,8 +82,7 @@ def fig4(cfg: Config, controller: str, path: Path, seed: int = 0) -> None:
               f"({controller}; thin: predicted particles)")  # fmt: skip
         a.legend(fontsize=8, loc="upper left")
         b = ax[row, 1]
-        slots = plan.path_slots(np.arange(plan.inputs.shape[1]))[:-1]  # (N_P, M)
-        seq = np.take_along_axis(plan.inputs, slots[:, :, None], axis=1)  # (N_P, M, 4)
+        seq = plan.input_sequences()  # (N_P, M, 4)
         ti = t0 + step * np.arange(seq.shape[0])
         for m in range(seq.shape[1]):
             b.plot(ti, seq[:, m, 0], color="tab:green", alpha=0.25, lw=0.8)

@@ -20,7 +20,8 @@ import math
 import numpy as np
 
 from offboard.config import ImprovedParams, PlannerParams
-from offboard.control.pf_mpc import Plan
+from offboard.control.cost import PathCost
+from offboard.control.plan import RolloutPlan
 from offboard.control.reference import Reference
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
@@ -71,13 +72,12 @@ class ImprovedPfMpcPlanner:
         reference: Reference,
         t_s: float = 0.0,
         accel_ned_m_s2: np.ndarray | None = None,
-    ) -> Plan:
+    ) -> RolloutPlan:
         """One MPPI-style update from filter particles (M, 12) and log-weights (M,); the
         rollouts add accel_ned_m_s2 (3,) m/s^2 NED, an estimated disturbance, when given."""
         p = self.params
         m = particles.shape[0]
         n = p.horizon
-        lam = p.lam
         beta = self.improved.noise_smoothing
         nominal = self._shift_nominal(t_s)
         # Component-major inside the loop: states (12, M), perturbations and inputs (N_P, 4, M).
@@ -105,14 +105,13 @@ class ImprovedPfMpcPlanner:
                 xi += push
 
         xt = np.ascontiguousarray(particles.T)
-        cost = lam * reference.distance_rows(xt[:3])
+        path_cost = PathCost(reference, p.lam, xt[:3])
         states = [particles]
         for j in range(n):
             xt = self._step(xt, inputs[j], push if xi is None else xi[j])
             states.append(xt.T)
-            cost += lam * reference.distance_rows(xt)
-        err = reference.target_ned_m[:, None] - xt[:3]
-        cost += (1.0 - lam) * np.sqrt(np.einsum("ij,ij->j", err, err))
+            path_cost.add_step(xt)
+        cost = path_cost.finish(xt)
         logq = (logw - np.max(logw)) - (cost - np.min(cost)) / self.improved.temperature
         if self.improved.averaging:
             q = np.exp(logq - np.max(logq))
@@ -123,13 +122,10 @@ class ImprovedPfMpcPlanner:
         if self.improved.warm_start:
             self.nominal = sequence
         self.nominal_t_s = t_s
-        return Plan(
+        return RolloutPlan(
             u=sequence[0].copy(),
             sequence=sequence,
             cost=cost,
-            best=int(np.argmin(cost)),
             states=states,
-            ancestors=[None] * n,
             inputs=inputs.transpose(0, 2, 1),
-            resamples=0,
         )

@@ -9,11 +9,12 @@ std = sqrt(Sigma_u[alpha_i]) * tau_rate (docs/paper.md).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 
 from offboard.config import PlannerParams
+from offboard.control.cost import PathCost
+from offboard.control.plan import Plan, path_slots
 from offboard.control.reference import Reference
 from offboard.estimation.resampling import resampler
 from offboard.model import dynamics
@@ -31,51 +32,6 @@ def input_std(vehicle: VehicleParams, params: PlannerParams) -> np.ndarray:
             math.sqrt(var[5]) * vehicle.rate_time_constant_s,
         ]
     )
-
-
-@dataclass
-class Plan:
-    """The outcome of one planning step.
-
-    u (4,): the input to apply now, first input of the chosen surviving path.
-    sequence (N_P, 4): that path's whole input sequence. cost (M,): eq. 29 per final particle.
-    best: index of the chosen final particle. states: list of N_P + 1 arrays (M, 12): the
-    filter particles, then the prediction after each horizon step j, stored before that step's
-    resampling. ancestors: per step the resampling indices (M,), or None when it did not
-    resample. inputs (N_P, M, 4): the input each slot applied at step j.
-    """
-
-    u: np.ndarray
-    sequence: np.ndarray
-    cost: np.ndarray
-    best: int
-    states: list[np.ndarray]
-    ancestors: list[np.ndarray | None]
-    inputs: np.ndarray
-    resamples: int
-
-    def path_slots(self, final: np.ndarray) -> np.ndarray:
-        """Slot index (N_P + 1, K) at every horizon step of the ancestors of final slots (K,)."""
-        n = len(self.ancestors)
-        slots = np.empty((n + 1, len(final)), dtype=int)
-        s = np.asarray(final)
-        slots[n] = s
-        for j in range(n - 1, -1, -1):
-            anc = self.ancestors[j]
-            if anc is not None:
-                s = anc[s]
-            slots[j] = s
-        return slots
-
-    def trajectories(self) -> np.ndarray:
-        """Predicted positions (M, N_P + 1, 3) of every surviving path, along its ancestry."""
-        m = self.states[0].shape[0]
-        slots = self.path_slots(np.arange(m))
-        # states[0] is indexed like step 0's slots; states[j + 1] was stored before step j's
-        # resampling, so it is indexed by step j's slots.
-        pos = [self.states[0][slots[0], :3]]
-        pos += [self.states[j + 1][slots[j], :3] for j in range(len(self.ancestors))]
-        return np.stack(pos, axis=1)
 
 
 class PfMpcPlanner:
@@ -113,7 +69,6 @@ class PfMpcPlanner:
         p = self.params
         m = particles.shape[0]
         n = p.horizon
-        lam = p.lam
         inv_2s2 = 1.0 / (2.0 * p.sigma_d2)
         threshold = p.resample_threshold * m
         # All randomness of the horizon drawn at once: input increments (eq. 21-22) and xi (eq. 23).
@@ -126,7 +81,7 @@ class PfMpcPlanner:
             xi *= self._xi_std
         xt = np.ascontiguousarray(particles.T)
         lw = logw - np.max(logw)
-        cost = lam * reference.distance_rows(xt[:3])
+        path_cost = PathCost(reference, p.lam, xt[:3])
         u_last = np.broadcast_to(np.asarray(u_prev, dtype=float)[:, None], (4, m))
         inputs = np.empty((n, 4, m))
         states = [particles]
@@ -139,8 +94,7 @@ class PfMpcPlanner:
             np.minimum(u, self._u_hi, out=u)
             xt = self._step(xt, u, None if xi is None else xi[j])
             states.append(xt.T)
-            d = reference.distance_rows(xt)
-            cost += lam * d  # eq. 29, first term, accumulated along each path
+            d = path_cost.add_step(xt)  # eq. 29, first term, accumulated along each path
             lw -= d * inv_2s2  # eq. 24 with h_p of eq. 28, in log space
             w = np.exp(lw - lw.max())  # eq. 25, normalized below only when resampling
             total = w.sum()
@@ -148,20 +102,21 @@ class PfMpcPlanner:
                 idx = self._resample(w / total, self.rng)
                 xt = xt[:, idx]
                 u_last = u[:, idx]
-                cost = cost[idx]
+                path_cost.select(idx)
                 lw = np.zeros(m)
                 ancestors.append(idx)
                 resamples += 1
             else:
                 u_last = u
                 ancestors.append(None)
-        err = reference.target_ned_m[:, None] - xt[:3]
-        cost += (1.0 - lam) * np.sqrt(np.einsum("ij,ij->j", err, err))
+        cost = path_cost.finish(xt)
         best = int(np.argmin(cost))
         inputs_m = inputs.transpose(0, 2, 1)  # (N_P, M, 4) view
-        plan = Plan(
-            u=np.empty(4),
-            sequence=np.empty((n, 4)),
+        slots = path_slots(ancestors, np.array([best]))[:, 0]
+        sequence = inputs_m[np.arange(n), slots[:n]]
+        return Plan(
+            u=sequence[0].copy(),
+            sequence=sequence,
             cost=cost,
             best=best,
             states=states,
@@ -169,7 +124,3 @@ class PfMpcPlanner:
             inputs=inputs_m,
             resamples=resamples,
         )
-        slots = plan.path_slots(np.array([best]))[:, 0]
-        plan.sequence = inputs_m[np.arange(n), slots[:n]]
-        plan.u = plan.sequence[0].copy()
-        return plan
