@@ -1,7 +1,8 @@
 """The controller core: ``update(observation) -> command``, particle filter + a policy, no I/O.
 
-The policy is cfg.controller: the paper's PF-MPC planner, the improved PF-MPC or the cascaded
-PID baseline; all three act on the same particle filter.
+The policy is the one cfg.controller names in ``offboard.control.policy.POLICIES`` (the paper's
+PF-MPC planner, the improved PF-MPC or the cascaded PID baseline); all act on the same particle
+filter through the same call, ``policy.act(belief, reference, t_s)``.
 
 Time comes only from the observations; randomness only from the Generator it is given. Fed the
 same observations with the same seed it returns the same commands, which is what makes replay
@@ -12,13 +13,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 
 from offboard.config import Config
-from offboard.control.improved_mpc import ImprovedPfMpcPlanner
-from offboard.control.pf_mpc import PfMpcPlanner, Plan
-from offboard.control.pid import CascadedPid
+from offboard.control.plan import PlanView
+from offboard.control.policy import Belief, Policy, make_policy
 from offboard.control.reference import Reference
 from offboard.estimation.disturbance import DisturbanceObserver
 from offboard.estimation.particle_filter import ParticleFilter
@@ -27,10 +28,11 @@ from offboard.interfaces import Command, Observation
 
 class OffboardController:
     """Particle filter (sec. III) + the policy cfg.controller names, on MAVLink-shaped
-    observations and commands. ``planner`` is None for "pid" (its loops are ``pid``).
+    observations and commands; implements ``offboard.interfaces.Controller``.
 
     Counters: ``rejected_observations`` (non-finite or not newer than the last), ``nan_commands``
-    (non-finite plans replaced by hover), ``filter_resets`` (gaps longer than max_gap_s).
+    (non-finite inputs replaced by hover), ``filter_resets`` (gaps longer than max_gap_s),
+    ``steps`` (observations the policy acted on).
     """
 
     def __init__(self, cfg: Config, target_ned_m: np.ndarray, rng: np.random.Generator) -> None:
@@ -39,26 +41,12 @@ class OffboardController:
         self.rng = rng
         v = cfg.vehicle
         self.filter = ParticleFilter(v, cfg.filter, cfg.dt_s, rng)
-        self.planner: PfMpcPlanner | ImprovedPfMpcPlanner | None = None
-        self.pid: CascadedPid | None = None
-        if cfg.controller == "pid":
-            self.pid = CascadedPid(v, cfg.pid)
-        elif cfg.controller == "improved":
-            self.planner = ImprovedPfMpcPlanner(
-                v, cfg.planner, cfg.improved, cfg.dt_s, cfg.filter.process_var, rng
-            )
-        else:
-            self.planner = PfMpcPlanner(v, cfg.planner, cfg.dt_s, cfg.filter.process_var, rng)
-        self.disturbance: DisturbanceObserver | None = None
-        im = cfg.improved
-        if cfg.controller == "improved" and im.disturbance_time_constant_s > 0:
-            self.disturbance = DisturbanceObserver(
-                im.disturbance_time_constant_s, im.disturbance_max_m_s2
-            )
+        self.policy: Policy = make_policy(cfg.controller, cfg, rng)
+        self.disturbance: DisturbanceObserver | None = self.policy.disturbance_observer()
         self._hover = np.array([v.hover_thrust, 0.0, 0.0, 0.0])
         self._lo, self._hi = v.input_limits
         self.u_prev = self._hover.copy()
-        self.last_plan: Plan | None = None
+        self.last_plan: PlanView | None = None
         self.last_command: Command | None = None
         self.steps = 0
         self.rejected_observations = 0
@@ -70,55 +58,74 @@ class OffboardController:
 
     def update(self, obs: Observation) -> Command:
         obs = _sanitized(obs)
-        if not _valid(obs) or (self.filter.t_s is not None and obs.t_s <= self.filter.t_s):
+        t_last = self.filter.t_s
+        if not _valid(obs) or (t_last is not None and obs.t_s <= t_last):
             self.rejected_observations += 1
             return (
                 self.last_command
                 if self.last_command is not None
                 else self.hover_command(obs.t_s if math.isfinite(obs.t_s) else 0.0)
             )
-        pf = self.filter
-        dist = self.disturbance
-        if not pf.initialized:
-            pf.initialize(obs)
-        elif obs.t_s - pf.t_s > self.cfg.filter.max_gap_s:
-            self.filter_resets += 1
-            pf.initialize(obs)
-            if dist is not None:
-                dist.reset()
-        else:
-            pf.predict(self.u_prev, obs.t_s - pf.t_s, None if dist is None else dist.accel_ned_m_s2)
-            v_prior = None if dist is None else pf.estimate()[3:6]
-            reinits = pf.reinit_count
-            pf.update(obs)
-            if dist is not None and pf.reinit_count == reinits:
-                dist.update(v_prior, pf.estimate()[3:6])
-        plan = None
-        if self.pid is not None:
-            u = self.pid.command(pf.estimate(), self.target_ned_m, obs.t_s)
-        else:
-            assert self.planner is not None
-            ref = Reference.for_planner(obs.pos_ned_m, self.target_ned_m, self.cfg.planner)
-            if isinstance(self.planner, ImprovedPfMpcPlanner):
-                push = None if dist is None else dist.accel_ned_m_s2
-                plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref, obs.t_s, push)
-            else:
-                plan = self.planner.plan(pf.particles, pf.logw, self.u_prev, ref, obs.t_s)
-            u = plan.u
+        belief = self._filter_step(obs, t_last)
+        reference = Reference.for_planner(obs.pos_ned_m, self.target_ned_m, self.cfg.planner)
+        decision = self.policy.act(belief, reference, obs.t_s)
+        u = decision.u
         if not np.all(np.isfinite(u)):
             self.nan_commands += 1
             u = self._hover.copy()
         u = np.minimum(np.maximum(u, self._lo), self._hi)
         self.u_prev = u
-        self.last_plan = plan
+        self.last_plan = decision.plan
         self.steps += 1
         cmd = Command(obs.t_s, float(u[0]), u[1:].copy())
         self.last_command = cmd
         return cmd
 
+    def _filter_step(self, obs: Observation, t_last: float | None) -> Belief:
+        """Fold a valid, newer observation into the filter and the disturbance observer."""
+        pf = self.filter
+        dist = self.disturbance
+        v_prior = None
+        if t_last is None:
+            pf.initialize(obs)
+        elif obs.t_s - t_last > self.cfg.filter.max_gap_s:
+            self.filter_resets += 1
+            pf.initialize(obs)
+            if dist is not None:
+                dist.reset()
+        else:
+            pf.predict(self.u_prev, obs.t_s - t_last, None if dist is None else dist.accel_ned_m_s2)
+            reinits = pf.reinit_count
+            if dist is not None:
+                v_prior = pf.estimate()[3:6]
+            pf.update(obs)
+            if pf.reinit_count != reinits:
+                v_prior = None
+        mean = pf.estimate()
+        if dist is not None and v_prior is not None:
+            dist.update(v_prior, mean[3:6])
+        return Belief(pf.particles, pf.logw, mean, self.u_prev, self.disturbance_estimate)
+
     def estimate(self) -> np.ndarray:
         """Weighted mean state (12,) of the filter."""
         return self.filter.estimate()
+
+    @property
+    def ess(self) -> float:
+        """Effective sample size N_eff of the filter after the last update."""
+        return self.filter.ess
+
+    @property
+    def filter_resamples(self) -> int:
+        """How many times the filter resampled."""
+        return self.filter.resample_count
+
+    @property
+    def disturbance_estimate(self) -> np.ndarray:
+        """The estimated unmodelled acceleration (3,) m/s^2 NED; zeros without an observer."""
+        if self.disturbance is None:
+            return np.zeros(3)
+        return self.disturbance.accel_ned_m_s2.copy()
 
 
 def make_controller(cfg: Config, target_ned_m: np.ndarray, seed: int) -> OffboardController:
@@ -145,4 +152,5 @@ def _sanitized(obs: Observation) -> Observation:
         for name in ("euler_rad", "rates_frd_rad_s", "vel_ned_m_s")
         if getattr(obs, name) is not None and not np.all(np.isfinite(getattr(obs, name)))
     ]
-    return dataclasses.replace(obs, **dict.fromkeys(bad)) if bad else obs
+    dropped: dict[str, Any] = dict.fromkeys(bad)
+    return dataclasses.replace(obs, **dropped) if bad else obs

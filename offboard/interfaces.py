@@ -6,9 +6,12 @@ Times are vehicle times in seconds (time_boot_ms / 1000 of the telemetry), never
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from offboard.control.plan import PlanView
 
 
 @dataclass(frozen=True)
@@ -44,8 +47,14 @@ class Command:
         return bool(np.isfinite(self.thrust) and np.all(np.isfinite(self.rates_frd_rad_s)))
 
 
+@runtime_checkable
 class Controller(Protocol):
-    """A controller core: no I/O, no wall clock; time comes from the observations."""
+    """A controller core: no I/O, no wall clock; time comes from the observations.
+
+    What fly, replay, simulate and bench use of it: ``update`` and ``hover_command``; the
+    filter's view (``estimate``, ``ess``, ``disturbance_estimate``); the last planning step
+    (``last_plan``, None for policies that do not plan); and the counters.
+    """
 
     def update(self, obs: Observation) -> Command:
         """Consume one observation and return the command to send now."""
@@ -53,4 +62,48 @@ class Controller(Protocol):
 
     def hover_command(self, t_s: float) -> Command:
         """A level hover command (the safe fallback)."""
+        ...
+
+    def estimate(self) -> np.ndarray:
+        """Weighted mean state (12,) of the filter (``offboard.model.dynamics`` layout)."""
+        ...
+
+    @property
+    def ess(self) -> float:
+        """Effective sample size N_eff of the filter after the last update."""
+        ...
+
+    @property
+    def disturbance_estimate(self) -> np.ndarray:
+        """Estimated unmodelled acceleration (3,) m/s^2 NED; zeros when the policy has none."""
+        ...
+
+    @property
+    def last_plan(self) -> PlanView | None:
+        """The planning step behind the last command, or None."""
+        ...
+
+    @property
+    def steps(self) -> int:
+        """Observations the policy acted on."""
+        ...
+
+    @property
+    def rejected_observations(self) -> int:
+        """Observations dropped: non-finite, or not newer than the last."""
+        ...
+
+    @property
+    def nan_commands(self) -> int:
+        """Non-finite inputs replaced by hover."""
+        ...
+
+    @property
+    def filter_resets(self) -> int:
+        """Filter re-initializations after gaps longer than max_gap_s."""
+        ...
+
+    @property
+    def filter_resamples(self) -> int:
+        """Resampling steps of the filter."""
         ...

@@ -18,17 +18,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from offboard.config import ImprovedParams, PlannerParams
 from offboard.control.cost import PathCost
 from offboard.control.plan import RolloutPlan
+from offboard.control.policy import Belief, Decision
 from offboard.control.reference import Reference
+from offboard.estimation.disturbance import DisturbanceObserver
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
 
 
 class ImprovedPfMpcPlanner:
-    """Warm-started, smoothed, importance-averaged PF-MPC. Keeps its plan between calls."""
+    """Warm-started, smoothed, importance-averaged PF-MPC, a ``Policy``. Keeps its plan between
+    calls."""
 
     def __init__(
         self,
@@ -36,7 +40,7 @@ class ImprovedPfMpcPlanner:
         params: PlannerParams,
         improved: ImprovedParams,
         dt_s: float,
-        process_var: np.ndarray,
+        process_var: ArrayLike,
         rng: np.random.Generator,
     ) -> None:
         self.vehicle = vehicle
@@ -63,6 +67,25 @@ class ImprovedPfMpcPlanner:
         t_old = self.nominal_t_s + self.step_s * np.arange(n)
         t_new = t_s + self.step_s * np.arange(n)
         return np.stack([np.interp(t_new, t_old, self.nominal[:, i]) for i in range(4)], axis=1)
+
+    def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
+        """``plan`` on the belief, its rollouts pushed by the belief's disturbance estimate."""
+        plan = self.plan(
+            belief.particles,
+            belief.logw,
+            belief.u_prev,
+            reference,
+            t_s,
+            belief.disturbance_ned_m_s2,
+        )
+        return Decision(plan.u, plan)
+
+    def disturbance_observer(self) -> DisturbanceObserver | None:
+        """The offset-free observer of ``improved.disturbance_time_constant_s`` (None when 0)."""
+        im = self.improved
+        if im.disturbance_time_constant_s <= 0:
+            return None
+        return DisturbanceObserver(im.disturbance_time_constant_s, im.disturbance_max_m_s2)
 
     def plan(
         self,

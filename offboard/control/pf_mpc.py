@@ -9,16 +9,22 @@ std = sqrt(Sigma_u[alpha_i]) * tau_rate (docs/paper.md).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from offboard.config import PlannerParams
 from offboard.control.cost import PathCost
 from offboard.control.plan import Plan, path_slots
+from offboard.control.policy import Belief, Decision
 from offboard.control.reference import Reference
 from offboard.estimation.resampling import resampler
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
+
+if TYPE_CHECKING:
+    from offboard.estimation.disturbance import DisturbanceObserver
 
 
 def input_std(vehicle: VehicleParams, params: PlannerParams) -> np.ndarray:
@@ -35,14 +41,14 @@ def input_std(vehicle: VehicleParams, params: PlannerParams) -> np.ndarray:
 
 
 class PfMpcPlanner:
-    """The paper's planner. ``plan`` is called once per control step."""
+    """The paper's planner, a ``Policy``: ``act`` (or ``plan``) is called once per control step."""
 
     def __init__(
         self,
         vehicle: VehicleParams,
         params: PlannerParams,
         dt_s: float,
-        process_var: np.ndarray,
+        process_var: ArrayLike,
         rng: np.random.Generator,
     ) -> None:
         self.vehicle = vehicle
@@ -56,6 +62,15 @@ class PfMpcPlanner:
         lo, hi = vehicle.input_limits
         self._u_lo, self._u_hi = lo[:, None], hi[:, None]
         self._resample = resampler(params.resampling)
+
+    def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
+        """``plan`` on the belief's particles, log-weights and last input (the Policy call)."""
+        plan = self.plan(belief.particles, belief.logw, belief.u_prev, reference, t_s)
+        return Decision(plan.u, plan)
+
+    def disturbance_observer(self) -> DisturbanceObserver | None:
+        """None: the paper's planner knows no disturbance."""
+        return None
 
     def plan(
         self,

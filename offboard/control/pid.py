@@ -17,13 +17,19 @@ Time is the observation's; the integrator and the derivative filter advance by t
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from offboard.config import PidParams
+from offboard.control.policy import Belief, Decision
+from offboard.control.reference import Reference
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
 from offboard.model.rotations import rotation_matrix
+
+if TYPE_CHECKING:
+    from offboard.estimation.disturbance import DisturbanceObserver
 
 
 def _ned_gains(horizontal_vertical: tuple[float, float]) -> np.ndarray:
@@ -33,7 +39,8 @@ def _ned_gains(horizontal_vertical: tuple[float, float]) -> np.ndarray:
 
 
 class CascadedPid:
-    """The baseline's loops with their state (integrator, derivative filter, last time)."""
+    """The baseline's loops with their state (integrator, derivative filter, last time); a
+    ``Policy`` on the belief's mean state."""
 
     def __init__(self, vehicle: VehicleParams, params: PidParams) -> None:
         self.vehicle = vehicle
@@ -49,6 +56,14 @@ class CascadedPid:
         self._accel_lp_m_s2 = np.zeros(3)
         self._vel_prev: np.ndarray | None = None
         self._t_prev: float | None = None
+
+    def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
+        """``command`` on the belief's mean state towards the reference's target."""
+        return Decision(self.command(belief.mean, reference.target_ned_m, t_s))
+
+    def disturbance_observer(self) -> DisturbanceObserver | None:
+        """None: the integrator takes up a steady push."""
+        return None
 
     def command(self, state: np.ndarray, target_ned_m: np.ndarray, t_s: float) -> np.ndarray:
         """Input (4,) [thrust 0..1, p, q, r rad/s] for the estimated state (12,) at time t_s."""
