@@ -48,13 +48,9 @@ class Command:
 
 
 @runtime_checkable
-class Controller(Protocol):
-    """A controller core: no I/O, no wall clock; time comes from the observations.
-
-    What fly, replay, simulate and bench use of it: ``update`` and ``hover_command``; the
-    filter's view (``estimate``, ``ess``, ``disturbance_estimate``); the last planning step
-    (``last_plan``, None for policies that do not plan); and the counters.
-    """
+class CommandSource(Protocol):
+    """What the live loop needs: a command per observation, and a hover fallback. No I/O, no
+    wall clock; time comes from the observations."""
 
     def update(self, obs: Observation) -> Command:
         """Consume one observation and return the command to send now."""
@@ -63,6 +59,14 @@ class Controller(Protocol):
     def hover_command(self, t_s: float) -> Command:
         """A level hover command (the safe fallback)."""
         ...
+
+
+@runtime_checkable
+class Controller(CommandSource, Protocol):
+    """A controller core as replay, simulate and bench use it: a ``CommandSource`` plus the
+    filter's view (``estimate``, ``ess``, ``disturbance_estimate``), the last planning step
+    (``last_plan``, None for policies that do not plan) and the counters.
+    """
 
     def estimate(self) -> np.ndarray:
         """Weighted mean state (12,) of the filter (``offboard.model.dynamics`` layout)."""

@@ -15,7 +15,7 @@ from offboard.control.plan import PlanView, RolloutPlan
 from offboard.control.policy import POLICIES, Belief, Decision, Policy, make_policy
 from offboard.control.reference import Reference
 from offboard.controller import make_controller
-from offboard.interfaces import Controller, Observation
+from offboard.interfaces import Command, CommandSource, Controller, Observation
 from offboard.model import dynamics
 
 CFG = Config()
@@ -133,3 +133,20 @@ def test_the_offboard_controller_is_a_controller(name: str) -> None:
     assert ctrl.estimate().shape == (12,) and 0.0 < ctrl.ess <= CFG.filter.particles
     assert ctrl.disturbance_estimate.shape == (3,)
     assert (ctrl.last_plan is None) == (name == "pid")
+
+
+class _Hover:
+    """The least a live loop can fly: a command source without a filter."""
+
+    def update(self, obs: Observation) -> Command:
+        return self.hover_command(obs.t_s)
+
+    def hover_command(self, t_s: float) -> Command:
+        return Command(t_s, 0.5, np.zeros(3))
+
+
+def test_a_command_source_needs_only_update_and_hover() -> None:
+    source: CommandSource = _Hover()
+    assert isinstance(source, CommandSource) and not isinstance(source, Controller)
+    ctrl: CommandSource = make_controller(CFG, TARGET, 0)
+    assert isinstance(ctrl, CommandSource)
