@@ -18,16 +18,21 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from offboard.config import ImprovedParams, PlannerParams
-from offboard.control.pf_mpc import Plan
+from offboard.control.cost import PathCost
+from offboard.control.plan import RolloutPlan
+from offboard.control.policy import Belief, Decision
 from offboard.control.reference import Reference
+from offboard.estimation.disturbance import DisturbanceObserver
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
 
 
 class ImprovedPfMpcPlanner:
-    """Warm-started, smoothed, importance-averaged PF-MPC. Keeps its plan between calls."""
+    """Warm-started, smoothed, importance-averaged PF-MPC, a ``Policy``. Keeps its plan between
+    calls."""
 
     def __init__(
         self,
@@ -35,7 +40,7 @@ class ImprovedPfMpcPlanner:
         params: PlannerParams,
         improved: ImprovedParams,
         dt_s: float,
-        process_var: np.ndarray,
+        process_var: ArrayLike,
         rng: np.random.Generator,
     ) -> None:
         self.vehicle = vehicle
@@ -63,6 +68,25 @@ class ImprovedPfMpcPlanner:
         t_new = t_s + self.step_s * np.arange(n)
         return np.stack([np.interp(t_new, t_old, self.nominal[:, i]) for i in range(4)], axis=1)
 
+    def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
+        """``plan`` on the belief, its rollouts pushed by the belief's disturbance estimate."""
+        plan = self.plan(
+            belief.particles,
+            belief.logw,
+            belief.u_prev,
+            reference,
+            t_s,
+            belief.disturbance_ned_m_s2,
+        )
+        return Decision(plan.u, plan)
+
+    def disturbance_observer(self) -> DisturbanceObserver | None:
+        """The offset-free observer of ``improved.disturbance_time_constant_s`` (None when 0)."""
+        im = self.improved
+        if im.disturbance_time_constant_s <= 0:
+            return None
+        return DisturbanceObserver(im.disturbance_time_constant_s, im.disturbance_max_m_s2)
+
     def plan(
         self,
         particles: np.ndarray,
@@ -71,13 +95,12 @@ class ImprovedPfMpcPlanner:
         reference: Reference,
         t_s: float = 0.0,
         accel_ned_m_s2: np.ndarray | None = None,
-    ) -> Plan:
+    ) -> RolloutPlan:
         """One MPPI-style update from filter particles (M, 12) and log-weights (M,); the
         rollouts add accel_ned_m_s2 (3,) m/s^2 NED, an estimated disturbance, when given."""
         p = self.params
         m = particles.shape[0]
         n = p.horizon
-        lam = p.lam
         beta = self.improved.noise_smoothing
         nominal = self._shift_nominal(t_s)
         # Component-major inside the loop: states (12, M), perturbations and inputs (N_P, 4, M).
@@ -105,14 +128,13 @@ class ImprovedPfMpcPlanner:
                 xi += push
 
         xt = np.ascontiguousarray(particles.T)
-        cost = lam * reference.distance_rows(xt[:3])
+        path_cost = PathCost(reference, p.lam, xt[:3])
         states = [particles]
         for j in range(n):
             xt = self._step(xt, inputs[j], push if xi is None else xi[j])
             states.append(xt.T)
-            cost += lam * reference.distance_rows(xt)
-        err = reference.target_ned_m[:, None] - xt[:3]
-        cost += (1.0 - lam) * np.sqrt(np.einsum("ij,ij->j", err, err))
+            path_cost.add_step(xt)
+        cost = path_cost.finish(xt)
         logq = (logw - np.max(logw)) - (cost - np.min(cost)) / self.improved.temperature
         if self.improved.averaging:
             q = np.exp(logq - np.max(logq))
@@ -123,13 +145,10 @@ class ImprovedPfMpcPlanner:
         if self.improved.warm_start:
             self.nominal = sequence
         self.nominal_t_s = t_s
-        return Plan(
+        return RolloutPlan(
             u=sequence[0].copy(),
             sequence=sequence,
             cost=cost,
-            best=int(np.argmin(cost)),
             states=states,
-            ancestors=[None] * n,
             inputs=inputs.transpose(0, 2, 1),
-            resamples=0,
         )
