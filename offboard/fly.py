@@ -28,7 +28,7 @@ from offboard.config import (
 from offboard.flight.provenance import RUN_JSON, RunRecord, write_json
 from offboard.flight.step import step_on_wire
 from offboard.flight.summary import summarize_flight
-from offboard.interfaces import Observation
+from offboard.interfaces import CommandSource, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError
 from offboard.link.session import EXIT_INTERRUPTED, Session, SessionSettings
@@ -57,7 +57,7 @@ class FlyOptions:
     control_rate_hz: float | None = None  # None: 1 / cfg.dt_s
     system_id: int | None = None
     verbosity: int = 1  # 0 quiet, 1 normal, 2 verbose
-    controller_factory: Callable[[Config, np.ndarray, int], Any] | None = None
+    controller_factory: Callable[[Config, np.ndarray, int], CommandSource] | None = None
     progress_period_s: float = 1.0  # vehicle seconds between progress lines
 
 
@@ -321,7 +321,7 @@ def _vehicle_record(session: Session) -> dict[str, Any] | None:
 def _loop(
     conn: Connection,
     session: Session,
-    controller: Any,
+    controller: CommandSource,
     opts: FlyOptions,
     out: Output,
     rec: FlightRecord,
@@ -390,7 +390,7 @@ def _loop(
 def _control(
     conn: Connection,
     session: Session,
-    controller: Any,
+    controller: CommandSource,
     obs: Observation,
     rec: FlightRecord,
     arrived: float,

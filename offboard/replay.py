@@ -386,7 +386,7 @@ def replay_samples(
         out.step_ms.append(step.step_ms)
         out.nan_commands += step.nonfinite
         sent = convert.as_sent(step.command)
-        row = Row(s, ran=True, estimate=ctrl.estimate(), ess=float(ctrl.filter.ess), computed=sent)
+        row = Row(s, ran=True, estimate=ctrl.estimate(), ess=float(ctrl.ess), computed=sent)
         out.steps += 1
         if s.recorded is not None:
             row.match = same_command(sent, s.recorded)

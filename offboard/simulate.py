@@ -134,10 +134,9 @@ def simulate(
         true[k], meas[k], est[k], est_vel[k] = x[0, :3], obs.pos_ned_m, e[:3], e[3:6]
         true_state[k] = x[0]
         cmds[k] = u[0]
-        ess[k] = ctrl.filter.ess
+        ess[k] = ctrl.ess
         wind[k] = steady_wind + gust
-        if ctrl.disturbance is not None:
-            push[k] = ctrl.disturbance.accel_ned_m_s2
+        push[k] = ctrl.disturbance_estimate
         xi = truth_rng.standard_normal(6) * xi_std
         xi[:3] += drag_over_m * wind[k]
         x = dynamics.step(x, u, v_true, dt, xi[None, :])
@@ -149,7 +148,7 @@ def simulate(
         extra={
             "duration_s": steps * dt,
             "states_finite": all_finite,
-            "filter_resamples": ctrl.filter.resample_count,
+            "filter_resamples": ctrl.filter_resamples,
         },
     ).to_json()  # fmt: skip
     return SimResult(

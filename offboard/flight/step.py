@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from offboard.interfaces import Command, Controller, Observation
+from offboard.interfaces import Command, CommandSource, Observation
 from offboard.link import convert
 
 
@@ -28,7 +28,7 @@ class WireStep:
 
 
 def step_on_wire(
-    controller: Controller, obs: Observation, max_rate_rad_s: tuple[float, float, float]
+    controller: CommandSource, obs: Observation, max_rate_rad_s: tuple[float, float, float]
 ) -> WireStep:
     """``controller.update(obs)`` made safe to send: an exception or a non-finite command
     becomes the level hover, every field is clamped (thrust 0..1, rates +-max_rate_rad_s)."""
