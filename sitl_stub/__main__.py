@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import NoReturn
 
-from offboard.cli.args import parse_vec3
+from offboard.cli.args import (
+    OneLineParser,
+    integer,
+    non_negative_float,
+    parse_vec3,
+    positive_float,
+    probability,
+)
 from offboard.config import Config, ConfigError, load_config
 from sitl_stub.autopilot import AutopilotParams
 from sitl_stub.mavlink import key_from_passphrase
@@ -17,37 +22,6 @@ from sitl_stub.server import ConnectError, Server, ServerOptions, parse_connect,
 from sitl_stub.vehicle import VehicleOptions
 
 PROG = "sitl-stub"
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse with a one-line error (exit 2) instead of the usage block."""
-
-    def error(self, message: str) -> NoReturn:
-        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
-        raise SystemExit(2)
-
-
-def _number(kind: str, low: float | None = None, high: float | None = None, low_open: bool = False):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}") from None
-        bad = not math.isfinite(value)
-        bad |= low is not None and (value <= low if low_open else value < low)
-        bad |= high is not None and value > high
-        if bad:
-            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}")
-        return value
-
-    return parse
-
-
-def _int(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
 
 
 def _connect(text: str) -> str:
@@ -59,14 +33,12 @@ def _connect(text: str) -> str:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = _Parser(
+    p = OneLineParser(
         prog=PROG,
         description="A PX4-like stub quadcopter (the paper's dynamics) "
         "speaking MAVLink 2 over UDP, for testing offboard controllers without PX4.",
     )
-    positive = _number("a positive number", 0.0, low_open=True)
-    prob = _number("a probability in [0, 1]", 0.0, 1.0)
-    nonneg = _number("a non-negative number", 0.0)
+    positive, prob, nonneg = positive_float, probability, non_negative_float
     p.add_argument(
         "--connect",
         type=_connect,
@@ -95,7 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="FILE.toml",
         help="offboard config: [vehicle] = the TRUE parameters, [noise] = default noise",
     )
-    p.add_argument("--seed", type=_int, default=0, metavar="INT", help="seed of all randomness (0)")
+    p.add_argument(
+        "--seed", type=integer, default=0, metavar="INT", help="seed of all randomness (0)"
+    )
     p.add_argument("--no-noise", action="store_true", help="no process and no measurement noise")
     p.add_argument("--no-process-noise", action="store_true", help="no process noise")
     p.add_argument("--no-measurement-noise", action="store_true", help="no measurement noise")
@@ -167,7 +141,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--system",
-        type=_int,
+        type=integer,
         metavar="ID",
         help="--replay: the system to play (default: the first autopilot that "
         "sends LOCAL_POSITION_NED)",

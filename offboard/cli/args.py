@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from collections.abc import Callable
 from typing import Any, NoReturn
 
 from offboard.config import Config, ConfigError, load_config, with_overrides
@@ -40,6 +41,14 @@ def parse_vec3(text: str) -> Vec3:
     return values[0], values[1], values[2]
 
 
+def integer(text: str) -> int:
+    """Any integer (argparse type)."""
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+
+
 def positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -50,14 +59,30 @@ def positive_int(text: str) -> int:
     return value
 
 
-def positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
+def number(
+    kind: str, low: float | None = None, high: float | None = None, low_open: bool = False
+) -> Callable[[str], float]:
+    """An argparse type for a finite float within [low, high] ((low, high] when low_open);
+    ``kind`` words the error, e.g. "a probability in [0, 1]"."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}") from None
+        bad = not math.isfinite(value)
+        bad |= low is not None and (value <= low if low_open else value < low)
+        bad |= high is not None and value > high
+        if bad:
+            raise argparse.ArgumentTypeError(f"expected {kind}, got {text!r}")
+        return value
+
+    return parse
+
+
+positive_float = number("a positive number", 0.0, low_open=True)
+non_negative_float = number("a non-negative number", 0.0)
+probability = number("a probability in [0, 1]", 0.0, 1.0)
 
 
 def config_from_args(args: argparse.Namespace) -> Config:
