@@ -10,8 +10,8 @@ peer talks; with ``udpout`` at once. Ends at the end of the file (or on SIGINT/S
 
 from __future__ import annotations
 
+import math
 import signal
-import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -21,12 +21,11 @@ from typing import Any
 import numpy as np
 
 from offboard.link import tlog_scan
+from sitl_stub.endpoint import Address, ConnectError, UdpEndpoint
 from sitl_stub.mavlink import mavlink2
 from sitl_stub.records import write_json
-from sitl_stub.server import MAX_PEERS, ConnectError, parse_connect, poll_datagrams
 
 MAX_WAIT_S = 0.05
-MSG_COMMAND_ACK = 77
 
 
 class ReplayError(ValueError):
@@ -62,7 +61,9 @@ def playlist(
         have = ", ".join(str(a.system_id) for a in aps) or "none"
         raise ReplayError(f"{name}: no autopilot with system id {system_id} (have: {have})")
     # its recorded COMMAND_ACKs answered the recorded flight's commands: ours replace them
-    sel = np.flatnonzero(ix.good & (ix.sysid == system_id) & (ix.msgid != MSG_COMMAND_ACK))
+    sel = np.flatnonzero(
+        ix.good & (ix.sysid == system_id) & (ix.msgid != mavlink2.MAVLINK_MSG_ID_COMMAND_ACK)
+    )
     t = ix.t_us[sel].astype(np.float64)
     rel = (t - t[0]) / 1e6 / speed
     due = np.maximum.accumulate(rel)  # a timestamp going back plays at once
@@ -77,25 +78,10 @@ class ReplayServer:
     def __init__(self, plist: Playlist, connect: str, json_path: Path | None = None) -> None:
         self.plist = plist
         self.json_path = json_path
-        kind, host, port = parse_connect(connect)
-        self.kind = kind
-        try:
-            addr = socket.getaddrinfo(host, port, socket.AF_INET, socket.SOCK_DGRAM)[0][4]
-        except OSError as exc:
-            raise ConnectError(f"cannot resolve {host!r}: {exc}") from None
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            if kind == "udpin":
-                self.sock.bind(addr)
-                self.peers: dict[tuple[str, int], None] = {}
-            else:
-                self.sock.bind(("0.0.0.0", 0))
-                self.peers = {(addr[0], addr[1]): None}
-        except OSError as exc:
-            self.sock.close()
-            raise ConnectError(f"cannot bind {connect}: {exc}") from None
-        self.sock.setblocking(False)
-        self.local_address: tuple[str, int] = self.sock.getsockname()
+        # every peer ever heard from (up to MAX_PEERS) gets the whole playback
+        self.endpoint = UdpEndpoint(connect, peer_timeout_s=math.inf)
+        self.kind = self.endpoint.kind
+        self.local_address: Address = self.endpoint.local_address
         self._rx = mavlink2.MAVLink(None)
         self._rx.robust_parsing = True
         self._tx = mavlink2.MAVLink(None, srcSystem=plist.system_id, srcComponent=1)
@@ -108,12 +94,7 @@ class ReplayServer:
         }
 
     def describe(self) -> str:
-        host, port = self.local_address
-        if self.kind == "udpin":
-            where = f"listening on udp {host}:{port}"
-        else:
-            peer = next(iter(self.peers))
-            where = f"sending to udp {peer[0]}:{peer[1]} from udp {host}:{port}"
+        where = self.endpoint.describe()
         return (
             f"sitl-stub: replaying system {self.plist.system_id}: "
             f"{len(self.plist.packets)} packets over {self.plist.span_s:.1f} s, {where}"
@@ -123,12 +104,12 @@ class ReplayServer:
         self._stop.set()
 
     def run(self, install_signals: bool = True) -> int:
-        old: dict[int, Any] = {}
+        old: dict[signal.Signals, Any] = {}
         if install_signals and threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 old[sig] = signal.signal(sig, lambda *_: self._stop.set())
         try:
-            while not self.peers and not self._stop.is_set():
+            while not self.endpoint.peers() and not self._stop.is_set():
                 self._poll(MAX_WAIT_S)
             start = time.monotonic()
             due = self.plist.due_s
@@ -159,20 +140,19 @@ class ReplayServer:
                 },
             )
             self.json_path = None
-        self.sock.close()
+        self.endpoint.close()
 
     def _send(self, data: bytes) -> None:
-        for peer in list(self.peers):
-            try:
-                self.sock.sendto(data, peer)
-                self.counters["packets_sent"] += 1
-            except OSError:
-                pass  # nobody listening: UDP loses it
+        self.counters["packets_sent"] += self.endpoint.send(data)
 
     def _poll(self, timeout: float) -> None:
-        poll_datagrams(self.sock, timeout, self._arrived)
+        for data, addr in self.endpoint.poll(timeout):
+            self._arrived(data, addr)
 
-    def _arrived(self, data: bytes, addr: tuple[str, int]) -> None:
+    def _for_us(self, target_system: int) -> bool:
+        return target_system in (0, self.plist.system_id)
+
+    def _arrived(self, data: bytes, addr: Address) -> None:
         try:
             msgs = self._rx.parse_buffer(data) or []
         except Exception:  # any bytes: never take the replay down
@@ -181,15 +161,11 @@ class ReplayServer:
             if m.get_type() == "BAD_DATA":
                 continue
             self.counters["packets_received"] += 1
-            if self.kind == "udpin":
-                self.peers.pop(addr, None)
-                self.peers[addr] = None
-                while len(self.peers) > MAX_PEERS:
-                    self.peers.pop(next(iter(self.peers)))
-            kind = m.get_type()
-            if kind == "SET_ATTITUDE_TARGET":
+            self.endpoint.heard_from(addr)
+            mid = m.get_msgId()
+            if mid == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
                 self.counters["setpoints_received"] += 1
-            elif kind == "COMMAND_LONG" and m.target_system in (0, self.plist.system_id):
+            elif mid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG and self._for_us(m.target_system):
                 ack = mavlink2.MAVLink_command_ack_message(
                     m.command,
                     mavlink2.MAV_RESULT_ACCEPTED,
@@ -198,11 +174,8 @@ class ReplayServer:
                     m.get_srcSystem(),
                     m.get_srcComponent(),
                 )
-                try:
-                    self.sock.sendto(bytes(ack.pack(self._tx)), addr)
+                if self.endpoint.send_to(bytes(ack.pack(self._tx)), addr):
                     self.counters["commands_acked"] += 1
-                except OSError:
-                    pass
 
 
 def run_replay(
