@@ -1,0 +1,1 @@
+"""Simulated worlds: the headless world, disturbances (wind, gusts), the named scenarios."""
