@@ -10,7 +10,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from offboard.sim.disturbances import Wind
 from sitl_stub.physics import Disturbance
+
+GUST_AXIS_SCALE = (1.0, 1.0, 0.5)  # --gust G: std G north and east, G/2 down
 
 
 class Environment:
@@ -18,8 +21,9 @@ class Environment:
 
     process_var (6,): variances of [a_n, a_e, a_d] (m/s^2)^2 and [alpha_x, alpha_y, alpha_z]
     (rad/s^2)^2 per dt_s step (the paper's Sigma_v, as offboard.config.NoiseParams).
-    wind_ned_m_s (3,): steady wind. gust_m_s: standard deviation of a first-order Gauss-Markov
-    gust on each axis (vertical at half of it), correlation time gust_time_s.
+    wind_ned_m_s (3,): steady wind, m/s. gust_m_s: standard deviation (m/s) of the headless
+    world's Gauss-Markov gust (``offboard.sim.disturbances.Wind``) on each horizontal axis,
+    half of it vertically; correlation time gust_time_s (s). Per step: xi, then the gust.
     """
 
     def __init__(
@@ -34,20 +38,15 @@ class Environment:
         self.rng = rng
         self.std = np.sqrt(np.asarray(process_var, dtype=float))
         self.dt_s = dt_s
-        self.wind = np.asarray(wind_ned_m_s, dtype=float)
-        self.gust_std = gust_m_s * np.array([1.0, 1.0, 0.5])
-        self.gust_a = math.exp(-dt_s / gust_time_s)
-        self.gust = np.zeros(3)
-        self.current = Disturbance(self.wind.copy(), np.zeros(3), np.zeros(3))
+        gust_std = gust_m_s * np.array(GUST_AXIS_SCALE)
+        self.wind = Wind(wind_ned_m_s, gust_std, gust_time_s, dt_s, rng)
+        self.current = Disturbance(self.wind.current, np.zeros(3), np.zeros(3))
 
     def advance(self) -> Disturbance:
-        """Draw the disturbance for the next dt_s."""
+        """Draw the disturbance for the next dt_s (the wind steps on after it)."""
         xi = self.rng.standard_normal(6) * self.std
-        if self.gust_std.any():
-            n = self.rng.standard_normal(3)
-            spread = math.sqrt(1.0 - self.gust_a**2) * self.gust_std
-            self.gust = self.gust_a * self.gust + spread * n
-        self.current = Disturbance(self.wind + self.gust, xi[:3], xi[3:])
+        self.current = Disturbance(self.wind.current, xi[:3], xi[3:])
+        self.wind.advance()
         return self.current
 
 
