@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import math
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -23,6 +22,7 @@ from offboard.controller import make_controller
 from offboard.flight.summary import summarize_flight
 from offboard.interfaces import Observation
 from offboard.model import dynamics
+from offboard.sim.disturbances import Wind
 from offboard.sim.world import World
 
 CSV_COLUMNS = (
@@ -86,10 +86,7 @@ def simulate(
     dt = cfg.dt_s
     steps = round(duration_s / dt)
     delay = round(world.latency_s / dt)
-    gust_decay = math.exp(-dt / world.gust_time_constant_s)
-    gust_drive = np.asarray(world.gust_std_m_s) * math.sqrt(1.0 - gust_decay**2)
-    gust = truth_rng.standard_normal(3) * np.asarray(world.gust_std_m_s)
-    steady_wind = np.asarray(world.wind_ned_m_s, dtype=float)
+    air = Wind(world.wind_ned_m_s, world.gust_std_m_s, world.gust_time_constant_s, dt, truth_rng)
     xi_std = np.sqrt(np.asarray(cfg.noise.process_var))
     eta_std = np.sqrt(np.asarray(cfg.noise.measurement_var))
     x = dynamics.hover_state(np.asarray(start_ned_m, dtype=float))
@@ -135,12 +132,12 @@ def simulate(
         true_state[k] = x[0]
         cmds[k] = u[0]
         ess[k] = ctrl.ess
-        wind[k] = steady_wind + gust
+        wind[k] = air.current
         push[k] = ctrl.disturbance_estimate
         xi = truth_rng.standard_normal(6) * xi_std
         xi[:3] += drag_over_m * wind[k]
         x = dynamics.step(x, u, v_true, dt, xi[None, :])
-        gust = gust * gust_decay + gust_drive * truth_rng.standard_normal(3)
+        air.advance()
     all_finite = bool(np.all(np.isfinite(true)) and np.all(np.isfinite(est)))
     summary = summarize_flight(
         t_s, true, cmds[:, 0], target_ned_m, dt_s=dt, t0_s=0.0, step_ms=step_ms,
