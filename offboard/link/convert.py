@@ -13,111 +13,53 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from offboard.interfaces import Command, Observation
+from offboard.protocol import ids, modes, type_mask
+from offboard.protocol.dialect import mavlink
+from offboard.protocol.modes import Px4Main, Px4Sub, px4_custom_mode, px4_mode
 
 # --- identities ------------------------------------------------------------------------------
 
 OWN_SYSTEM_ID = 245
 """Our MAVLink system id (an onboard controller program, as MAVSDK's default is 245)."""
-OWN_COMPONENT_ID = mavlink.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
-AUTOPILOT_COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1  # 1
+OWN_COMPONENT_ID = ids.COMP_ONBOARD_COMPUTER  # 191
+AUTOPILOT_COMPONENT_ID = ids.COMP_AUTOPILOT1  # 1
 
 PX4 = "px4"
 ARDUPILOT = "ardupilot"
 
-# --- SET_ATTITUDE_TARGET type_mask bits --------------------------------------------------------
+# --- names kept for existing callers (the facts live in offboard.protocol) ---------------------
 
-IGNORE_ROLL_RATE = 1
-IGNORE_PITCH_RATE = 2
-IGNORE_YAW_RATE = 4
-IGNORE_THRUST = 64
-IGNORE_ATTITUDE = 128
-TYPE_MASK_RATES = IGNORE_ATTITUDE  # 128: thrust + body rates, q ignored (identity sent)
-TYPE_MASK_ATTITUDE = IGNORE_ROLL_RATE | IGNORE_PITCH_RATE | IGNORE_YAW_RATE  # 7: q + thrust
+IGNORE_ROLL_RATE = type_mask.IGNORE_ROLL_RATE
+IGNORE_PITCH_RATE = type_mask.IGNORE_PITCH_RATE
+IGNORE_YAW_RATE = type_mask.IGNORE_YAW_RATE
+IGNORE_THRUST = type_mask.IGNORE_THRUST
+IGNORE_ATTITUDE = type_mask.IGNORE_ATTITUDE
+TYPE_MASK_RATES = type_mask.RATES_THRUST  # 128
+TYPE_MASK_ATTITUDE = type_mask.ATTITUDE_THRUST  # 7
 
-# --- PX4 modes ------------------------------------------------------------------------------
+PX4_MAIN_MODES = modes.PX4_MAIN_MODES
+PX4_AUTO_SUB_MODES = modes.PX4_AUTO_SUB_MODES
+PX4_MAIN_OFFBOARD = int(Px4Main.OFFBOARD)
+PX4_MAIN_AUTO = int(Px4Main.AUTO)
+PX4_SUB_LOITER = int(Px4Sub.LOITER)
+PX4_SUB_LAND = int(Px4Sub.LAND)
 
-PX4_MAIN_MODES = {
-    1: "MANUAL",
-    2: "ALTCTL",
-    3: "POSCTL",
-    4: "AUTO",
-    5: "ACRO",
-    6: "OFFBOARD",
-    7: "STABILIZED",
-    8: "RATTITUDE",
-    9: "SIMPLE",
-    10: "TERMINATION",
-}
-PX4_AUTO_SUB_MODES = {
-    1: "READY",
-    2: "TAKEOFF",
-    3: "LOITER",
-    4: "MISSION",
-    5: "RTL",
-    6: "LAND",
-    8: "FOLLOW_TARGET",
-    9: "PRECLAND",
-}
-PX4_MAIN_OFFBOARD = 6
-PX4_MAIN_AUTO = 4
-PX4_SUB_LOITER = 3
-PX4_SUB_LAND = 6
+ARDUPILOT_MODES = modes.COPTER_MODES
+ARDUPILOT_GUIDED_NOGPS = int(modes.CopterMode.GUIDED_NOGPS)
+ARDUPILOT_LOITER = int(modes.CopterMode.LOITER)
+ARDUPILOT_LAND = int(modes.CopterMode.LAND)
+ARDUPILOT_GUID_OPTIONS_REAL_THRUST = modes.GUID_OPTIONS_REAL_THRUST
 
-# --- ArduPilot Copter modes --------------------------------------------------------------------
-
-ARDUPILOT_MODES = {
-    0: "STABILIZE",
-    1: "ACRO",
-    2: "ALT_HOLD",
-    3: "AUTO",
-    4: "GUIDED",
-    5: "LOITER",
-    6: "RTL",
-    7: "CIRCLE",
-    9: "LAND",
-    11: "DRIFT",
-    13: "SPORT",
-    15: "AUTOTUNE",
-    16: "POSHOLD",
-    17: "BRAKE",
-    18: "THROW",
-    20: "GUIDED_NOGPS",
-    21: "SMART_RTL",
-}
-ARDUPILOT_GUIDED_NOGPS = 20
-ARDUPILOT_LOITER = 5
-ARDUPILOT_LAND = 9
-ARDUPILOT_GUID_OPTIONS_REAL_THRUST = 8  # GUID_OPTIONS bit 3: thrust is thrust, not climb rate
-
-MAV_RESULT_NAMES = {
-    0: "ACCEPTED",
-    1: "TEMPORARILY_REJECTED",
-    2: "DENIED",
-    3: "UNSUPPORTED",
-    4: "FAILED",
-    5: "IN_PROGRESS",
-    6: "CANCELLED",
-}
-
-
-def px4_custom_mode(main: int, sub: int = 0) -> int:
-    """PX4's HEARTBEAT custom_mode: main mode in bits 16-23, sub mode in bits 24-31."""
-    return (main & 0xFF) << 16 | (sub & 0xFF) << 24
-
-
-def px4_mode(custom_mode: int) -> tuple[int, int]:
-    """(main, sub) from PX4's custom_mode."""
-    return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+MAV_RESULT_NAMES = ids.MAV_RESULT_NAMES
 
 
 def autopilot_kind(autopilot: int) -> str | None:
     """PX4 or ArduPilot from HEARTBEAT.autopilot, None for anything else."""
-    if autopilot == mavlink.MAV_AUTOPILOT_PX4:
+    if autopilot == ids.AUTOPILOT_PX4:
         return PX4
-    if autopilot == mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA:
+    if autopilot == ids.AUTOPILOT_ARDUPILOTMEGA:
         return ARDUPILOT
     return None
 
@@ -125,13 +67,9 @@ def autopilot_kind(autopilot: int) -> str | None:
 def mode_name(kind: str | None, custom_mode: int) -> str:
     """A readable flight mode name, e.g. 'OFFBOARD', 'AUTO.LOITER', 'GUIDED_NOGPS'."""
     if kind == PX4:
-        main, sub = px4_mode(custom_mode)
-        name = PX4_MAIN_MODES.get(main, f"MODE{main}")
-        if main == PX4_MAIN_AUTO:
-            name += "." + PX4_AUTO_SUB_MODES.get(sub, str(sub))
-        return name
+        return modes.px4_mode_name(*px4_mode(custom_mode))
     if kind == ARDUPILOT:
-        return ARDUPILOT_MODES.get(custom_mode, f"MODE{custom_mode}")
+        return modes.copter_mode_name(custom_mode)
     return f"custom mode {custom_mode}"
 
 
@@ -145,7 +83,7 @@ def is_offboard_mode(kind: str | None, custom_mode: int) -> bool:
 
 
 def is_armed(base_mode: int) -> bool:
-    return bool(base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    return bool(base_mode & ids.FLAG_SAFETY_ARMED)
 
 
 def offboard_mode_params(kind: str) -> tuple[float, float, float]:
@@ -312,11 +250,11 @@ def as_sent(cmd: Command) -> Command:
 def heartbeat() -> Any:
     """Our HEARTBEAT: an onboard controller, no autopilot of its own, active."""
     return mavlink.MAVLink_heartbeat_message(
-        mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-        mavlink.MAV_AUTOPILOT_INVALID,
+        ids.TYPE_ONBOARD_CONTROLLER,
+        ids.AUTOPILOT_INVALID,
         0,
         0,
-        mavlink.MAV_STATE_ACTIVE,
+        ids.STATE_ACTIVE,
         3,
     )
 
@@ -338,19 +276,19 @@ class CommandLong:
 def set_message_interval(msg_id: int, rate_hz: float, name: str) -> CommandLong:
     interval_us = 1e6 / rate_hz
     return CommandLong(
-        mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+        ids.CMD_SET_MESSAGE_INTERVAL,
         (float(msg_id), interval_us, 0, 0, 0, 0, 0),
         f"stream {name} at {rate_hz:g} Hz",
     )
 
 
 def set_mode(params: tuple[float, float, float], label: str) -> CommandLong:
-    return CommandLong(mavlink.MAV_CMD_DO_SET_MODE, (*params, 0.0, 0.0, 0.0, 0.0), label)
+    return CommandLong(ids.CMD_DO_SET_MODE, (*params, 0.0, 0.0, 0.0, 0.0), label)
 
 
 def arm_disarm(arm: bool) -> CommandLong:
     return CommandLong(
-        mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+        ids.CMD_COMPONENT_ARM_DISARM,
         (1.0 if arm else 0.0, 0, 0, 0, 0, 0, 0),
         "arm" if arm else "disarm",
     )

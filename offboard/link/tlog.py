@@ -1,91 +1,24 @@
-"""tlog files: records of an 8-byte big-endian microsecond Unix timestamp and one raw packet.
+"""tlog files of a flight: reading them back as messages and pairing samples with commands.
 
-The writer records both directions in arrival/sending order (pymavlink's
-``mavutil.mavlink_connection(path)`` and mavlogdump read it back; messages carry
-``_timestamp``). The reader splits records by the packets' own lengths (MAVLink 1 and 2, signed
-or not), resynchronizes after garbage and tolerates a truncated last record; it is what
-``offboard replay`` builds on.
+The file format, its writer and its reader are ``offboard.protocol.tlog`` (``TlogWriter``,
+``Record`` and ``packet_length`` are importable from here too). The writer records both
+directions in arrival/sending order (pymavlink's ``mavutil.mavlink_connection(path)`` and
+mavlogdump read it back; messages carry ``_timestamp``); the reader resynchronizes after
+garbage and tolerates a truncated last record.
 """
 
 from __future__ import annotations
 
-import struct
-import time
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO
+from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
-_TS = struct.Struct(">Q")
-V1, V2 = 0xFE, 0xFD
-_SIGNATURE_LEN = 13
-
-
-class TlogWriter:
-    """Append packets to a tlog; flushes at most every ``flush_s`` seconds and on close."""
-
-    def __init__(self, path: str | Path, flush_s: float = 0.25) -> None:
-        self.path = Path(path)
-        self._f: BinaryIO | None = open(self.path, "wb")
-        self.flush_s = flush_s
-        self._last_flush = time.monotonic()
-        self.records = 0
-
-    def write(self, packet: bytes | bytearray, t_unix_s: float | None = None) -> None:
-        """One record; the timestamp defaults to now (wall clock, as tlogs do)."""
-        if self._f is None or not packet:
-            return
-        t = time.time() if t_unix_s is None else t_unix_s
-        self._f.write(_TS.pack(max(0, int(t * 1e6))) + bytes(packet))
-        self.records += 1
-        now = time.monotonic()
-        if now - self._last_flush >= self.flush_s:
-            self._f.flush()
-            self._last_flush = now
-
-    def flush(self) -> None:
-        if self._f is not None:
-            self._f.flush()
-
-    def close(self) -> None:
-        if self._f is not None:
-            self._f.close()
-            self._f = None
-
-    def __enter__(self) -> TlogWriter:
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-
-def packet_length(data: bytes | bytearray | memoryview, i: int) -> int | None:
-    """Length of the MAVLink packet starting at data[i] from its header, or None if unknown."""
-    if i >= len(data):
-        return None
-    magic = data[i]
-    if magic == V1:
-        return 8 + data[i + 1] if i + 1 < len(data) else None
-    if magic == V2:
-        if i + 2 >= len(data):
-            return None
-        sig = _SIGNATURE_LEN if data[i + 2] & 1 else 0
-        return 12 + data[i + 1] + sig
-    return None
-
-
-@dataclass(frozen=True)
-class Record:
-    """One tlog record: timestamp (µs since the Unix epoch) and the raw packet bytes."""
-
-    t_us: int
-    packet: bytes
-
-    @property
-    def t_s(self) -> float:
-        return self.t_us / 1e6
+from offboard.protocol import tlog as tlog_format
+from offboard.protocol.dialect import mavlink
+from offboard.protocol.framing import packet_length as packet_length
+from offboard.protocol.tlog import Record as Record
+from offboard.protocol.tlog import TlogWriter as TlogWriter
 
 
 @dataclass
@@ -96,31 +29,16 @@ class ScanStats:
 
 
 def iter_records(data: bytes, stats: ScanStats | None = None) -> Iterator[Record]:
-    """Split tlog bytes into records; garbage is skipped byte by byte until a record fits.
+    """Split tlog bytes into records (``offboard.protocol.tlog.walk_records``'s rule).
 
-    A record is accepted when its 8-byte timestamp is followed by a MAVLink start byte and the
-    packet length from its header fits in the data; the check of the packet itself (CRC) is
-    left to the decoder.
+    The check of the packets' contents beyond what the walk needs is left to the decoder.
     """
-    st = stats if stats is not None else ScanStats()
-    i, n = 0, len(data)
-    while i + 8 < n:
-        length = packet_length(data, i + 8)
-        if length is None:
-            i += 1
-            st.garbage_bytes += 1
-            continue
-        end = i + 8 + length
-        if end > n:
-            st.truncated = True
-            st.garbage_bytes += n - i
-            return
-        st.records += 1
-        yield Record(_TS.unpack_from(data, i)[0], bytes(data[i + 8 : end]))
-        i = end
-    if i < n:
-        st.garbage_bytes += n - i
-        st.truncated = st.truncated or n - i > 0
+    walk = tlog_format.walk_records(data)
+    if stats is not None:
+        stats.records += len(walk.offsets)
+        stats.garbage_bytes += walk.garbage_bytes
+        stats.truncated = stats.truncated or walk.truncated_bytes > 0
+    yield from tlog_format.iter_records(data, walk)
 
 
 def decoder() -> Any:

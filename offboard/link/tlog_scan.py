@@ -4,93 +4,34 @@ A tlog is a sequence of records: an 8-byte big-endian microsecond Unix timestamp
 MAVLink 1 or 2 packet (signed or not). MAVProxy puts its link number in the low 2 bits of the
 timestamp; that is 3 µs at most and is ignored here.
 
-The walk reads only the start byte and the length (and the signed flag) of each packet, so it
-runs at several hundred thousand records per second in plain Python; sysid, compid, msgid and
-the CRCs are then taken for all records at once with numpy. A record is accepted when its start
-byte and length fit and either the record after it lines up (starts with a MAVLink start byte,
-or the file ends) with its timestamp within a day of the last good one, or its own CRC is
-right; after garbage (resynchronizing) the timestamp must fit in both cases. A record cut short
-at the end of the file is reported as truncated.
+The records are split by ``offboard.protocol.tlog.walk_records`` (the one tlog reader: it
+reads only start bytes and lengths unless it must resynchronize); sysid, compid, msgid and the
+CRCs are then taken for all records at once with numpy (``framing.crc_ok_all``).
 
 Pure: bytes in, a ``TlogIndex`` out (no files, no clock).
 """
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-os.environ["MAVLINK20"] = "1"
+from offboard.protocol import framing, ids
+from offboard.protocol.framing import packet_crc_ok as packet_crc_ok
+from offboard.protocol.tlog import STAMP_LEN, choose_autopilot, walk_records
+from offboard.protocol.tlog import AutopilotInfo as AutopilotInfo
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
-V1, V2 = 0xFE, 0xFD
-TS_LEN = 8
-SIG_LEN = 13
-MAX_TS_JUMP_US = 86_400 * 10**6  # resync: a candidate timestamp within a day of the last one
-
-MSG_HEARTBEAT = 0
-MSG_ATTITUDE = 30
-MSG_LOCAL_POSITION_NED = 32
-MSG_SET_ATTITUDE_TARGET = 82
-MAV_AUTOPILOT_INVALID = 8
-_NOT_AUTOPILOT_TYPES = {6, 18, 26, 27}  # GCS, ONBOARD_CONTROLLER, GIMBAL, ADSB
-
-
-def _crc_tables() -> tuple[np.ndarray, np.ndarray, dict[int, str]]:
-    """(known[msgid], crc_extra[msgid], names) for every id of the ardupilotmega dialect."""
-    known = np.zeros(1 << 24, dtype=bool)
-    extra = np.zeros(1 << 24, dtype=np.uint8)
-    names: dict[int, str] = {}
-    for mid, cls in mavlink.mavlink_map.items():
-        known[mid] = True
-        extra[mid] = cls.crc_extra
-        names[mid] = cls.msgname
-    return known, extra, names
-
-
-_KNOWN, _CRC_EXTRA, MSG_NAMES = _crc_tables()
+MSG_HEARTBEAT = ids.MSG_HEARTBEAT
+MSG_ATTITUDE = ids.MSG_ATTITUDE
+MSG_LOCAL_POSITION_NED = ids.MSG_LOCAL_POSITION_NED
+MSG_SET_ATTITUDE_TARGET = ids.MSG_SET_ATTITUDE_TARGET
 
 
 def type_name(msgid: int) -> str:
     """The dialect's message name, or UNKNOWN_<id>."""
-    return MSG_NAMES.get(int(msgid), f"UNKNOWN_{int(msgid)}")
-
-
-def x25_crc(data: bytes | bytearray | memoryview, crc: int = 0xFFFF) -> int:
-    """MAVLink's CRC-16/MCRF4XX (X.25) over data (a slow path for single packets)."""
-    for b in data:
-        tmp = (b ^ crc) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc = ((crc >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    return crc
-
-
-def packet_crc_ok(packet: bytes | bytearray | memoryview) -> bool:
-    """Does one framed packet carry the right CRC for a known message id?"""
-    if len(packet) < 8:
-        return False
-    if packet[0] == V1:
-        mid, hl, sig = packet[5], 6, 0
-    elif packet[0] == V2 and len(packet) >= 12:
-        mid, hl, sig = (
-            packet[7] | packet[8] << 8 | packet[9] << 16,
-            10,
-            (SIG_LEN if packet[2] & 1 else 0),
-        )
-    else:
-        return False
-    if not _KNOWN[mid]:
-        return False
-    end = len(packet) - sig - 2
-    if end < hl:
-        return False
-    crc = x25_crc(packet[1:end])
-    crc = x25_crc(bytes([int(_CRC_EXTRA[mid])]), crc)
-    return crc == (packet[end] | packet[end + 1] << 8)
+    return framing.crc_tables().names.get(int(msgid), f"UNKNOWN_{int(msgid)}")
 
 
 @dataclass
@@ -128,123 +69,23 @@ class TlogIndex:
 
     def payload(self, k: int) -> bytes:
         """The payload bytes of record k (v2 trailing-zero truncation not undone)."""
-        o, n = int(self.offset[k]), int(self.length[k])
-        if self.version[k] == 1:
-            return self.data[o + 6 : o + n - 2]
-        sig = SIG_LEN if self.signed[k] else 0
-        return self.data[o + 10 : o + n - 2 - sig]
-
-
-def _walk(data: bytes) -> tuple[list[int], list[int], int, int, int]:
-    """Record boundaries: (packet offsets, packet lengths, garbage bytes, garbage runs,
-    truncated bytes). The hot loop: only start bytes and lengths are read."""
-    n = len(data)
-    offs: list[int] = []
-    lens: list[int] = []
-    add_off, add_len = offs.append, lens.append
-    garbage = runs = truncated = 0
-    i = 0
-    in_sync = True
-    last_ts = -1
-    while i + TS_LEN < n:
-        j = i + TS_LEN
-        b = data[j]
-        if b == V2:
-            length = 12 + data[j + 1] + (SIG_LEN if data[j + 2] & 1 else 0) if j + 2 < n else -1
-        elif b == V1:
-            length = 8 + data[j + 1] if j + 1 < n else -1
-        else:
-            length = 0
-        end = j + length
-        if in_sync:
-            if length > 0 and end <= n:
-                nxt = end + TS_LEN
-                ts = int.from_bytes(data[i:j], "big")
-                if (
-                    (nxt >= n or data[nxt] == V2 or data[nxt] == V1)
-                    and (last_ts < 0 or abs(ts - last_ts) <= MAX_TS_JUMP_US)
-                ) or packet_crc_ok(data[j:end]):
-                    add_off(j)
-                    add_len(length)
-                    last_ts = ts
-                    i = end
-                    continue
-            elif length != 0:  # a start byte whose packet runs past the end: cut short
-                truncated = n - i
-                return offs, lens, garbage, runs, truncated
-            in_sync = False
-            runs += 1
-        # resynchronizing: the timestamp must fit, and the next record line up or the CRC too
-        if length > 0 and end <= n:
-            nxt = end + TS_LEN
-            ts = int.from_bytes(data[i:j], "big")
-            ok = last_ts < 0 or abs(ts - last_ts) <= MAX_TS_JUMP_US
-            if ok and not (nxt >= n or data[nxt] == V2 or data[nxt] == V1):
-                ok = packet_crc_ok(data[j:end])  # followed by garbage: its CRC must be right
-            if ok:
-                in_sync = True
-                last_ts = ts
-                add_off(j)
-                add_len(length)
-                i = end
-                continue
-        garbage += 1
-        i += 1
-    tail = n - i
-    if tail > 0:
-        if in_sync and offs and i == offs[-1] + lens[-1]:
-            truncated = tail  # a record header cut short
-        else:
-            garbage += tail
-            if in_sync:
-                runs += 1
-    return offs, lens, garbage, runs, truncated
-
-
-def _crc_all(
-    arr: np.ndarray, off: np.ndarray, length: np.ndarray, signed: np.ndarray, msgid: np.ndarray
-) -> np.ndarray:
-    """CRC check of every packet at once: one numpy pass per byte column, longest first.
-
-    Column c of packet k is byte 1 + c of the packet while c < covered (header after the start
-    byte, payload), then the message's crc_extra at c == covered.
-    """
-    n = off.size
-    ok = np.zeros(n, dtype=bool)
-    if n == 0:
-        return ok
-    covered = length - 3 - np.where(signed, SIG_LEN, 0)
-    order = np.argsort(-covered, kind="stable")
-    cov = covered[order]
-    o = off[order] + 1
-    extra = _CRC_EXTRA[msgid[order]].astype(np.uint32)
-    neg = -cov  # ascending
-    crc = np.full(n, 0xFFFF, dtype=np.uint32)
-    for c in range(int(cov[0]) + 1):
-        m = int(np.searchsorted(neg, -c, side="right"))  # rows with cov >= c
-        lo = int(np.searchsorted(neg, -c, side="left"))  # rows with cov > c
-        b = np.empty(m, dtype=np.uint32)
-        b[:lo] = arr[o[:lo] + c]
-        b[lo:m] = extra[lo:m]
-        tmp = (b ^ crc[:m]) & 0xFF
-        tmp = (tmp ^ (tmp << 4)) & 0xFF
-        crc[:m] = ((crc[:m] >> 8) ^ (tmp << 8) ^ (tmp << 3) ^ (tmp >> 4)) & 0xFFFF
-    end = o + cov
-    got = arr[end].astype(np.uint32) | (arr[end + 1].astype(np.uint32) << 8)
-    ok[order] = crc == got
-    return ok
+        o = int(self.offset[k])
+        lo, hi = framing.payload_bounds(
+            int(self.version[k]), int(self.length[k]), bool(self.signed[k])
+        )
+        return self.data[o + lo : o + hi]
 
 
 def scan_bytes(data: bytes) -> TlogIndex:
     """Index every record of tlog bytes (pure; never raises on any input)."""
-    offs, lens, garbage, runs, truncated = _walk(data)
+    walk = walk_records(data)
     arr = np.frombuffer(data, dtype=np.uint8)
-    off = np.asarray(offs, dtype=np.int64)
-    length = np.asarray(lens, dtype=np.int64)
+    off = np.asarray(walk.offsets, dtype=np.int64)
+    length = np.asarray(walk.lengths, dtype=np.int64)
     n = off.size
     if n:
         magic = arr[off]
-        v2 = magic == V2
+        v2 = magic == framing.V2_MAGIC
         version = np.where(v2, 2, 1).astype(np.uint8)
         signed = v2 & ((arr[np.minimum(off + 2, arr.size - 1)] & 1) == 1)
         sysid = np.where(v2, arr[np.minimum(off + 5, arr.size - 1)], arr[off + 3])
@@ -255,10 +96,10 @@ def scan_bytes(data: bytes) -> TlogIndex:
             | arr[np.minimum(off + 9, arr.size - 1)].astype(np.int64) << 16
         )
         msgid = np.where(v2, mid2, arr[off + 5].astype(np.int64))
-        ts_bytes = arr[(off - TS_LEN)[:, None] + np.arange(TS_LEN)[None, :]]
+        ts_bytes = arr[(off - STAMP_LEN)[:, None] + np.arange(STAMP_LEN)[None, :]]
         t_us = np.ascontiguousarray(ts_bytes).view(">u8").reshape(n).astype(np.int64)
-        known = _KNOWN[msgid]
-        crc_ok = _crc_all(arr, off, length, signed, msgid) & known
+        known = framing.crc_tables().known[msgid]
+        crc_ok = framing.crc_ok_all(arr, off, length, signed, msgid) & known
     else:
         version = sysid = compid = np.zeros(0, dtype=np.uint8)
         signed = known = crc_ok = np.zeros(0, dtype=bool)
@@ -275,25 +116,14 @@ def scan_bytes(data: bytes) -> TlogIndex:
         signed,
         known,
         crc_ok,
-        garbage,
-        runs,
-        truncated,
+        walk.garbage_bytes,
+        walk.garbage_runs,
+        walk.truncated_bytes,
         len(data),
     )
 
 
 # --- summary of a scan ---------------------------------------------------------------------------
-
-
-@dataclass
-class AutopilotInfo:
-    """A system that sent an autopilot HEARTBEAT from component 1."""
-
-    system_id: int
-    autopilot: int
-    vehicle_type: int
-    position_samples: int  # LOCAL_POSITION_NED records from (system_id, 1) that decode
-    first_heartbeat: int  # record index
 
 
 def autopilots(ix: TlogIndex) -> list[AutopilotInfo]:
@@ -309,7 +139,7 @@ def autopilots(ix: TlogIndex) -> list[AutopilotInfo]:
         p = ix.payload(int(k))
         vtype = p[4] if len(p) > 4 else 0
         ap = p[5] if len(p) > 5 else 0
-        if ap == MAV_AUTOPILOT_INVALID or vtype in _NOT_AUTOPILOT_TYPES:
+        if not ids.is_autopilot(sysid, ids.COMP_AUTOPILOT1, ap, vtype):
             continue
         lpn = good & (ix.msgid == MSG_LOCAL_POSITION_NED) & (ix.sysid == sysid) & (ix.compid == 1)
         found[sysid] = AutopilotInfo(sysid, int(ap), int(vtype), int(np.count_nonzero(lpn)), int(k))
@@ -371,11 +201,7 @@ def summarize(ix: TlogIndex, system_id: int | None = None, top_gaps: int = 5) ->
     t = ix.t_us
     span_s = float(t.max() - t.min()) / 1e6 if t.size else 0.0
     aps = autopilots(ix)
-    chosen = (
-        next((a for a in aps if a.system_id == system_id), None)
-        if system_id
-        else next((a for a in aps if a.position_samples), aps[0] if aps else None)
-    )
+    chosen = choose_autopilot(aps, system_id or None)
     rates: dict[str, float] = {}
     position_gaps: list[dict[str, float]] = []
     if chosen is not None:
