@@ -42,6 +42,7 @@ from offboard.interfaces import Command, Observation
 from offboard.link import convert, tlog_scan
 from offboard.link.telemetry import TelemetryAssembler
 from offboard.link.tlog import FlightSample, decoder, pair_samples
+from offboard.protocol.tlog import choose_autopilot
 
 EXIT_OK = 0
 EXIT_MISMATCH = 1  # a recomputed command differs from the recorded one (or outputs not written)
@@ -141,26 +142,25 @@ def scan_tlog(data: bytes, name: str = "tlog", system_id: int | None = None) -> 
 
 
 def choose_system(scan: Scan, system_id: int | None, name: str = "tlog") -> int:
-    """The autopilot to replay: ``system_id``, else the first autopilot that sends
+    """The autopilot to replay (``offboard.protocol.tlog.choose_autopilot``), which must send
     LOCAL_POSITION_NED. ReplayInputError (naming what the log has) when there is none."""
     aps = tlog_scan.autopilots(scan.index)
-    with_pos = [a for a in aps if a.position_samples]
+    chosen = choose_autopilot(aps, system_id)
     if system_id is not None:
-        a = next((a for a in aps if a.system_id == system_id), None)
-        if a is None:
+        if chosen is None:
             have = ", ".join(str(a.system_id) for a in aps) or "none"
             raise ReplayInputError(
                 f"{name}: no autopilot with system id {system_id} "
                 f"(autopilot systems in the log: {have})"
             )
-        if not a.position_samples:
+        if not chosen.position_samples:
             raise ReplayInputError(
                 f"{name}: system {system_id} sends no LOCAL_POSITION_NED; "
                 f"it sends {_types_of(scan, system_id)}"
             )
         return system_id
-    if with_pos:
-        return with_pos[0].system_id
+    if chosen is not None and chosen.position_samples:
+        return chosen.system_id
     has = ", ".join(f"{k} {v}" for k, v in scan.summary.by_type.items())
     what = "no autopilot HEARTBEAT and " if not aps else ""
     raise ReplayInputError(f"{name}: {what}no LOCAL_POSITION_NED to replay; the log has: {has}")

@@ -3,7 +3,7 @@
 The autopilot is fed already-validated setpoints and commands with the simulated time ``now_us``
 (integer microseconds) and the vehicle's landed state and position; it answers with MAV_RESULT
 codes and says what the flight controller should fly (a ``Demand``). It knows nothing of
-sockets, pymavlink or the wall clock.
+sockets or the wall clock; its MAVLink names and PX4 modes come from ``offboard.protocol``.
 """
 
 from __future__ import annotations
@@ -11,66 +11,41 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
-from enum import IntEnum
 
 import numpy as np
 
+from offboard.protocol import ids, modes
+from offboard.protocol.modes import Px4Main as Main
+from offboard.protocol.modes import Px4Sub as Sub
+
 # MAV_RESULT
-ACCEPTED, TEMPORARILY_REJECTED, DENIED, UNSUPPORTED, FAILED = 0, 1, 2, 3, 4
+ACCEPTED = ids.RESULT_ACCEPTED
+TEMPORARILY_REJECTED = ids.RESULT_TEMPORARILY_REJECTED
+DENIED = ids.RESULT_DENIED
+UNSUPPORTED = ids.RESULT_UNSUPPORTED
+FAILED = ids.RESULT_FAILED
 # MAV_STATE
-STATE_STANDBY, STATE_ACTIVE, STATE_CRITICAL = 3, 4, 5
-# MAV_MODE_FLAG
-FLAG_CUSTOM, FLAG_AUTO, FLAG_GUIDED, FLAG_STABILIZE, FLAG_MANUAL_INPUT, FLAG_ARMED = (
-    1,
-    4,
-    8,
-    16,
-    64,
-    128,
+STATE_STANDBY, STATE_ACTIVE, STATE_CRITICAL = (
+    ids.STATE_STANDBY,
+    ids.STATE_ACTIVE,
+    ids.STATE_CRITICAL,
 )
+# MAV_MODE_FLAG
+FLAG_CUSTOM = ids.FLAG_CUSTOM_MODE
+FLAG_AUTO = ids.FLAG_AUTO
+FLAG_GUIDED = ids.FLAG_GUIDED
+FLAG_STABILIZE = ids.FLAG_STABILIZE
+FLAG_MANUAL_INPUT = ids.FLAG_MANUAL_INPUT
+FLAG_ARMED = ids.FLAG_SAFETY_ARMED
 # MAV_CMD
-CMD_NAV_LOITER_UNLIM = 17
-CMD_NAV_LAND = 21
-CMD_DO_SET_MODE = 176
-CMD_COMPONENT_ARM_DISARM = 400
-FORCE_MAGIC = 21196
+CMD_NAV_LOITER_UNLIM = ids.CMD_NAV_LOITER_UNLIM
+CMD_NAV_LAND = ids.CMD_NAV_LAND
+CMD_DO_SET_MODE = ids.CMD_DO_SET_MODE
+CMD_COMPONENT_ARM_DISARM = ids.CMD_COMPONENT_ARM_DISARM
+FORCE_MAGIC = ids.ARM_FORCE_MAGIC
 
-
-class Main(IntEnum):
-    """PX4 main modes (custom_mode bits 16-23)."""
-
-    MANUAL = 1
-    ALTCTL = 2
-    POSCTL = 3
-    AUTO = 4
-    ACRO = 5
-    OFFBOARD = 6
-    STABILIZED = 7
-
-
-class Sub(IntEnum):
-    """PX4 AUTO sub modes (custom_mode bits 24-31)."""
-
-    NONE = 0
-    READY = 1
-    TAKEOFF = 2
-    LOITER = 3
-    MISSION = 4
-    RTL = 5
-    LAND = 6
-
-
-def custom_mode(main: int, sub: int = 0) -> int:
-    """PX4's custom_mode encoding: main << 16 | sub << 24."""
-    return (int(main) << 16) | (int(sub) << 24)
-
-
-def mode_name(main: int, sub: int) -> str:
-    """PX4-style name, e.g. 'OFFBOARD', 'AUTO.LOITER'."""
-    name = Main(main).name
-    if main == Main.AUTO:
-        name += "." + Sub(sub).name
-    return name
+custom_mode = modes.px4_custom_mode
+mode_name = modes.px4_mode_name
 
 
 @dataclass(frozen=True)

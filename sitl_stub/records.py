@@ -3,31 +3,31 @@
 from __future__ import annotations
 
 import json
-import struct
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TextIO
 
-_TLOG_STAMP = struct.Struct(">Q")
+from offboard.protocol import tlog
 
 
 class TlogWriter:
-    """tlog: per packet an 8-byte big-endian Unix timestamp in microseconds, then the packet."""
+    """vehicle.tlog through the shared writer (``offboard.protocol.tlog.TlogWriter``).
+
+    ``write(unix_us, packet)``; stamps never go backwards, so that readers can rely on their
+    order; flushed when the server says so.
+    """
 
     def __init__(self, path: Path) -> None:
-        self._f = open(path, "wb")
-        self._last_us = 0
+        self._w = tlog.TlogWriter(path, flush_s=None, nondecreasing=True)
 
     def write(self, unix_us: int, packet: bytes) -> None:
-        # Timestamps never go backwards, so that readers can rely on their order.
-        self._last_us = max(self._last_us, int(unix_us))
-        self._f.write(_TLOG_STAMP.pack(self._last_us) + packet)
+        self._w.write_us(unix_us, packet)
 
     def flush(self) -> None:
-        self._f.flush()
+        self._w.flush()
 
     def close(self) -> None:
-        self._f.close()
+        self._w.close()
 
 
 class TruthWriter:

@@ -13,9 +13,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from offboard.config import Config
+from offboard.protocol import ids, type_mask
+from offboard.protocol.dialect import mavlink as mavlink2
 from sitl_stub import autopilot as ap
 from sitl_stub.flight import PositionController, RatePID, attitude_rates
-from sitl_stub.mavlink import mavlink2
 from sitl_stub.physics import Plant, mix_prioritized
 from sitl_stub.sensors import Environment, Sensors
 
@@ -23,17 +24,17 @@ SYSTEM_ID = 1
 COMPONENT_ID = 1
 
 # Message ids the vehicle can stream or send on request.
-HEARTBEAT = 0
-SYS_STATUS = 1
-SYSTEM_TIME = 2
-ATTITUDE = 30
-ATTITUDE_QUATERNION = 31
-LOCAL_POSITION_NED = 32
-ATTITUDE_TARGET = 83
-AUTOPILOT_VERSION = 148
-HOME_POSITION = 242
-MESSAGE_INTERVAL = 244
-EXTENDED_SYS_STATE = 245
+HEARTBEAT = ids.MSG_HEARTBEAT
+SYS_STATUS = ids.MSG_SYS_STATUS
+SYSTEM_TIME = ids.MSG_SYSTEM_TIME
+ATTITUDE = ids.MSG_ATTITUDE
+ATTITUDE_QUATERNION = ids.MSG_ATTITUDE_QUATERNION
+LOCAL_POSITION_NED = ids.MSG_LOCAL_POSITION_NED
+ATTITUDE_TARGET = ids.MSG_ATTITUDE_TARGET
+AUTOPILOT_VERSION = ids.MSG_AUTOPILOT_VERSION
+HOME_POSITION = ids.MSG_HOME_POSITION
+MESSAGE_INTERVAL = ids.MSG_MESSAGE_INTERVAL
+EXTENDED_SYS_STATE = ids.MSG_EXTENDED_SYS_STATE
 # Send order within one step: the position last, so that it closes a telemetry frame.
 STREAM_ORDER = (
     HEARTBEAT,
@@ -48,11 +49,11 @@ STREAM_ORDER = (
     LOCAL_POSITION_NED,
 )
 
-CMD_GET_HOME_POSITION = 410
-CMD_GET_MESSAGE_INTERVAL = 510
-CMD_SET_MESSAGE_INTERVAL = 511
-CMD_REQUEST_MESSAGE = 512
-CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
+CMD_GET_HOME_POSITION = ids.CMD_GET_HOME_POSITION
+CMD_GET_MESSAGE_INTERVAL = ids.CMD_GET_MESSAGE_INTERVAL
+CMD_SET_MESSAGE_INTERVAL = ids.CMD_SET_MESSAGE_INTERVAL
+CMD_REQUEST_MESSAGE = ids.CMD_REQUEST_MESSAGE
+CMD_REQUEST_AUTOPILOT_CAPABILITIES = ids.CMD_REQUEST_AUTOPILOT_CAPABILITIES
 # Parameters (0-based) each handled command reads; they must be finite.
 USED_PARAMS: dict[int, tuple[int, ...]] = {
     ap.CMD_COMPONENT_ARM_DISARM: (0, 1),
@@ -71,9 +72,6 @@ TRUTH_COLUMNS = (
     "thrust_cmd,mode,armed,rate_p_rad_s,rate_q_rad_s,rate_r_rad_s,landed,failsafe"
 ).split(",")
 
-# SET_ATTITUDE_TARGET type_mask bits
-IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE = 1, 2, 4
-IGNORE_THRUST, IGNORE_ATTITUDE = 64, 128
 
 _SENSORS = (
     1
@@ -252,9 +250,9 @@ class Vehicle:
         if comp is not None and comp not in (0, COMPONENT_ID):
             return [], "other_target"
         mid = msg.get_msgId()
-        if mid == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+        if mid == ids.MSG_SET_ATTITUDE_TARGET:
             return [], self._setpoint(msg)
-        if mid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
+        if mid == ids.MSG_COMMAND_LONG:
             params = (
                 msg.param1,
                 msg.param2,
@@ -265,7 +263,7 @@ class Vehicle:
                 msg.param7,
             )
             return self._command(msg, msg.command, params)
-        if mid == mavlink2.MAVLINK_MSG_ID_COMMAND_INT:
+        if mid == ids.MSG_COMMAND_INT:
             params = (
                 msg.param1,
                 msg.param2,
@@ -276,15 +274,15 @@ class Vehicle:
                 msg.z,
             )
             return self._command(msg, msg.command, params)
-        if mid == mavlink2.MAVLINK_MSG_ID_TIMESYNC and msg.tc1 == 0:
+        if mid == ids.MSG_TIMESYNC and msg.tc1 == 0:
             return [mavlink2.MAVLink_timesync_message(self.t_us * 1000, msg.ts1)], None
         return [], None
 
     def _setpoint(self, msg: mavlink2.MAVLink_message) -> str | None:
         mask = int(msg.type_mask)
-        if mask & IGNORE_THRUST:
+        if mask & type_mask.IGNORE_THRUST:
             return "thrust_ignored"  # no thrust: not a usable setpoint, not proof of life
-        use_q = not mask & IGNORE_ATTITUDE
+        use_q = not mask & type_mask.IGNORE_ATTITUDE
         values = [msg.thrust, msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate]
         if use_q:
             values += list(msg.q)
@@ -300,7 +298,7 @@ class Vehicle:
             sp = ap.Setpoint(self.t_us, float(msg.thrust), mask, q_wxyz=q / n)
         else:
             rates = np.array([msg.body_roll_rate, msg.body_pitch_rate, msg.body_yaw_rate])
-            for i, bit in enumerate((IGNORE_ROLL_RATE, IGNORE_PITCH_RATE, IGNORE_YAW_RATE)):
+            for i, bit in enumerate(type_mask.IGNORE_RATES):
                 if mask & bit:
                     rates[i] = 0.0
             sp = ap.Setpoint(
@@ -382,17 +380,17 @@ class Vehicle:
 
     def landed_state(self) -> int:
         if self.plant.on_ground:
-            return mavlink2.MAV_LANDED_STATE_ON_GROUND
+            return ids.LANDED_STATE_ON_GROUND
         a = self.autopilot
         if a.main == ap.Main.AUTO and a.sub == ap.Sub.LAND:
-            return mavlink2.MAV_LANDED_STATE_LANDING
-        return mavlink2.MAV_LANDED_STATE_IN_AIR
+            return ids.LANDED_STATE_LANDING
+        return ids.LANDED_STATE_IN_AIR
 
     def heartbeat(self) -> mavlink2.MAVLink_message:
         a = self.autopilot
         return mavlink2.MAVLink_heartbeat_message(
-            mavlink2.MAV_TYPE_QUADROTOR,
-            mavlink2.MAV_AUTOPILOT_PX4,
+            ids.TYPE_QUADROTOR,
+            ids.AUTOPILOT_PX4,
             a.base_mode,
             a.custom_mode,
             a.system_status,

@@ -8,16 +8,16 @@ Accepts pymavlink connection strings (``udpin:0.0.0.0:14540``, ``udpout:HOST:POR
 
 from __future__ import annotations
 
-import hashlib
 import re
 import select
 import time
 from pathlib import Path
 from typing import Any
 
-import offboard.link  # noqa: F401  (sets MAVLINK20=1 before pymavlink's mavutil loads)
 from offboard.link import convert
-from offboard.link.tlog import TlogWriter
+from offboard.protocol import signing
+from offboard.protocol.dialect import mavlink
+from offboard.protocol.tlog import TlogWriter
 
 
 class LinkError(Exception):
@@ -74,18 +74,44 @@ def signing_key(key_file: str | None, passphrase: str | None) -> bytes | None:
     if passphrase is not None:
         if not passphrase:
             raise LinkError("--signing-passphrase is empty")
-        return hashlib.sha256(passphrase.encode("utf-8")).digest()
+        return signing.key_from_passphrase(passphrase)
     if key_file:
         try:
             key = Path(key_file).read_bytes()
         except OSError as exc:
             raise LinkError(f"cannot read the signing key {key_file}: {exc.strerror}") from None
-        if len(key) != 32:
+        if len(key) != signing.KEY_LEN:
             raise LinkError(
                 f"the signing key {key_file} must hold exactly 32 raw bytes, it has {len(key)}"
             )
         return key
     return None
+
+
+def use_mavlink2(conn: Any) -> None:
+    """Make a pymavlink ``mavfile`` speak MAVLink 2 (our v20 dialect), whatever MAVLINK20 says.
+
+    mavutil picks its wire protocol from the MAVLINK20 environment variable and, on a v1 link,
+    switches to v2 on the first 0xFD packet by setting that variable for the whole process.
+    Giving the connection a v2 parser/packer, a "2.0" WIRE_PROTOCOL_VERSION and first_byte
+    False leaves the environment alone.
+    """
+    old = conn.mav
+    mav = mavlink.MAVLink(conn, srcSystem=conn.source_system, srcComponent=conn.source_component)
+    mav.robust_parsing = True
+    mav.callback, mav.callback_args, mav.callback_kwargs = (
+        old.callback,
+        old.callback_args,
+        old.callback_kwargs,
+    )
+    mav.send_callback, mav.send_callback_args, mav.send_callback_kwargs = (
+        old.send_callback,
+        old.send_callback_args,
+        old.send_callback_kwargs,
+    )
+    conn.mav = mav
+    conn.WIRE_PROTOCOL_VERSION = mavlink.WIRE_PROTOCOL_VERSION
+    conn.first_byte = False
 
 
 class Connection:
@@ -116,7 +142,7 @@ class Connection:
             raise LinkError(f"cannot open {self.url}: {exc.strerror or exc}") from None
         except Exception as exc:
             raise LinkError(f"cannot open {self.url}: {exc}") from None
-        self.conn.mav.robust_parsing = True
+        use_mavlink2(self.conn)
         if key is not None:
             # sign what we send; accept only correctly signed packets
             self.conn.setup_signing(

@@ -21,17 +21,9 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
 from offboard.interfaces import Observation
 from offboard.link import convert
-
-_NOT_AUTOPILOTS = {
-    mavlink.MAV_TYPE_GCS,
-    mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
-    mavlink.MAV_TYPE_GIMBAL,
-    mavlink.MAV_TYPE_ADSB,
-}
+from offboard.protocol import ids
 
 
 @dataclass
@@ -73,12 +65,10 @@ def is_autopilot_heartbeat(msg: Any, system_id: int | None = None) -> bool:
     """A HEARTBEAT that comes from an autopilot (compid 1, real autopilot, non-zero sysid)."""
     if msg.get_type() != "HEARTBEAT":
         return False
-    sysid, compid = msg.get_srcSystem(), msg.get_srcComponent()
-    if sysid == 0 or compid != convert.AUTOPILOT_COMPONENT_ID:
-        return False
+    sysid = msg.get_srcSystem()
     if system_id is not None and sysid != system_id:
         return False
-    return msg.autopilot != mavlink.MAV_AUTOPILOT_INVALID and msg.type not in _NOT_AUTOPILOTS
+    return ids.is_autopilot(sysid, msg.get_srcComponent(), msg.autopilot, msg.type)
 
 
 class TelemetryAssembler:
