@@ -217,12 +217,15 @@ class Vehicle:
             self.pos_ctrl.reset()
             thrust, rates_sp = self.opts.idle_thrust, np.zeros(3)
         elif d.kind == "rates":
+            assert d.rates_frd_rad_s is not None
             thrust, rates_sp = d.thrust, np.clip(d.rates_frd_rad_s, -self.max_rate, self.max_rate)
         elif d.kind == "attitude":
+            assert d.q_wxyz is not None
             thrust = d.thrust
             self.q_sp = d.q_wxyz
             rates_sp = attitude_rates(d.q_wxyz, q, self.att_gain, self.max_rate)
         else:  # hold / land
+            assert d.pos_sp_ned_m is not None
             descend = self.opts.autopilot.land_speed_m_s if d.kind == "land" else None
             thrust, self.q_sp = self.pos_ctrl.update(
                 d.pos_sp_ned_m, pl.pos_ned_m, pl.vel_ned_m_s, d.yaw_sp_rad, self.dt_s, descend
@@ -325,6 +328,7 @@ class Vehicle:
         if not all(math.isfinite(params[i]) for i in used):
             return [ack(ap.DENIED)], "non_finite"
         extra: list[mavlink2.MAVLink_message] = []
+        result: int | None
         if command == CMD_SET_MESSAGE_INTERVAL:
             result = self.streams.set(
                 int(params[0]), params[1], self.t_us, self.default_intervals()

@@ -136,5 +136,6 @@ def pair_samples(
         if obs is not None:
             s = FlightSample(t, obs, asm.control_active)
             samples.append(s)
+            assert asm.last_position is not None  # set with every observation
             open_by_ms[asm.last_position.time_boot_ms] = s
     return samples, asm

@@ -84,18 +84,8 @@ def scan_bytes(data: bytes) -> TlogIndex:
     length = np.asarray(walk.lengths, dtype=np.int64)
     n = off.size
     if n:
-        magic = arr[off]
-        v2 = magic == framing.V2_MAGIC
-        version = np.where(v2, 2, 1).astype(np.uint8)
-        signed = v2 & ((arr[np.minimum(off + 2, arr.size - 1)] & 1) == 1)
-        sysid = np.where(v2, arr[np.minimum(off + 5, arr.size - 1)], arr[off + 3])
-        compid = np.where(v2, arr[np.minimum(off + 6, arr.size - 1)], arr[off + 4])
-        mid2 = (
-            arr[np.minimum(off + 7, arr.size - 1)].astype(np.int64)
-            | arr[np.minimum(off + 8, arr.size - 1)].astype(np.int64) << 8
-            | arr[np.minimum(off + 9, arr.size - 1)].astype(np.int64) << 16
-        )
-        msgid = np.where(v2, mid2, arr[off + 5].astype(np.int64))
+        h = framing.headers_all(arr, off)
+        version, signed, sysid, compid, msgid = h.version, h.signed, h.sysid, h.compid, h.msgid
         ts_bytes = arr[(off - STAMP_LEN)[:, None] + np.arange(STAMP_LEN)[None, :]]
         t_us = np.ascontiguousarray(ts_bytes).view(">u8").reshape(n).astype(np.int64)
         known = framing.crc_tables().known[msgid]
@@ -130,18 +120,25 @@ def autopilots(ix: TlogIndex) -> list[AutopilotInfo]:
     """Autopilot systems in order of their first HEARTBEAT: compid 1, non-zero sysid, an
     autopilot other than MAV_AUTOPILOT_INVALID, not a GCS/onboard/gimbal/ADSB type."""
     good = ix.good
-    hb = np.flatnonzero(good & (ix.msgid == MSG_HEARTBEAT) & (ix.compid == 1) & (ix.sysid != 0))
+    hb = np.flatnonzero(
+        good & (ix.msgid == MSG_HEARTBEAT) & (ix.compid == ids.COMP_AUTOPILOT1) & (ix.sysid != 0)
+    )
     found: dict[int, AutopilotInfo] = {}
     for k in hb:
         sysid = int(ix.sysid[k])
         if sysid in found:
             continue
-        p = ix.payload(int(k))
+        p = ix.payload(int(k))  # HEARTBEAT: custom_mode (4 bytes), type, autopilot, ...
         vtype = p[4] if len(p) > 4 else 0
         ap = p[5] if len(p) > 5 else 0
         if not ids.is_autopilot(sysid, ids.COMP_AUTOPILOT1, ap, vtype):
             continue
-        lpn = good & (ix.msgid == MSG_LOCAL_POSITION_NED) & (ix.sysid == sysid) & (ix.compid == 1)
+        lpn = (
+            good
+            & (ix.msgid == MSG_LOCAL_POSITION_NED)
+            & (ix.sysid == sysid)
+            & (ix.compid == ids.COMP_AUTOPILOT1)
+        )
         found[sysid] = AutopilotInfo(sysid, int(ap), int(vtype), int(np.count_nonzero(lpn)), int(k))
     return list(found.values())
 
@@ -188,10 +185,10 @@ class ScanSummary:
 def summarize(ix: TlogIndex, system_id: int | None = None, top_gaps: int = 5) -> ScanSummary:
     """Counts by type and system, rates, gaps, bad data, span and versions of a scan."""
     good = ix.good
-    ids, counts = np.unique(ix.msgid[good], return_counts=True)
+    type_ids, counts = np.unique(ix.msgid[good], return_counts=True)
     by_type = {
         type_name(i): int(c)
-        for i, c in sorted(zip(ids, counts, strict=True), key=lambda x: (-x[1], int(x[0])))
+        for i, c in sorted(zip(type_ids, counts, strict=True), key=lambda x: (-x[1], int(x[0])))
     }
     keys = ix.sysid[good].astype(np.int64) * 256 + ix.compid[good].astype(np.int64)
     sk, sc = np.unique(keys, return_counts=True)
@@ -209,7 +206,7 @@ def summarize(ix: TlogIndex, system_id: int | None = None, top_gaps: int = 5) ->
         mids, mc = np.unique(ix.msgid[mine], return_counts=True)
         for i, c in sorted(zip(mids, mc, strict=True), key=lambda p: -p[1]):
             rates[type_name(i)] = round(int(c) / span_s, 3) if span_s > 0 else 0.0
-        lp = t[mine & (ix.msgid == MSG_LOCAL_POSITION_NED) & (ix.compid == 1)]
+        lp = t[mine & (ix.msgid == MSG_LOCAL_POSITION_NED) & (ix.compid == ids.COMP_AUTOPILOT1)]
         position_gaps = _gaps(lp, top_gaps)
     versions = {
         "1": int(np.count_nonzero(ix.version == 1)),

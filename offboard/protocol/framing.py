@@ -62,12 +62,54 @@ class Header(NamedTuple):
     incompat_flags: int
 
 
+# byte offsets of the header fields from the start byte
+V1_SYSID, V1_COMPID, V1_MSGID = 3, 4, 5
+V2_INCOMPAT, V2_SYSID, V2_COMPID, V2_MSGID = 2, 5, 6, 7
+
+
 def header(packet: Buffer) -> Header:
     """Header fields of a framed packet (at least V1_MIN_LEN / V2_MIN_LEN bytes)."""
     if packet[0] == V1_MAGIC:
-        return Header(1, packet[5], packet[3], packet[4], 0)
-    msg_id = packet[7] | (packet[8] << 8) | (packet[9] << 16)
-    return Header(2, msg_id, packet[5], packet[6], packet[2])
+        return Header(1, packet[V1_MSGID], packet[V1_SYSID], packet[V1_COMPID], 0)
+    m = V2_MSGID
+    msg_id = packet[m] | (packet[m + 1] << 8) | (packet[m + 2] << 16)
+    return Header(2, msg_id, packet[V2_SYSID], packet[V2_COMPID], packet[V2_INCOMPAT])
+
+
+@dataclass(frozen=True)
+class Headers:
+    """Header fields of N packets (arrays of N), the vectorized form of ``header``."""
+
+    version: np.ndarray  # uint8, 1 or 2
+    signed: np.ndarray  # bool
+    sysid: np.ndarray  # uint8
+    compid: np.ndarray  # uint8
+    msgid: np.ndarray  # int64
+
+
+def headers_all(arr: np.ndarray, off: np.ndarray) -> Headers:
+    """Header fields of the packets starting at ``off`` (int64 (N,), N > 0) in uint8 ``arr``.
+
+    Reads past the end of arr are clamped to its last byte (a v1 packet there has no v2 fields).
+    """
+    last = arr.size - 1
+
+    def at(k: int) -> np.ndarray:
+        return arr[np.minimum(off + k, last)]
+
+    v2 = arr[off] == V2_MAGIC
+    mid2 = (
+        at(V2_MSGID).astype(np.int64)
+        | at(V2_MSGID + 1).astype(np.int64) << 8
+        | at(V2_MSGID + 2).astype(np.int64) << 16
+    )
+    return Headers(
+        version=np.where(v2, 2, 1).astype(np.uint8),
+        signed=v2 & ((at(V2_INCOMPAT) & IFLAG_SIGNED) == IFLAG_SIGNED),
+        sysid=np.where(v2, at(V2_SYSID), arr[off + V1_SYSID]).astype(np.uint8),
+        compid=np.where(v2, at(V2_COMPID), arr[off + V1_COMPID]).astype(np.uint8),
+        msgid=np.where(v2, mid2, arr[off + V1_MSGID].astype(np.int64)),
+    )
 
 
 def is_signed(packet: Buffer) -> bool:
