@@ -102,11 +102,6 @@ class RecordWalk:
     truncated_bytes: int = 0  # a last record cut short
 
 
-def _lines_up(data: bytes, nxt: int) -> bool:
-    n = len(data)
-    return nxt >= n or data[nxt] == framing.V2_MAGIC or data[nxt] == framing.V1_MAGIC
-
-
 def walk_records(data: bytes) -> RecordWalk:
     """Split tlog bytes into records (pure; never raises).
 
@@ -120,6 +115,7 @@ def walk_records(data: bytes) -> RecordWalk:
     walk = RecordWalk([], [])
     add_off, add_len = walk.offsets.append, walk.lengths.append
     packet_length, crc_ok = framing.packet_length, framing.packet_crc_ok
+    v1, v2 = framing.V1_MAGIC, framing.V2_MAGIC
     i = 0
     in_sync = True
     last_ts = -1
@@ -130,10 +126,12 @@ def walk_records(data: bytes) -> RecordWalk:
             end = j + length
             ts = int.from_bytes(data[i:j], "big")
             near = last_ts < 0 or abs(ts - last_ts) <= MAX_STAMP_JUMP_US
+            nxt = end + STAMP_LEN
+            lines_up = nxt >= n or data[nxt] == v2 or data[nxt] == v1  # the next record starts
             if in_sync:
-                ok = (near and _lines_up(data, end + STAMP_LEN)) or crc_ok(data[j:end])
+                ok = (near and lines_up) or crc_ok(data[j:end])
             else:  # followed by garbage, its CRC must be right too
-                ok = near and (_lines_up(data, end + STAMP_LEN) or crc_ok(data[j:end]))
+                ok = near and (lines_up or crc_ok(data[j:end]))
             if ok:
                 in_sync = True
                 last_ts = ts
