@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from offboard.link import tlog_scan
+from offboard.protocol import ids, tlog
 from sitl_stub.endpoint import Address, ConnectError, UdpEndpoint
 from sitl_stub.mavlink import mavlink2
 from sitl_stub.records import write_json
@@ -52,18 +53,15 @@ def playlist(
     if not ix.good.any():
         raise ReplayError(f"{name}: not a tlog (no MAVLink records found)")
     aps = tlog_scan.autopilots(ix)
-    if system_id is None:
-        chosen = next((a for a in aps if a.position_samples), aps[0] if aps else None)
-        if chosen is None:
-            raise ReplayError(f"{name}: no autopilot HEARTBEAT in the log")
-        system_id = chosen.system_id
-    elif not any(a.system_id == system_id for a in aps):
+    chosen = tlog.choose_autopilot(aps, system_id)
+    if chosen is None and system_id is None:
+        raise ReplayError(f"{name}: no autopilot HEARTBEAT in the log")
+    if chosen is None:
         have = ", ".join(str(a.system_id) for a in aps) or "none"
         raise ReplayError(f"{name}: no autopilot with system id {system_id} (have: {have})")
+    system_id = chosen.system_id
     # its recorded COMMAND_ACKs answered the recorded flight's commands: ours replace them
-    sel = np.flatnonzero(
-        ix.good & (ix.sysid == system_id) & (ix.msgid != mavlink2.MAVLINK_MSG_ID_COMMAND_ACK)
-    )
+    sel = np.flatnonzero(ix.good & (ix.sysid == system_id) & (ix.msgid != ids.MSG_COMMAND_ACK))
     t = ix.t_us[sel].astype(np.float64)
     rel = (t - t[0]) / 1e6 / speed
     due = np.maximum.accumulate(rel)  # a timestamp going back plays at once
@@ -163,12 +161,12 @@ class ReplayServer:
             self.counters["packets_received"] += 1
             self.endpoint.heard_from(addr)
             mid = m.get_msgId()
-            if mid == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
+            if mid == ids.MSG_SET_ATTITUDE_TARGET:
                 self.counters["setpoints_received"] += 1
-            elif mid == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG and self._for_us(m.target_system):
+            elif mid == ids.MSG_COMMAND_LONG and self._for_us(m.target_system):
                 ack = mavlink2.MAVLink_command_ack_message(
                     m.command,
-                    mavlink2.MAV_RESULT_ACCEPTED,
+                    ids.RESULT_ACCEPTED,
                     0,
                     0,
                     m.get_srcSystem(),

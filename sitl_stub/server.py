@@ -29,6 +29,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from offboard.protocol import ids, type_mask
 from sitl_stub.clock import Clock
 from sitl_stub.endpoint import Address, ConnectError, UdpEndpoint, parse_connect
 from sitl_stub.faults import LinkFaults
@@ -236,9 +237,9 @@ class Server:
     # ---- outgoing -----------------------------------------------------------------------
     def _primary_id(self) -> int:
         iv = self.vehicle.streams.intervals
-        if iv.get(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED) is not None:
-            return mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-        return mavlink2.MAVLINK_MSG_ID_ATTITUDE
+        if iv.get(ids.MSG_LOCAL_POSITION_NED) is not None:
+            return ids.MSG_LOCAL_POSITION_NED
+        return ids.MSG_ATTITUDE
 
     def _send_all(self, msgs: list[mavlink2.MAVLink_message], reply: bool = False) -> None:
         for m in msgs:
@@ -253,7 +254,7 @@ class Server:
         mid = msg.get_msgId()
         primary = mid == self._primary_id()
         out = Outgoing(wire, clean, primary, getattr(msg, "time_boot_ms", 0) if primary else 0)
-        if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
+        if mid == ids.MSG_HEARTBEAT:
             self.clock.heartbeat_sent(time.monotonic())
         copies = faults.copies()
         if copies == 0:
@@ -340,8 +341,8 @@ class Server:
             if piece.reason is not None or not self.codec.signature_ok(piece.data):
                 continue
             msg, _reason = peek.decode(piece.data)
-            if msg is not None and msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET:
-                thrust_ignored = msg.type_mask & mavlink2.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
+            if msg is not None and msg.get_msgId() == ids.MSG_SET_ATTITUDE_TARGET:
+                thrust_ignored = msg.type_mask & type_mask.IGNORE_THRUST
                 if not thrust_ignored and math.isfinite(msg.thrust) and 0 <= msg.thrust <= 1:
                     return int(msg.time_boot_ms)
         return None
@@ -363,7 +364,7 @@ class Server:
             if msg is None:
                 self.stats.reject(reason or "bad_packet")
                 continue
-            is_sp = msg.get_msgId() == mavlink2.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+            is_sp = msg.get_msgId() == ids.MSG_SET_ATTITUDE_TARGET
             if is_sp and (self.clock.is_stale(int(msg.time_boot_ms)) if stale is None else stale):
                 # lockstep: an answer to an earlier frame (a duplicate, a slow client); applying
                 # it now would make the trajectory depend on arrival order
