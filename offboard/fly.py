@@ -24,10 +24,19 @@ import numpy as np
 
 from offboard import __version__
 from offboard.config import CONTROLLERS, Config, config_to_dict, to_toml
+from offboard.flight.outcome import (
+    EXIT_INTERRUPTED,
+    Level,
+    exit_code,
+    failsafe_text,
+    reason_text,
+    render,
+)
 from offboard.interfaces import Command, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError, normalize_url, signing_key
-from offboard.link.session import EXIT_INTERRUPTED, Session, SessionSettings
+from offboard.link.events import ControllerFailed, Event
+from offboard.link.session import Session, SessionSettings
 from offboard.link.tlog import TlogWriter
 from offboard.metrics import percentiles_ms, target_stay
 
@@ -203,11 +212,11 @@ def summarize(
         "commands_sent": session.counters.setpoints,
         "loop_latency_ms": percentiles_ms(np.asarray(rec.latency_ms)),
         "deadline_misses": deadline_misses(rec.t_s, period_s),
-        "failsafe": session.failsafe,
+        "failsafe": failsafe_text(session.failsafe),
         "target_ned_m": [float(x) for x in target],
         "flown_s": float(t[-1] - t0) if n and t0 is not None else 0.0,
-        "exit_code": session.exit_code,
-        "reason": session.reason,
+        "exit_code": exit_code(session.outcome),
+        "reason": reason_text(session),
         "autopilot": v.autopilot_name if v is not None else None,
         "particles": opts.cfg.filter.particles,
         "horizon": opts.cfg.planner.horizon,
@@ -289,22 +298,26 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
         out.error(str(exc))
         return FlightResult(EXIT_IO, {}, log_dir)
     out.line(f"waiting for a vehicle on {conn.url} (logs in {log_dir})")
+    reason: str | None = None  # instead of the session's
     try:
         with _Interrupts() as interrupts:
             _loop(conn, session, controller, opts, out, rec, interrupts, max_rate, period_s)
-        code = session.exit_code if session.exit_code is not None else EXIT_IO
+        finished = exit_code(session.outcome)
+        code = finished if finished is not None else EXIT_IO
     except KeyboardInterrupt:
         code = EXIT_INTERRUPTED
-        session.reason = session.reason or "interrupted twice: stopped at once"
+        reason = reason_text(session) or "interrupted twice: stopped at once"
     except LinkError as exc:
         out.error(str(exc))
         code = EXIT_IO
-        session.reason = str(exc)
+        reason = str(exc)
     finally:
         conn.close()
         tlog.close()
     summary = summarize(rec, session, opts, period_s)
     summary["exit_code"] = code
+    if reason is not None:
+        summary["reason"] = reason
     summary["log_dir"] = str(log_dir)
     record["summary"] = summary
     record["vehicle"] = _vehicle_record(session)
@@ -346,8 +359,9 @@ def _loop(
 
     Each pass drains what has arrived and feeds every message to the session in order; the
     controller then runs on the newest new sample of the pass (when in control) and its command
-    goes out at once. Older samples of the same pass (the controller fell behind) are skipped,
-    not queued: they are counted, and the tlog shows which samples were answered (docs/flying.md).
+    goes out first in the session's output of the same pass. Older samples of the same pass
+    (the controller fell behind) are skipped, not queued: they are counted, and the tlog shows
+    which samples were answered (docs/flying.md).
     """
     perf = time.perf_counter
     mono = time.monotonic
@@ -358,7 +372,7 @@ def _loop(
         if interrupts.count > stop_asked:
             stop_asked = interrupts.count
             out.line("interrupted: leaving offboard (Ctrl-C again to abort at once)")
-            session.stop(mono(), interrupted=True, reason="interrupted")
+            session.stop(mono(), interrupted=True)
         newest: Observation | None = None
         arrived = 0.0
         newest_in_control = False
@@ -373,58 +387,57 @@ def _loop(
                 # Whether a sample is controlled is decided as it arrives (a HEARTBEAT later in
                 # the same pass must not change it), which is the rule replay applies.
                 newest, arrived, newest_in_control = obs, perf(), session.controlling
-        _print_events(out, session)
         now = mono()
+        controlled = newest is not None and newest_in_control and session.controlling
         if newest is not None:
-            if newest_in_control and session.controlling:
-                _control(conn, session, controller, newest, rec, arrived, max_rate, now)
+            if controlled:
+                _control(session, controller, newest, rec, max_rate, now)
                 t0 = session.offboard_t_s if session.offboard_t_s is not None else newest.t_s
-                if next_progress is None:
-                    next_progress = newest.t_s
-                if newest.t_s >= next_progress:
-                    next_progress = newest.t_s + opts.progress_period_s
-                    _progress(out, newest, opts, rec, t0)
                 if opts.duration_s is not None and newest.t_s - t0 >= opts.duration_s - 1e-9:
-                    session.stop(now, reason="duration")
+                    session.stop(now)
             else:
-                reply = session.answer(newest, now)
-                if reply is not None:
-                    conn.send(reply)
-        for m in session.poll(mono()):
+                session.answer(newest, now)
+        output = session.poll(mono())
+        for m in output.messages:
             conn.send(m)
-        _print_events(out, session)
+        _print_events(out, output.events)
+        if newest is not None and controlled:
+            rec.latency_ms.append((perf() - arrived) * 1e3)
+            if next_progress is None:
+                next_progress = newest.t_s
+            if newest.t_s >= next_progress:
+                next_progress = newest.t_s + opts.progress_period_s
+                _progress(out, newest, opts, rec, t0)
         if newest is None and not session.finished:
             conn.wait(0.005)
-    for m in session.poll(mono()):
+    output = session.poll(mono())
+    for m in output.messages:
         conn.send(m)
-    _print_events(out, session)
+    _print_events(out, output.events)
 
 
 def _control(
-    conn: Connection,
     session: Session,
     controller: Any,
     obs: Observation,
     rec: FlightRecord,
-    arrived: float,
     max_rate: Any,
     now: float,
 ) -> None:
+    """Run the controller on obs; its command leaves with the session's next poll."""
     t0 = time.perf_counter()
     try:
         cmd = controller.update(obs)
     except Exception as exc:
-        session.note("warning", f"controller failed ({type(exc).__name__}: {exc}); hover sent")
+        session.note(ControllerFailed(type(exc).__name__, str(exc)))
         cmd = Command(obs.t_s, float("nan"), np.zeros(3))
     t1 = time.perf_counter()
     final, bad = convert.finalize_command(cmd, controller.hover_command(obs.t_s), max_rate, obs.t_s)
-    conn.send(session.command(final, now))
-    t2 = time.perf_counter()
+    session.command(final, now)
     rec.t_s.append(obs.t_s)
     rec.pos_ned_m.append(obs.pos_ned_m)
     rec.thrust.append(final.thrust)
     rec.step_ms.append((t1 - t0) * 1e3)
-    rec.latency_ms.append((t2 - arrived) * 1e3)
     if bad:
         rec.nan_commands += 1
 
@@ -439,17 +452,19 @@ def _progress(
     )
 
 
-def _print_events(out: Output, session: Session) -> None:
-    while session.events:
-        ev = session.events.popleft()
-        if ev.kind == "phase":
-            out.line(ev.text)
-        elif ev.kind == "warning":
-            out.warning(ev.text)
-        elif ev.kind == "error":
-            out.error(ev.text)
+def _print_events(out: Output, events: list[Event]) -> None:
+    for event in events:
+        line = render(event)
+        if line is None:
+            continue
+        if line.level == Level.PHASE:
+            out.line(line.text)
+        elif line.level == Level.WARNING:
+            out.warning(line.text)
+        elif line.level == Level.ERROR:
+            out.error(line.text)
         else:
-            out.line(ev.text, level=2)
+            out.line(line.text, level=2)
 
 
 def _print_summary(out: Output, s: dict[str, Any], code: int) -> None:

@@ -8,18 +8,21 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from offboard.interfaces import Command
-from offboard.link import convert
-from offboard.link.session import (
+from offboard.flight.outcome import (
     EXIT_FAILSAFE,
     EXIT_INTERRUPTED,
     EXIT_NO_VEHICLE,
     EXIT_OK,
     EXIT_REFUSED,
-    Phase,
-    Session,
-    SessionSettings,
+    Level,
+    exit_code,
+    failsafe_text,
+    reason_text,
+    render,
 )
+from offboard.interfaces import Command
+from offboard.link import convert
+from offboard.link.session import Phase, Session, SessionSettings
 
 OFFBOARD = convert.px4_custom_mode(6)
 POSCTL = convert.px4_custom_mode(3)
@@ -84,8 +87,28 @@ def setpoints(out):
 
 
 class Clock:
+    """The test's time, and every event the session told, in order."""
+
     def __init__(self) -> None:
         self.now = 0.0
+        self.events: list = []
+
+    def poll(self, session: Session, now: float | None = None) -> list:
+        """session.poll: keeps the events, returns the messages."""
+        out = session.poll(self.now if now is None else now)
+        self.events += out.events
+        return out.messages
+
+    def lines(self, level: Level) -> list[str]:
+        """The texts the user would see at this level."""
+        rendered = (render(e) for e in self.events)
+        return [line.text for line in rendered if line is not None and line.level == level]
+
+
+def react(session: Session, obs, now: float, thrust: float = 0.6) -> None:
+    """What fly does with a new sample: the session answers it, else the controller does."""
+    if obs is not None and not session.answer(obs, now) and session.controlling:
+        session.command(Command(obs.t_s, thrust, np.zeros(3)), now)
 
 
 def drive(
@@ -110,14 +133,8 @@ def drive(
         if round(clock.now * 100) % 10 == 0:
             incoming.append(vehicle.heartbeat())
         for msg in incoming:
-            obs = session.receive(msg, clock.now)
-            if obs is not None:
-                reply = session.answer(obs, clock.now)
-                if reply is None and session.controlling:
-                    reply = session.command(Command(obs.t_s, 0.6, np.zeros(3)), clock.now)
-                if reply is not None:
-                    sent.append(reply)
-        out = session.poll(clock.now)
+            react(session, session.receive(msg, clock.now), clock.now)
+        out = clock.poll(session)
         sent += out
         for c in commands(out):
             if on_command is not None:
@@ -151,7 +168,7 @@ def flying(settings: SessionSettings | None = None, autopilot=mavlink.MAV_AUTOPI
 
 
 def test_handshake_order_and_parameters():
-    s, _v, _clock, sent = flying()
+    s, _v, clock, sent = flying()
     assert s.phase == Phase.ACTIVE and s.controlling
     kinds = [(m.get_type(), getattr(m, "command", None)) for m in sent]
     assert kinds[0] == ("HEARTBEAT", None)
@@ -172,7 +189,7 @@ def test_handshake_order_and_parameters():
     assert len(before) >= 90
     assert all(m.type_mask == 128 and m.thrust == pytest.approx(0.5) for m in before)
     assert list(before[0].q) == [1.0, 0.0, 0.0, 0.0]
-    phases = [e.text.split(":")[0] for e in s.events if e.kind == "phase"]
+    phases = [text.split(":")[0] for text in clock.lines(Level.PHASE)]
     assert phases[:2] == ["connected", "streaming setpoints (hover thrust 0.500)"]
     assert "offboard" in phases and "armed" in phases
     assert s.offboard_t_s is not None
@@ -181,13 +198,13 @@ def test_handshake_order_and_parameters():
 def test_connect_timeout():
     s = Session(0.5, SessionSettings(connect_timeout_s=2.0))
     s.start(0.0)
-    out = s.poll(0.0)
+    out = s.poll(0.0).messages
     assert [m.get_type() for m in out] == ["HEARTBEAT"]
     s.poll(1.9)
     assert not s.finished
     s.poll(2.1)
-    assert s.finished and s.exit_code == EXIT_NO_VEHICLE
-    assert "no heartbeat" in s.reason
+    assert s.finished and exit_code(s.outcome) == EXIT_NO_VEHICLE
+    assert "no heartbeat" in reason_text(s)
 
 
 def test_ground_station_heartbeat_is_not_an_autopilot():
@@ -210,9 +227,9 @@ def test_offboard_refused_in_plain_words(result):
     clock = Clock()
     s.start(0.0)
     drive(s, v, clock, 5.0, result=result)
-    assert s.exit_code == EXIT_REFUSED
-    assert "refused to switch to OFFBOARD" in s.reason
-    assert convert.MAV_RESULT_NAMES[result] in s.reason
+    assert exit_code(s.outcome) == EXIT_REFUSED
+    assert "refused to switch to OFFBOARD" in reason_text(s)
+    assert convert.MAV_RESULT_NAMES[result] in reason_text(s)
 
 
 def test_no_ack_retries_then_fails():
@@ -221,12 +238,12 @@ def test_no_ack_retries_then_fails():
     clock = Clock()
     s.start(0.0)
     sent = drive(s, v, clock, 10.0, ack=False)
-    assert s.exit_code == EXIT_REFUSED
-    assert "did not answer" in s.reason and "switch to OFFBOARD" in s.reason
+    assert exit_code(s.outcome) == EXIT_REFUSED
+    assert "did not answer" in reason_text(s) and "switch to OFFBOARD" in reason_text(s)
     mode = commands(sent, mavlink.MAV_CMD_DO_SET_MODE)
     assert len(mode) == 3 and [c.confirmation for c in mode] == [0, 1, 2]
     # message intervals unanswered are only warnings
-    assert any("default rate" in e.text for e in s.events if e.kind == "warning")
+    assert any("default rate" in text for text in clock.lines(Level.WARNING))
 
 
 def test_mode_ack_without_heartbeat_confirmation_fails():
@@ -239,10 +256,10 @@ def test_mode_ack_without_heartbeat_confirmation_fails():
         beat = (v.heartbeat(),) if round(clock.now * 100) % 10 == 0 else ()
         for msg in (v.attitude(), v.position(), *beat):
             s.receive(msg, clock.now)
-        for c in commands(s.poll(clock.now)):
+        for c in commands(clock.poll(s)):
             s.receive(v.ack(c.command), clock.now)
-    assert s.exit_code == EXIT_REFUSED
-    assert "heartbeat still reports mode POSCTL" in s.reason
+    assert exit_code(s.outcome) == EXIT_REFUSED
+    assert "heartbeat still reports mode POSCTL" in reason_text(s)
 
 
 def test_temporarily_rejected_is_retried():
@@ -264,7 +281,7 @@ def test_temporarily_rejected_is_retried():
         beat = (v.heartbeat(),) if round(clock.now * 100) % 10 == 0 else ()
         for msg in (v.attitude(), v.position(), *beat):
             s.receive(msg, clock.now)
-        for c in commands(s.poll(clock.now)):
+        for c in commands(clock.poll(s)):
             r = mavlink.MAV_RESULT_ACCEPTED
             if c.command == mavlink.MAV_CMD_DO_SET_MODE:
                 r = answers.pop(0)
@@ -288,15 +305,15 @@ def test_keepalive_never_below_20_hz_and_stale_hover():
     q = np.array(late[-1].q)
     assert q[1] == pytest.approx(0.0) and q[2] == pytest.approx(0.0)  # level, yaw kept
     assert 2 * np.arctan2(q[3], q[0]) == pytest.approx(0.5, abs=1e-6)
-    assert any("telemetry late" in e.text for e in s.events)
+    assert any("telemetry late" in text for text in clock.lines(Level.WARNING))
     assert s.phase == Phase.ACTIVE
 
 
 def test_telemetry_lost_failsafe_holds_and_exits_5():
     s, v, clock, _ = flying()
     sent = drive(s, v, clock, 2.0, telemetry=False)
-    assert s.exit_code == EXIT_FAILSAFE
-    assert "telemetry lost" in s.failsafe
+    assert exit_code(s.outcome) == EXIT_FAILSAFE
+    assert "telemetry lost" in failsafe_text(s.failsafe)
     hold = commands(sent, mavlink.MAV_CMD_DO_SET_MODE)
     assert [(c.param2, c.param3) for c in hold] == [(4.0, 3.0)]  # AUTO.LOITER
     # no setpoint after the failsafe fired
@@ -314,16 +331,14 @@ def test_left_offboard_stops_commanding_at_once():
             obs = s.receive(msg, clock.now)
             if obs is not None:
                 assert not s.controlling
-                r = s.answer(obs, clock.now)
-                if r is not None:
-                    sent.append(r)
-        out = s.poll(clock.now)
+                s.answer(obs, clock.now)
+        out = clock.poll(s)
         sent += out
         for c in commands(out):
             s.receive(v.ack(c.command), clock.now)
     assert not setpoints(sent)
-    assert s.exit_code == EXIT_FAILSAFE
-    assert "left OFFBOARD (now POSCTL)" in s.failsafe
+    assert exit_code(s.outcome) == EXIT_FAILSAFE
+    assert "left OFFBOARD (now POSCTL)" in failsafe_text(s.failsafe)
 
 
 def test_left_offboard_into_hold_sends_no_mode_request():
@@ -331,8 +346,8 @@ def test_left_offboard_into_hold_sends_no_mode_request():
     v.custom_mode = LOITER
     out = s.receive(v.heartbeat(), clock.now)
     assert out is None
-    assert s.exit_code == EXIT_FAILSAFE
-    assert not commands(s.poll(clock.now + 0.01))
+    assert exit_code(s.outcome) == EXIT_FAILSAFE
+    assert not commands(clock.poll(s, clock.now + 0.01))
 
 
 def test_stop_holds_and_exits_0():
@@ -340,7 +355,7 @@ def test_stop_holds_and_exits_0():
     s.stop(clock.now)
     assert s.phase == Phase.LEAVING
     sent = drive(s, v, clock, 2.0)
-    assert s.exit_code == EXIT_OK and s.failsafe is None
+    assert exit_code(s.outcome) == EXIT_OK and s.failsafe is None
     assert v.custom_mode == LOITER
     assert all(m.type_mask == convert.TYPE_MASK_ATTITUDE for m in setpoints(sent))
 
@@ -349,7 +364,7 @@ def test_interrupt_exits_130():
     s, v, clock, _ = flying()
     s.stop(clock.now, interrupted=True)
     drive(s, v, clock, 2.0)
-    assert s.exit_code == EXIT_INTERRUPTED
+    assert exit_code(s.outcome) == EXIT_INTERRUPTED
     assert v.custom_mode == LOITER
 
 
@@ -357,7 +372,7 @@ def test_interrupt_before_the_vehicle_answers():
     s = Session(0.5)
     s.start(0.0)
     s.stop(0.5, interrupted=True)
-    assert s.finished and s.exit_code == EXIT_INTERRUPTED
+    assert s.finished and exit_code(s.outcome) == EXIT_INTERRUPTED
 
 
 def test_land_then_disarm():
@@ -368,15 +383,15 @@ def test_land_then_disarm():
     s.receive(v.landed(mavlink.MAV_LANDED_STATE_ON_GROUND), clock.now)
     sent = drive(s, v, clock, 1.0)
     assert [c.param1 for c in commands(sent, mavlink.MAV_CMD_COMPONENT_ARM_DISARM)] == [0.0]
-    assert s.exit_code == EXIT_OK
+    assert exit_code(s.outcome) == EXIT_OK
 
 
 def test_ardupilot_guided_nogps_with_thrust_warning():
-    s, _v, _clock, sent = flying(autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
+    s, _v, clock, sent = flying(autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
     assert s.phase == Phase.ACTIVE
     mode = commands(sent, mavlink.MAV_CMD_DO_SET_MODE)
     assert [(c.param1, c.param2) for c in mode] == [(1.0, 20.0)]
-    warnings = " ".join(e.text for e in s.events if e.kind == "warning")
+    warnings = " ".join(clock.lines(Level.WARNING))
     assert "GUID_OPTIONS" in warnings and "climb" in warnings
     assert any(m.get_type() == "PARAM_REQUEST_READ" for m in sent)
 
@@ -387,7 +402,7 @@ def test_already_armed_in_offboard_is_refused():
     v.custom_mode, v.base_mode = OFFBOARD, ARMED
     s.start(0.0)
     s.receive(v.heartbeat(), 0.1)
-    assert s.exit_code == EXIT_REFUSED and "already armed" in s.reason
+    assert exit_code(s.outcome) == EXIT_REFUSED and "already armed" in reason_text(s)
 
 
 def test_bad_signatures_are_refused_early():
@@ -397,8 +412,8 @@ def test_bad_signatures_are_refused_early():
     for i in range(40):
         s.receive(signed_wrong, 0.1 * i)
         s.poll(0.1 * i)
-    assert s.exit_code == EXIT_REFUSED
-    assert "signing keys differ" in s.reason
+    assert exit_code(s.outcome) == EXIT_REFUSED
+    assert "signing keys differ" in reason_text(s)
 
 
 def test_messages_of_other_systems_are_ignored():
@@ -459,16 +474,13 @@ def test_fuzzed_sessions_never_raise_and_send_only_finite_setpoints(events, land
         elif kind == "stop":
             s.stop(now, interrupted=ev[1])
         if msg is not None:
-            obs = s.receive(msg, now)
-            if obs is not None:
-                r = s.answer(obs, now)
-                if r is None and s.controlling:
-                    r = s.command(Command(obs.t_s, 0.5, np.zeros(3)), now)
-                if r is not None:
-                    out.append(r)
-        out += s.poll(now)
+            react(s, s.receive(msg, now), now, thrust=0.5)
+        output = s.poll(now)
+        out += output.messages
+        for e in output.events:
+            render(e)  # every event can be worded
     for m in setpoints(out):
         assert np.isfinite(m.thrust) and 0.0 <= m.thrust <= 1.0
         assert np.all(np.isfinite(m.q)) and np.isfinite(m.body_roll_rate)
     if s.finished:
-        assert s.exit_code is not None
+        assert exit_code(s.outcome) is not None

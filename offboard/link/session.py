@@ -1,20 +1,19 @@
 """The offboard protocol session: no I/O, no clock of its own (``now`` is an argument).
 
-Fed decoded MAVLink messages (``receive``) and asked for what to send (``poll``, ``answer``,
-``command``), like a sans-I/O protocol object. It does the handshake (autopilot HEARTBEAT,
-message intervals, a setpoint stream before the mode switch), the mode switch and arming with
-COMMAND_ACK waiting and retries, confirmation from the HEARTBEAT, the keep-alive of the setpoint
-stream, the failsafe timers and the way out (hold, or land and disarm).
+Fed decoded MAVLink messages (``receive``), setpoints to send (``answer``, ``command``) and the
+passing of time (``poll``), like a sans-I/O protocol object; everything it has to send and to
+tell leaves through ``poll(now) -> Output(messages, events)``. It does the handshake (autopilot
+HEARTBEAT, message intervals, a setpoint stream before the mode switch), the mode switch and
+arming with COMMAND_ACK waiting and retries (``requests``), confirmation from the HEARTBEAT, the
+keep-alive of the setpoint stream, the failsafe timers and the way out (hold, or land and disarm).
 
-Phases: connecting -> streaming -> offboard -> arming -> active -> leaving [-> landing] -> done;
-any refusal or failsafe ends in ``failed`` with an exit code and a reason in plain words.
+Phases and the moves between them are the table in ``phases``; events are the dataclasses of
+``events``, worded (with the exit codes) by ``offboard.flight.outcome``.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, field
-from enum import StrEnum
 from typing import Any
 
 import numpy as np
@@ -22,26 +21,44 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from offboard.interfaces import Command, Observation
 from offboard.link import convert
+from offboard.link.events import (
+    Cause,
+    ControllerFailed,
+    Event,
+    ExitRequested,
+    Failsafe,
+    Finished,
+    GuidOptions,
+    IntervalNotAccepted,
+    Outcome,
+    PhaseChanged,
+    Refused,
+    Retrying,
+    Step,
+    Streaming,
+    TelemetryBack,
+    TelemetryLate,
+    ThrustIsClimbRate,
+    VehicleText,
+    VehicleView,
+    Why,
+)
+from offboard.link.phases import DEADLINES, TERMINAL, Deadline, Phase, Since, Trigger, next_phase
+from offboard.link.requests import Completed, RequestQueue, Send
 from offboard.link.telemetry import TelemetryAssembler
 
-EXIT_OK = 0
-EXIT_NO_VEHICLE = 3
-EXIT_REFUSED = 4
-EXIT_FAILSAFE = 5
-EXIT_INTERRUPTED = 130
+__all__ = ["Counters", "Output", "Phase", "Session", "SessionSettings"]
+
+_EXIT_NAMES = ("EXIT_OK", "EXIT_NO_VEHICLE", "EXIT_REFUSED", "EXIT_FAILSAFE", "EXIT_INTERRUPTED")
 
 
-class Phase(StrEnum):
-    CONNECTING = "connecting"
-    STREAMING = "streaming"
-    OFFBOARD = "offboard"
-    ARMING = "arming"
-    ACTIVE = "active"
-    LEAVING = "leaving"  # asked for hold/land after a normal end; level hover until it switches
-    LANDING = "landing"  # --land: waiting to be on the ground, then disarm
-    STOPPING = "stopping"  # failsafe: no more setpoints; asking for hold/land once
-    DONE = "done"
-    FAILED = "failed"
+def __getattr__(name: str) -> int:
+    """``EXIT_*``: aliases of ``offboard.flight.outcome``'s, which owns the exit codes."""
+    if name in _EXIT_NAMES:
+        from offboard.flight import outcome
+
+        return int(getattr(outcome, name))
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 @dataclass(frozen=True)
@@ -51,7 +68,7 @@ class SessionSettings:
     control_rate_hz: float = 100.0
     heartbeat_rate_hz: float = 10.0  # asked of the vehicle, to see mode changes quickly
     connect_timeout_s: float = 10.0
-    telemetry_timeout_s: float = 5.0  # after connecting, for the first LOCAL_POSITION_NED
+    telemetry_timeout_s: float = 5.0  # streaming: for the first LOCAL_POSITION_NED, then between
     setpoint_lead_s: float = 1.0  # setpoints stream this long before the mode switch
     ack_timeout_s: float = 0.5
     ack_attempts: int = 5
@@ -62,25 +79,9 @@ class SessionSettings:
     stale_abort_s: float = 1.0  # older than this: stop commanding, ask for hold
     leave_timeout_s: float = 3.0
     land_timeout_s: float = 60.0
+    stop_timeout_s: float = 5.0  # after a failsafe, for the hold/land request to be answered
     bad_signature_fail_s: float = 3.0  # only wrongly signed packets for this long: refuse
     land: bool = False  # end (and fail safe) by landing and disarming instead of holding
-
-
-@dataclass(frozen=True)
-class Event:
-    """Something to tell the user: kind is 'phase', 'warning', 'info' or 'error'."""
-
-    kind: str
-    text: str
-
-
-@dataclass
-class _Pending:
-    request: convert.CommandLong
-    on_done: Any  # callable(result: int | None, now: float) -> None; None = no ACK at all
-    attempts: int = 0
-    sent_at: float = -1e9
-    deadline: float = 0.0
 
 
 @dataclass
@@ -94,6 +95,20 @@ class Counters:
     bad_signatures: int = 0
     unsigned_rejected: int = 0
     results: dict[str, int] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Output:
+    """What the session has to send (pymavlink messages, in order) and to tell since last time."""
+
+    messages: list[Any]
+    events: list[Event]
+
+
+def _trigger_of(result: int | None) -> Trigger:
+    if result is None:
+        return Trigger.NO_ANSWER
+    return Trigger.ACK_ACCEPTED if result == mavlink.MAV_RESULT_ACCEPTED else Trigger.ACK_REFUSED
 
 
 class Session:
@@ -112,31 +127,35 @@ class Session:
         self.signing = signing
         self.banner = banner
         self.telemetry = TelemetryAssembler(system_id)
-        self.phase = Phase.CONNECTING
-        self.exit_code: int | None = None
-        self.reason: str | None = None
-        self.failsafe: str | None = None
-        self.events: deque[Event] = deque()
+        self.outcome: Outcome | None = None
+        self.refused: Refused | None = None
+        self.failsafe: Failsafe | None = None
         self.counters = Counters()
         self.offboard_t_s: float | None = None  # vehicle time when OFFBOARD was confirmed
         self.active_since: float | None = None
+        self._phase = Phase.CONNECTING
+        self._events: list[Event] = []
+        self._outbox: list[Any] = []
+        self._requests = RequestQueue(
+            self.s.ack_timeout_s, self.s.ack_attempts, self.s.in_progress_timeout_s
+        )
         self._started: float | None = None
         self._phase_since = 0.0
         self._last_heartbeat_sent = -1e9
         self._last_setpoint_sent = -1e9
         self._last_sample_at: float | None = None  # wall time of the last new sample
         self._first_bad_signature_at: float | None = None
+        self._accepted_at: float | None = None  # the ACK of the confirm-awaiting request
         self._stale_warned = False
-        self._pending: _Pending | None = None
-        self._queue: deque[_Pending] = deque()
-        self._outbox: list[Any] = []
         self._last_command: Command | None = None
-        self._confirm_deadline: float | None = None
         self._interrupted = False
-        self._end_reason = "done"
         self._landing_disarm_sent = False
 
     # --- properties -------------------------------------------------------------------------
+
+    @property
+    def phase(self) -> Phase:
+        return self._phase
 
     @property
     def vehicle(self) -> Any:
@@ -144,17 +163,17 @@ class Session:
 
     @property
     def finished(self) -> bool:
-        return self.phase in (Phase.DONE, Phase.FAILED)
+        return self._phase in TERMINAL
 
     @property
     def controlling(self) -> bool:
         """True when the controller's commands are to be sent (active and the vehicle agrees)."""
-        return self.phase == Phase.ACTIVE and self.telemetry.control_active
+        return self._phase == Phase.ACTIVE and self.telemetry.control_active
 
     @property
     def streaming(self) -> bool:
         """Whether setpoints are to go out now (each sample answered, keep-alive running)."""
-        return self.phase in (
+        return self._phase in (
             Phase.STREAMING,
             Phase.OFFBOARD,
             Phase.ARMING,
@@ -185,23 +204,15 @@ class Session:
             self._last_sample_at = now
             if self._stale_warned:
                 self._stale_warned = False
-                self._event("info", "telemetry back")
+                self._event(TelemetryBack())
         if kind == "COMMAND_ACK":
             self._ack(msg, now)
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == v.component_id:
             self._heartbeat(now)
         elif kind == "STATUSTEXT":
-            self._event("info", f"vehicle says: {convert.text_of(msg.text)}")
+            self._event(VehicleText(convert.text_of(msg.text)))
         elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) == "GUID_OPTIONS":
-            value = int(msg.param_value)
-            if value & convert.ARDUPILOT_GUID_OPTIONS_REAL_THRUST:
-                self._event("info", f"GUID_OPTIONS = {value}: bit 3 set, thrust is real thrust")
-            else:
-                self._event(
-                    "warning",
-                    f"GUID_OPTIONS = {value}: bit 3 (value 8) is NOT set, so ArduPilot reads our "
-                    "thrust as a climb rate (0.5 = hold altitude); set GUID_OPTIONS to include 8",
-                )
+            self._event(GuidOptions(int(msg.param_value)))
         return obs
 
     def _bad_data(self, msg: Any, now: float) -> None:
@@ -218,39 +229,55 @@ class Session:
         if self._first_bad_signature_at is None:
             self._first_bad_signature_at = now
 
-    # --- outputs ----------------------------------------------------------------------------
+    def answer(self, obs: Observation, now: float) -> bool:
+        """Queue the setpoint that answers a new sample when the controller is not in charge.
 
-    def answer(self, obs: Observation, now: float) -> Any | None:
-        """The setpoint that answers a new sample when the controller is not in charge."""
+        Returns whether one was queued (it leaves with the next ``poll``).
+        """
         if not self.streaming or self.controlling:
-            return None
+            return False
         v = self.vehicle
-        if self.phase == Phase.LEAVING or self.phase == Phase.ACTIVE:
+        if self._phase == Phase.LEAVING or self._phase == Phase.ACTIVE:
             yaw = float(obs.euler_rad[2]) if obs.euler_rad is not None else 0.0
             msg = convert.level_attitude_target(
                 obs.t_s, yaw, self.hover_thrust, v.system_id, v.component_id
             )
         else:
             msg = convert.set_attitude_target(self.hover(obs.t_s), v.system_id, v.component_id)
-        self._setpoint_sent(now)
-        return msg
+        self._send_setpoint(msg, now)
+        return True
 
-    def command(self, cmd: Command, now: float) -> Any:
-        """The SET_ATTITUDE_TARGET for a controller command (already finalized and clamped)."""
+    def command(self, cmd: Command, now: float) -> None:
+        """Queue the SET_ATTITUDE_TARGET of a controller command (already finalized, clamped)."""
         v = self.vehicle
         self._last_command = cmd
-        self._setpoint_sent(now)
-        return convert.set_attitude_target(cmd, v.system_id, v.component_id)
+        self._send_setpoint(convert.set_attitude_target(cmd, v.system_id, v.component_id), now)
+
+    def note(self, event: ControllerFailed) -> None:
+        """Queue an event of the caller's for the user, in order with the session's own."""
+        self._event(event)
+
+    def stop(self, now: float, interrupted: bool = False) -> None:
+        """End the flight: hold (or land with --land) and finish; interrupted = Ctrl-C."""
+        self._interrupted = self._interrupted or interrupted
+        if self.finished or self._phase in (Phase.LEAVING, Phase.LANDING, Phase.STOPPING):
+            return
+        v = self.vehicle
+        if v is None or not (v.offboard or self._phase in (Phase.ACTIVE, Phase.ARMING)):
+            self._finish(now, Trigger.STOP, Outcome.INTERRUPTED if interrupted else Outcome.OK)
+            return
+        self._clear_commands()
+        self._go(Trigger.STOP, Phase.LEAVING, now, VehicleView.of(v))
+        self._requests.add(Step.LEAVE, self._exit_request())
+
+    # --- output -----------------------------------------------------------------------------
 
     def hover(self, t_s: float) -> Command:
         return Command(t_s, self.hover_thrust, np.zeros(3))
 
-    def _setpoint_sent(self, now: float) -> None:
-        self._last_setpoint_sent = now
-        self.counters.setpoints += 1
-
-    def poll(self, now: float) -> list[Any]:
-        """Run the timers; returns the messages to send now."""
+    def poll(self, now: float) -> Output:
+        """Let time pass to ``now`` (timers, retries, keep-alive); returns all there is to send
+        and to tell, in order."""
         if self._started is None:
             self.start(now)
         if not self.finished:
@@ -260,73 +287,58 @@ class Session:
             self._timers(now)
             self._commands(now)
             self._keepalive(now)
-        out, self._outbox = self._outbox, []
+        out = Output(self._outbox, self._events)
+        self._outbox, self._events = [], []
         return out
 
-    def stop(self, now: float, interrupted: bool = False, reason: str = "done") -> None:
-        """End the flight: hold (or land with --land) and finish; interrupted = Ctrl-C."""
-        self._interrupted = self._interrupted or interrupted
-        self._end_reason = reason
-        if self.finished or self.phase in (Phase.LEAVING, Phase.LANDING, Phase.STOPPING):
-            return
-        v = self.vehicle
-        if v is None or not (v.offboard or self.phase in (Phase.ACTIVE, Phase.ARMING)):
-            self._finish(now, EXIT_INTERRUPTED if interrupted else EXIT_OK, None)
-            return
-        self._set_phase(
-            Phase.LEAVING,
-            now,
-            f"leaving {convert.offboard_label(v.kind)}: "
-            f"asking for {'land' if self.s.land else 'hold'}",
-        )
-        self._clear_commands()
-        self._request(self._exit_request(), self._on_leave_ack)
+    # --- phase changes ----------------------------------------------------------------------
 
-    # --- internals --------------------------------------------------------------------------
+    def _event(self, event: Event) -> None:
+        self._events.append(event)
 
-    def _event(self, kind: str, text: str) -> None:
-        self.events.append(Event(kind, text))
-
-    def note(self, kind: str, text: str) -> None:
-        """Queue a message for the user (kind: 'warning', 'info', ...)."""
-        self._event(kind, text)
-
-    def _set_phase(self, phase: Phase, now: float, text: str | None = None) -> None:
-        self.phase = phase
+    def _go(
+        self, trigger: Trigger, target: Phase, now: float, vehicle: VehicleView | None = None
+    ) -> None:
+        """The one way to change phase: checked against phases.TRANSITIONS."""
+        old = self._phase
+        self._phase = next_phase(old, trigger, target)
         self._phase_since = now
-        if text:
-            self._event("phase", text)
+        self._event(PhaseChanged(old, target, trigger, vehicle, self.s.land))
 
-    def _finish(self, now: float, code: int, reason: str | None) -> None:
-        if self._interrupted and code in (EXIT_OK, EXIT_REFUSED):
-            code = EXIT_INTERRUPTED
-        self.exit_code = code
-        self.reason = reason
+    def _view(self) -> VehicleView | None:
+        v = self.vehicle
+        return VehicleView.of(v) if v is not None else None
+
+    def _finish(
+        self, now: float, trigger: Trigger, outcome: Outcome, refused: Refused | None = None
+    ) -> None:
+        if self._interrupted and outcome in (Outcome.OK, Outcome.REFUSED):
+            outcome = Outcome.INTERRUPTED
+        self.outcome = outcome
+        self.refused = refused
         self._clear_commands()
-        self._set_phase(
-            Phase.FAILED if code not in (EXIT_OK, EXIT_INTERRUPTED) else Phase.DONE, now
-        )
-        if reason and code not in (EXIT_OK, EXIT_INTERRUPTED):
-            self._event("error", reason)
+        ok = outcome in (Outcome.OK, Outcome.INTERRUPTED)
+        self._go(trigger, Phase.DONE if ok else Phase.FAILED, now, self._view())
+        failsafe = self.failsafe if outcome == Outcome.FAILSAFE else None
+        self._event(Finished(outcome, refused, failsafe))
 
-    def _fail(self, now: float, code: int, reason: str) -> None:
-        self._finish(now, code, reason)
+    def _refuse(self, now: float, trigger: Trigger, refused: Refused) -> None:
+        outcome = Outcome.NO_VEHICLE if refused.why == Why.NO_HEARTBEAT else Outcome.REFUSED
+        self._finish(now, trigger, outcome, refused)
 
-    def _failsafe(self, now: float, reason: str) -> None:
+    def _failsafe(self, now: float, trigger: Trigger, failsafe: Failsafe) -> None:
         """Stop commanding at once; ask for hold (or land) unless already there; exit 5."""
-        self.failsafe = reason
-        self.reason = reason
-        self._event("error", f"failsafe: {reason}")
+        self.failsafe = failsafe
+        self._event(failsafe)
         self._clear_commands()
         v = self.vehicle
-        self.phase = Phase.STOPPING
-        self._phase_since = now
+        self._go(trigger, Phase.STOPPING, now, VehicleView.of(v))
         want = convert.mode_from_params(v.kind or convert.PX4, self._exit_params())
         if not v.armed or v.custom_mode == want or self._is_safe_mode(v):
-            self._finish(now, EXIT_FAILSAFE, reason)
+            self._finish(now, Trigger.ALREADY_SAFE, Outcome.FAILSAFE)
             return
-        self._event("phase", f"asking for {'land' if self.s.land else 'hold'}")
-        self._request(self._exit_request(), lambda r, t: self._finish(t, EXIT_FAILSAFE, reason))
+        self._event(ExitRequested(self.s.land))
+        self._requests.add(Step.FAILSAFE_EXIT, self._exit_request())
 
     def _is_safe_mode(self, v: Any) -> bool:
         """Already in a mode that lands or holds by itself (AUTO.* for PX4, LAND/RTL/...)."""
@@ -350,118 +362,244 @@ class Session:
         return convert.set_mode(params, f"switch to {label}")
 
     def _clear_commands(self) -> None:
-        self._pending = None
-        self._queue.clear()
-        self._confirm_deadline = None
+        self._requests.clear()
+        self._accepted_at = None
 
-    def _request(self, request: convert.CommandLong, on_done: Any) -> None:
-        self._queue.append(_Pending(request, on_done))
+    # --- the wire: requests and setpoints ----------------------------------------------------
+
+    def _send_setpoint(self, msg: Any, now: float) -> None:
+        self._outbox.append(msg)
+        self._last_setpoint_sent = now
+        self.counters.setpoints += 1
 
     def _commands(self, now: float) -> None:
         """Send the next COMMAND_LONG, retry on no ACK, give up after ack_attempts."""
-        p = self._pending
-        if p is None:
-            if not self._queue:
-                return
-            p = self._pending = self._queue.popleft()
-        if p.attempts and now < p.deadline:
-            return
-        if p.attempts >= self.s.ack_attempts:
-            self._pending = None
-            p.on_done(None, now)
-            return
-        v = self.vehicle
-        self._outbox.append(p.request.message(v.system_id, v.component_id, p.attempts))
-        p.attempts += 1
-        p.sent_at = now
-        p.deadline = now + self.s.ack_timeout_s
-        self.counters.commands_long += 1
-        if p.attempts > 1:
-            self._event("info", f"no answer to '{p.request.label}', retrying ({p.attempts})")
+        action = self._requests.poll(now)
+        if isinstance(action, Completed):
+            self._completed(action, now)
+        elif isinstance(action, Send):
+            v = self.vehicle
+            self._outbox.append(
+                action.request.message(v.system_id, v.component_id, action.confirmation)
+            )
+            self.counters.commands_long += 1
+            if action.attempt > 1:
+                self._event(Retrying(action.request.label, action.attempt))
 
     def _ack(self, msg: Any, now: float) -> None:
         self.counters.acks += 1
-        p = self._pending
-        if p is None or msg.command != p.request.command:
+        if not self._requests.expects(msg.command):
             return
         name = convert.MAV_RESULT_NAMES.get(msg.result, str(msg.result))
         self.counters.results[name] = self.counters.results.get(name, 0) + 1
-        if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
-            p.deadline = now + self.s.in_progress_timeout_s
+        done = self._requests.ack(msg.command, msg.result, now)
+        if done is not None:
+            self._completed(done, now)
+
+    def _completed(self, done: Completed, now: float) -> None:
+        """A request was answered (or never): what that means depends on which one it was."""
+        step, result, trigger = done.step, done.result, _trigger_of(done.result)
+        accepted = result == mavlink.MAV_RESULT_ACCEPTED
+        if step == Step.MESSAGE_INTERVAL:
+            if accepted:
+                return
+            if result is None and self._unkeyed():
+                self._refuse(now, trigger, self._refusal(step, done.request, None))
+                return
+            self._event(IntervalNotAccepted(done.request.label, result))
+        elif step in (Step.OFFBOARD, Step.ARM):
+            waiting = Phase.OFFBOARD if step == Step.OFFBOARD else Phase.ARMING
+            if self._phase != waiting:
+                return  # the heartbeat already showed it
+            if accepted:
+                self._accepted_at = now
+                return
+            self._refuse(now, trigger, self._refusal(step, done.request, result))
+        elif step in (Step.LEAVE, Step.DISARM):
+            if not accepted:  # a leave accepted is confirmed by the heartbeat (_heartbeat)
+                self._refuse(now, trigger, self._refusal(step, done.request, result))
+        elif step == Step.FAILSAFE_EXIT:
+            self._finish(now, trigger, Outcome.FAILSAFE)
+
+    def _refusal(self, step: Step, req: convert.CommandLong, result: int | None) -> Refused:
+        v = self.vehicle
+        return Refused(
+            Why.NO_ANSWER if result is None else Why.REJECTED,
+            step,
+            self._phase,
+            label=req.label,
+            result=result,
+            attempts=self.s.ack_attempts,
+            mode=v.mode,
+            kind=v.kind,
+            unkeyed=self._unkeyed(),
+            vehicle_said=self.telemetry.last_statustext,
+        )
+
+    def _unkeyed(self) -> bool:
+        """The vehicle signs its packets and we have no key, so it ignores us."""
+        v = self.vehicle
+        return bool(v is not None and v.signed and not self.signing)
+
+    def _keepalive(self, now: float) -> None:
+        """Resend the last setpoint (or a level hover if telemetry is late) at >= 20 Hz."""
+        if not self.streaming or now - self._last_setpoint_sent < self.s.keepalive_period_s:
             return
-        retry = msg.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
-        if retry and p.attempts < self.s.ack_attempts:
-            p.deadline = now + self.s.ack_timeout_s
-            return
-        self._pending = None
-        p.on_done(msg.result, now)
+        v = self.vehicle
+        obs = self.telemetry.last_observation
+        t_s = obs.t_s if obs is not None else 0.0
+        age = self.telemetry_age_s(now)
+        if self._phase in (Phase.ACTIVE, Phase.LEAVING) and age > self.s.stale_hover_s:
+            if not self._stale_warned:
+                self._stale_warned = True
+                self._event(TelemetryLate(age))
+            yaw = float(obs.euler_rad[2]) if obs is not None and obs.euler_rad is not None else 0.0
+            msg = convert.level_attitude_target(
+                t_s, yaw, self.hover_thrust, v.system_id, v.component_id
+            )
+            self.counters.stale_hovers += 1
+        elif self.controlling and self._last_command is not None:
+            msg = convert.set_attitude_target(self._last_command, v.system_id, v.component_id)
+            self.counters.keepalive_resends += 1
+        elif self._phase in (Phase.LEAVING, Phase.ACTIVE):
+            yaw = float(obs.euler_rad[2]) if obs is not None and obs.euler_rad is not None else 0.0
+            msg = convert.level_attitude_target(
+                t_s, yaw, self.hover_thrust, v.system_id, v.component_id
+            )
+            self.counters.keepalive_resends += 1
+        else:
+            msg = convert.set_attitude_target(self.hover(t_s), v.system_id, v.component_id)
+            self.counters.keepalive_resends += 1
+        self._send_setpoint(msg, now)
+
+    # --- heartbeat and timers: what triggers each phase change --------------------------------
 
     def _heartbeat(self, now: float) -> None:
         v = self.vehicle
-        ph = self.phase
+        ph = self._phase
         if ph == Phase.CONNECTING:
             self._connected(now)
         elif ph == Phase.OFFBOARD and v.offboard:
             self._offboard_confirmed(now)
         elif ph == Phase.ARMING:
             if not v.offboard:
-                self._fail(
+                self._refuse(
                     now,
-                    EXIT_REFUSED,
-                    f"the vehicle left {convert.offboard_label(v.kind)} "
-                    f"before it was armed (now {v.mode})",
+                    Trigger.LEFT_OFFBOARD,
+                    Refused(Why.LEFT_OFFBOARD, Step.ARM, ph, mode=v.mode, kind=v.kind),
                 )
             elif v.armed:
                 self._armed(now)
         elif ph == Phase.ACTIVE:
             if not v.armed:
-                self._failsafe(now, f"the vehicle disarmed in flight (mode {v.mode})")
+                self._failsafe(now, Trigger.DISARMED, Failsafe(Cause.DISARMED, v.mode, v.kind))
             elif not v.offboard:
                 self._failsafe(
-                    now,
-                    f"the vehicle left {convert.offboard_label(v.kind)} (now {v.mode}): a pilot or "
-                    "another program took over; not fighting it",
+                    now, Trigger.LEFT_OFFBOARD, Failsafe(Cause.LEFT_OFFBOARD, v.mode, v.kind)
                 )
         elif ph == Phase.LEAVING and not v.offboard:
             if self.s.land:
-                self._set_phase(Phase.LANDING, now, f"landing ({v.mode})")
+                self._go(Trigger.LEFT_OFFBOARD, Phase.LANDING, now, VehicleView.of(v))
             else:
-                self._event("phase", f"holding ({v.mode})")
-                self._finish(now, EXIT_OK, None)
+                self._finish(now, Trigger.LEFT_OFFBOARD, Outcome.OK)
         elif ph == Phase.LANDING:
             self._check_landed(now)
 
+    def _since(self, since: Since) -> float | None:
+        """When a deadline's clock started; None: it has not."""
+        if since is Since.PHASE_START:
+            return self._phase_since
+        if since is Since.PHASE_START_NO_SAMPLE:
+            return self._phase_since if self._last_sample_at is None else None
+        if since is Since.LAST_SAMPLE:
+            return self._last_sample_at
+        if since is Since.FIRST_BAD_SIGNATURE:
+            return self._first_bad_signature_at
+        return self._accepted_at
+
+    def _timers(self, now: float) -> None:
+        if self._phase == Phase.LANDING:
+            self._check_landed(now)
+            if self.finished:
+                return
+        for deadline in DEADLINES[self._phase]:
+            since = self._since(deadline.since)
+            if since is not None and deadline.passed(since, getattr(self.s, deadline.setting), now):
+                self._deadline_passed(deadline, now)
+                return
+        ready = (
+            self._phase == Phase.STREAMING
+            and now - self._phase_since >= self.s.setpoint_lead_s
+            and self.telemetry_age_s(now) <= self.s.stale_hover_s
+            and self._requests.idle
+        )
+        if ready:
+            self._request_offboard(now)
+
+    def _deadline_passed(self, deadline: Deadline, now: float) -> None:
+        ph, trigger, v = self._phase, deadline.trigger, self.vehicle
+        limit = float(getattr(self.s, deadline.setting))
+        age = self.telemetry_age_s(now)
+        step = {
+            Phase.CONNECTING: Step.CONNECT,
+            Phase.STREAMING: Step.STREAM,
+            Phase.OFFBOARD: Step.OFFBOARD,
+            Phase.ARMING: Step.ARM,
+            Phase.LEAVING: Step.LEAVE,
+            Phase.LANDING: Step.LAND,
+        }.get(ph, Step.FAILSAFE_EXIT)
+        if ph == Phase.CONNECTING:
+            if self._first_bad_signature_at is not None:
+                self._refuse(now, trigger, self._signature_refusal())
+            else:
+                self._refuse(now, trigger, Refused(Why.NO_HEARTBEAT, step, ph, limit_s=limit))
+        elif ph == Phase.ACTIVE:
+            self._failsafe(now, trigger, Failsafe(Cause.TELEMETRY_LOST, v.mode, v.kind, age))
+        elif ph == Phase.STOPPING:
+            self._finish(now, trigger, Outcome.FAILSAFE)
+        elif trigger == Trigger.TELEMETRY_STALE:
+            self._refuse(now, trigger, Refused(Why.TELEMETRY_LOST, step, ph, age_s=age))
+        elif ph == Phase.STREAMING:
+            why = Why.NO_POSITION
+            self._refuse(
+                now, trigger, Refused(why, step, ph, limit_s=limit, unkeyed=self._unkeyed())
+            )
+        elif ph in (Phase.OFFBOARD, Phase.ARMING):
+            confirm = Refused(
+                Why.NOT_CONFIRMED, step, ph, label=self._confirm_label, mode=v.mode, limit_s=limit
+            )
+            self._refuse(now, trigger, confirm)
+        elif ph == Phase.LEAVING:
+            self._refuse(now, trigger, Refused(Why.STAYED, step, ph, mode=v.mode, limit_s=limit))
+        else:
+            self._refuse(now, trigger, Refused(Why.NOT_LANDED, step, ph, limit_s=limit))
+
+    def _signature_refusal(self) -> Refused:
+        c = self.counters
+        ph = self._phase
+        if c.bad_signatures and self.signing:
+            return Refused(Why.SIGNATURES_DIFFER, Step.CONNECT, ph, packets=c.bad_signatures)
+        return Refused(Why.UNSIGNED_REJECTED, Step.CONNECT, ph, packets=c.unsigned_rejected)
+
+    # --- the handshake steps -------------------------------------------------------------------
+
+    _confirm_label = ""
+
     def _connected(self, now: float) -> None:
         v = self.vehicle
-        arm = "armed" if v.armed else "disarmed"
-        self._set_phase(
-            Phase.STREAMING,
-            now,
-            f"connected: {v.autopilot_name} system {v.system_id}, mode {v.mode}, {arm}",
-        )
+        self._go(Trigger.HEARTBEAT, Phase.STREAMING, now, VehicleView.of(v))
         if v.kind is None:
-            self._fail(
-                now,
-                EXIT_REFUSED,
-                f"the autopilot is neither PX4 nor ArduPilot (MAV_AUTOPILOT {v.autopilot}): "
-                "its modes are unknown, refusing to fly it",
+            unknown = Refused(
+                Why.UNKNOWN_AUTOPILOT, Step.CONNECT, self._phase, autopilot=v.autopilot
             )
+            self._refuse(now, Trigger.UNFIT, unknown)
             return
         if v.offboard and v.armed:
-            self._fail(
-                now,
-                EXIT_REFUSED,
-                f"the vehicle is already armed in {v.mode}: another program may be flying "
-                "it; refusing to take over (switch it to a hold mode first)",
-            )
+            taken = Refused(Why.ALREADY_ARMED, Step.CONNECT, self._phase, mode=v.mode, kind=v.kind)
+            self._refuse(now, Trigger.UNFIT, taken)
             return
         if v.kind == convert.ARDUPILOT:
-            self._event(
-                "warning",
-                "ArduPilot: in GUIDED_NOGPS the thrust of SET_ATTITUDE_TARGET is a climb-rate "
-                "demand (0.5 = hold altitude) unless GUID_OPTIONS bit 3 (value 8) is set; this "
-                "controller sends real normalized thrust, so set GUID_OPTIONS=8 first",
-            )
+            self._event(ThrustIsClimbRate())
             self._outbox.append(
                 convert.param_request_read(v.system_id, v.component_id, "GUID_OPTIONS")
             )
@@ -473,281 +611,46 @@ class Session:
             (mavlink.MAVLINK_MSG_ID_ATTITUDE, "ATTITUDE", rate),
             (mavlink.MAVLINK_MSG_ID_HEARTBEAT, "HEARTBEAT", self.s.heartbeat_rate_hz),
         ):
-            req = convert.set_message_interval(msg_id, hz, name)
-            self._request(req, lambda r, t, req=req: self._interval_done(req, r, t))
-        self._event("phase", f"streaming setpoints (hover thrust {self.hover_thrust:.3f})")
-
-    def _interval_done(self, req: convert.CommandLong, result: int | None, now: float) -> None:
-        if result == mavlink.MAV_RESULT_ACCEPTED:
-            return
-        if result is None and self._signing_hint():
-            self._fail(now, EXIT_REFUSED, self._refusal(req.label, result, ""))
-            return
-        what = "no answer" if result is None else convert.MAV_RESULT_NAMES.get(result, str(result))
-        self._event(
-            "warning",
-            f"the vehicle did not accept '{req.label}' ({what}); flying with its default rate",
-        )
-
-    def _timers(self, now: float) -> None:
-        ph = self.phase
-        if ph == Phase.CONNECTING:
-            self._connecting_timers(now)
-            return
-        age = self.telemetry_age_s(now)
-        if ph == Phase.STREAMING:
-            if self._last_sample_at is None:
-                if now - self._phase_since > self.s.telemetry_timeout_s:
-                    self._fail(
-                        now,
-                        EXIT_REFUSED,
-                        f"no LOCAL_POSITION_NED from the vehicle in "
-                        f"{self.s.telemetry_timeout_s:g} s: it needs a local position "
-                        "estimate (PX4: EKF2 with a position source; ArduPilot: EKF origin "
-                        "set)" + self._signing_hint(),
-                    )
-                return
-            ready = (
-                now - self._phase_since >= self.s.setpoint_lead_s
-                and age <= self.s.stale_hover_s
-                and self._pending is None
-                and not self._queue
+            self._requests.add(
+                Step.MESSAGE_INTERVAL, convert.set_message_interval(msg_id, hz, name)
             )
-            if ready:
-                self._request_offboard(now)
-            return
-        if ph in (Phase.OFFBOARD, Phase.ARMING):
-            if self._confirm_deadline is not None and now > self._confirm_deadline:
-                v = self.vehicle
-                what = f"mode {v.mode}" if ph == Phase.OFFBOARD else "disarmed"
-                self._fail(
-                    now,
-                    EXIT_REFUSED,
-                    f"the vehicle accepted '{self._confirm_label}' but its heartbeat still "
-                    f"reports {what} after {self.s.confirm_timeout_s:g} s",
-                )
-                return
-            if age > self.s.stale_abort_s:
-                self._fail(
-                    now,
-                    EXIT_REFUSED,
-                    f"telemetry lost during the {ph.value} step "
-                    f"(no LOCAL_POSITION_NED for {age:.1f} s)",
-                )
-            return
-        if ph == Phase.ACTIVE:
-            if age > self.s.stale_abort_s:
-                self._failsafe(
-                    now,
-                    f"telemetry lost: no LOCAL_POSITION_NED for {age:.1f} s "
-                    "(vehicle gone or link down)",
-                )
-            return
-        if ph == Phase.LEAVING and now - self._phase_since > self.s.leave_timeout_s:
-            v = self.vehicle
-            self._finish(
-                now,
-                EXIT_REFUSED,
-                f"the vehicle stayed in {v.mode} {self.s.leave_timeout_s:g} s after "
-                "being asked to leave; stopped streaming, its offboard-loss failsafe "
-                "takes over",
-            )
-            return
-        if ph == Phase.LANDING:
-            self._check_landed(now)
-            if not self.finished and now - self._phase_since > self.s.land_timeout_s:
-                self._finish(
-                    now,
-                    EXIT_REFUSED,
-                    f"not landed {self.s.land_timeout_s:g} s after the land request",
-                )
-
-    def _connecting_timers(self, now: float) -> None:
-        waited = now - (self._started if self._started is not None else now)
-        bad = self._first_bad_signature_at
-        if bad is not None and now - bad >= self.s.bad_signature_fail_s:
-            self._fail(now, EXIT_REFUSED, self._signature_message())
-            return
-        if waited > self.s.connect_timeout_s:
-            if bad is not None:
-                self._fail(now, EXIT_REFUSED, self._signature_message())
-                return
-            self._fail(
-                now,
-                EXIT_NO_VEHICLE,
-                f"no heartbeat from an autopilot within {self.s.connect_timeout_s:g} s: is "
-                "the vehicle running, and sending to this address and port?",
-            )
-
-    def _signature_message(self) -> str:
-        c = self.counters
-        if c.bad_signatures and self.signing:
-            return (
-                f"refused: {c.bad_signatures} packets from the vehicle carry a signature that "
-                "does not match our key: the signing keys differ (check --signing-key / "
-                "--signing-passphrase against the vehicle's)"
-            )
-        return (
-            f"refused: {c.unsigned_rejected} unsigned packets from the vehicle were rejected "
-            "because a signing key was given; the vehicle does not sign (set up signing on "
-            "the vehicle or fly without a key)"
-        )
-
-    def _signing_hint(self) -> str:
-        v = self.vehicle
-        if v is not None and v.signed and not self.signing:
-            return (
-                "; the vehicle signs its packets and we have no key, so it ignores us: pass "
-                "--signing-key or --signing-passphrase"
-            )
-        return ""
-
-    def _keepalive(self, now: float) -> None:
-        """Resend the last setpoint (or a level hover if telemetry is late) at >= 20 Hz."""
-        if not self.streaming or now - self._last_setpoint_sent < self.s.keepalive_period_s:
-            return
-        v = self.vehicle
-        obs = self.telemetry.last_observation
-        t_s = obs.t_s if obs is not None else 0.0
-        age = self.telemetry_age_s(now)
-        if self.phase in (Phase.ACTIVE, Phase.LEAVING) and age > self.s.stale_hover_s:
-            if not self._stale_warned:
-                self._stale_warned = True
-                self._event("warning", f"telemetry late ({age:.2f} s): commanding a level hover")
-            yaw = float(obs.euler_rad[2]) if obs is not None and obs.euler_rad is not None else 0.0
-            msg = convert.level_attitude_target(
-                t_s, yaw, self.hover_thrust, v.system_id, v.component_id
-            )
-            self.counters.stale_hovers += 1
-        elif self.controlling and self._last_command is not None:
-            msg = convert.set_attitude_target(self._last_command, v.system_id, v.component_id)
-            self.counters.keepalive_resends += 1
-        elif self.phase in (Phase.LEAVING, Phase.ACTIVE):
-            yaw = float(obs.euler_rad[2]) if obs is not None and obs.euler_rad is not None else 0.0
-            msg = convert.level_attitude_target(
-                t_s, yaw, self.hover_thrust, v.system_id, v.component_id
-            )
-            self.counters.keepalive_resends += 1
-        else:
-            msg = convert.set_attitude_target(self.hover(t_s), v.system_id, v.component_id)
-            self.counters.keepalive_resends += 1
-        self._outbox.append(msg)
-        self._setpoint_sent(now)
-
-    # --- the handshake steps -------------------------------------------------------------------
-
-    _confirm_label = ""
+        self._event(Streaming(self.hover_thrust))
 
     def _request_offboard(self, now: float) -> None:
         v = self.vehicle
-        label = convert.offboard_label(v.kind)
+        self._go(Trigger.READY, Phase.OFFBOARD, now, VehicleView.of(v))
         if v.offboard:
-            self._set_phase(Phase.OFFBOARD, now, f"offboard: already in {label}")
             self._offboard_confirmed(now)
             return
-        self._set_phase(Phase.OFFBOARD, now)
-        params = convert.offboard_mode_params(v.kind)
-        req = convert.set_mode(params, f"switch to {label}")
+        label = convert.offboard_label(v.kind)
+        req = convert.set_mode(convert.offboard_mode_params(v.kind), f"switch to {label}")
         self._confirm_label = req.label
-
-        def done(result: int | None, t: float) -> None:
-            if self.phase != Phase.OFFBOARD:
-                return  # the heartbeat already showed the switch
-            if result == mavlink.MAV_RESULT_ACCEPTED:
-                self._confirm_deadline = t + self.s.confirm_timeout_s
-                return
-            self._fail(t, EXIT_REFUSED, self._refusal(req.label, result, self._offboard_hint()))
-
-        self._request(req, done)
-
-    def _offboard_hint(self) -> str:
-        v = self.vehicle
-        if v.kind == convert.ARDUPILOT:
-            return (
-                "check that the copter is ready for GUIDED_NOGPS (pre-arm checks, EKF) and "
-                "that SET_ATTITUDE_TARGET reaches it"
-            )
-        return (
-            "PX4 needs a steady SET_ATTITUDE_TARGET stream before OFFBOARD and a valid local "
-            "position; check the link rate and COM_RC_IN_MODE / the position estimate"
-        )
-
-    def _refusal(self, label: str, result: int | None, hint: str) -> str:
-        said = self.telemetry.last_statustext
-        tail = f"; the vehicle last said: '{said}'" if said else ""
-        if result is None:
-            return (
-                f"the vehicle did not answer '{label}' after {self.s.ack_attempts} tries: "
-                "check the link (and signing)" + self._signing_hint() + tail
-            )
-        name = convert.MAV_RESULT_NAMES.get(result, str(result))
-        return f"the vehicle refused to {label} ({name}): {hint}{tail}"
+        self._requests.add(Step.OFFBOARD, req)
 
     def _offboard_confirmed(self, now: float) -> None:
-        self._confirm_deadline = None
+        self._accepted_at = None
         v = self.vehicle
         obs = self.telemetry.last_observation
         self.offboard_t_s = obs.t_s if obs is not None else None
-        self._event("phase", f"offboard: vehicle in {v.mode}")
-        self._set_phase(Phase.ARMING, now)
+        self._go(Trigger.SHOWS_OFFBOARD, Phase.ARMING, now, VehicleView.of(v))
         if v.armed:
             self._armed(now)
             return
         req = convert.arm_disarm(True)
         self._confirm_label = req.label
-
-        def done(result: int | None, t: float) -> None:
-            if self.phase != Phase.ARMING:
-                return  # the heartbeat already showed it armed
-            if result == mavlink.MAV_RESULT_ACCEPTED:
-                self._confirm_deadline = t + self.s.confirm_timeout_s
-                return
-            self._fail(
-                t,
-                EXIT_REFUSED,
-                self._refusal(
-                    "arm",
-                    result,
-                    "check the pre-arm checks (the vehicle must be landed, healthy "
-                    "and in a mode that allows arming)",
-                ),
-            )
-
-        self._request(req, done)
+        self._requests.add(Step.ARM, req)
 
     def _armed(self, now: float) -> None:
-        self._confirm_deadline = None
+        self._accepted_at = None
         self.active_since = now
-        self._set_phase(Phase.ACTIVE, now, "armed: the controller is flying")
-
-    def _on_leave_ack(self, result: int | None, now: float) -> None:
-        if result == mavlink.MAV_RESULT_ACCEPTED:
-            return  # the heartbeat confirms the switch (see _heartbeat)
-        v = self.vehicle
-        self._finish(
-            now,
-            EXIT_REFUSED,
-            self._refusal(
-                self._exit_request().label,
-                result,
-                f"it stays in {v.mode}; stopped streaming, its offboard-loss failsafe takes over",
-            ),
-        )
+        self._go(Trigger.SHOWS_ARMED, Phase.ACTIVE, now, self._view())
 
     def _check_landed(self, now: float) -> None:
         v = self.vehicle
         on_ground = v.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
         if not v.armed:
-            self._finish(now, EXIT_OK, None)
-            self._event("phase", "landed and disarmed")
+            self._finish(now, Trigger.LANDED, Outcome.OK)
             return
         if on_ground and not self._landing_disarm_sent:
             self._landing_disarm_sent = True
-
-            def done(result: int | None, t: float) -> None:
-                if result != mavlink.MAV_RESULT_ACCEPTED:
-                    self._finish(
-                        t, EXIT_REFUSED, self._refusal("disarm", result, "disarm it by hand")
-                    )
-
-            self._request(convert.arm_disarm(False), done)
+            self._requests.add(Step.DISARM, convert.arm_disarm(False))

@@ -1,0 +1,1 @@
+"""Flying one flight: the live loop, the step on the wire, provenance, summary, replay."""

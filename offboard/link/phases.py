@@ -1,0 +1,178 @@
+"""The session's phases, what moves it between them, and how long it may stay in each.
+
+Modelled on h11's ``_state.py``: the transitions are data, a table keyed by (phase, trigger)
+whose value is the set of phases the session may go to; ``next_phase`` checks a move against it.
+No I/O and no clock: the session (``offboard.link.session``) feeds triggers in and keeps time.
+
+Two phase changes have more than one allowed target: LEAVING on the heartbeat showing the vehicle
+out of offboard goes to LANDING with ``--land``, else DONE; a refusal or deadline while leaving
+or landing ends in FAILED, or in DONE when the user interrupted (exit 130, not 4).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+
+class Phase(StrEnum):
+    CONNECTING = "connecting"
+    STREAMING = "streaming"
+    OFFBOARD = "offboard"
+    ARMING = "arming"
+    ACTIVE = "active"
+    LEAVING = "leaving"  # asked for hold/land after a normal end; level hover until it switches
+    LANDING = "landing"  # --land: waiting to be on the ground, then disarm
+    STOPPING = "stopping"  # failsafe: no more setpoints; asking for hold/land once
+    DONE = "done"
+    FAILED = "failed"
+
+
+TERMINAL = frozenset({Phase.DONE, Phase.FAILED})
+
+
+class Trigger(StrEnum):
+    """What can move the session from one phase to another."""
+
+    HEARTBEAT = "autopilot heartbeat"  # the first one: the vehicle is known
+    UNFIT = "vehicle unfit"  # unknown autopilot, or already armed in offboard
+    READY = "stream ready"  # setpoint_lead_s of setpoints, fresh telemetry, no request pending
+    SHOWS_OFFBOARD = "heartbeat shows offboard"
+    SHOWS_ARMED = "heartbeat shows armed"
+    LEFT_OFFBOARD = "heartbeat shows offboard left"
+    DISARMED = "heartbeat shows disarmed"
+    LANDED = "landed and disarmed"
+    ACK_ACCEPTED = "ACK accepted"
+    ACK_REFUSED = "ACK refused"
+    NO_ANSWER = "no ACK after every attempt"
+    TELEMETRY_STALE = "telemetry stale"
+    BAD_SIGNATURES = "only badly signed packets"
+    DEADLINE = "deadline passed"
+    ALREADY_SAFE = "vehicle already holding, landing or disarmed"
+    STOP = "stop asked"
+
+
+_REFUSED = frozenset({Phase.FAILED})
+_REFUSED_OR_INTERRUPTED = frozenset({Phase.FAILED, Phase.DONE})
+
+
+def _to(*phases: Phase) -> frozenset[Phase]:
+    return frozenset(phases)
+
+
+TRANSITIONS: dict[tuple[Phase, Trigger], frozenset[Phase]] = {
+    (Phase.CONNECTING, Trigger.HEARTBEAT): _to(Phase.STREAMING),
+    (Phase.CONNECTING, Trigger.BAD_SIGNATURES): _REFUSED,
+    (Phase.CONNECTING, Trigger.DEADLINE): _REFUSED,
+    (Phase.CONNECTING, Trigger.STOP): _to(Phase.DONE),
+    (Phase.STREAMING, Trigger.UNFIT): _REFUSED,
+    (Phase.STREAMING, Trigger.NO_ANSWER): _REFUSED,  # a message interval, the vehicle signs
+    (Phase.STREAMING, Trigger.DEADLINE): _REFUSED,
+    (Phase.STREAMING, Trigger.TELEMETRY_STALE): _REFUSED,
+    (Phase.STREAMING, Trigger.READY): _to(Phase.OFFBOARD),
+    (Phase.STREAMING, Trigger.STOP): _to(Phase.LEAVING, Phase.DONE),
+    (Phase.OFFBOARD, Trigger.SHOWS_OFFBOARD): _to(Phase.ARMING),
+    (Phase.OFFBOARD, Trigger.ACK_REFUSED): _REFUSED,
+    (Phase.OFFBOARD, Trigger.NO_ANSWER): _REFUSED,
+    (Phase.OFFBOARD, Trigger.DEADLINE): _REFUSED,
+    (Phase.OFFBOARD, Trigger.TELEMETRY_STALE): _REFUSED,
+    (Phase.OFFBOARD, Trigger.STOP): _to(Phase.LEAVING, Phase.DONE),
+    (Phase.ARMING, Trigger.SHOWS_ARMED): _to(Phase.ACTIVE),
+    (Phase.ARMING, Trigger.LEFT_OFFBOARD): _REFUSED,
+    (Phase.ARMING, Trigger.ACK_REFUSED): _REFUSED,
+    (Phase.ARMING, Trigger.NO_ANSWER): _REFUSED,
+    (Phase.ARMING, Trigger.DEADLINE): _REFUSED,
+    (Phase.ARMING, Trigger.TELEMETRY_STALE): _REFUSED,
+    (Phase.ARMING, Trigger.STOP): _to(Phase.LEAVING),
+    (Phase.ACTIVE, Trigger.DISARMED): _to(Phase.STOPPING),
+    (Phase.ACTIVE, Trigger.LEFT_OFFBOARD): _to(Phase.STOPPING),
+    (Phase.ACTIVE, Trigger.TELEMETRY_STALE): _to(Phase.STOPPING),
+    (Phase.ACTIVE, Trigger.STOP): _to(Phase.LEAVING),
+    (Phase.LEAVING, Trigger.LEFT_OFFBOARD): _to(Phase.LANDING, Phase.DONE),
+    (Phase.LEAVING, Trigger.ACK_REFUSED): _REFUSED_OR_INTERRUPTED,
+    (Phase.LEAVING, Trigger.NO_ANSWER): _REFUSED_OR_INTERRUPTED,
+    (Phase.LEAVING, Trigger.DEADLINE): _REFUSED_OR_INTERRUPTED,
+    (Phase.LANDING, Trigger.LANDED): _to(Phase.DONE),
+    (Phase.LANDING, Trigger.ACK_REFUSED): _REFUSED_OR_INTERRUPTED,  # the disarm
+    (Phase.LANDING, Trigger.NO_ANSWER): _REFUSED_OR_INTERRUPTED,
+    (Phase.LANDING, Trigger.DEADLINE): _REFUSED_OR_INTERRUPTED,
+    (Phase.STOPPING, Trigger.ALREADY_SAFE): _REFUSED,
+    (Phase.STOPPING, Trigger.ACK_ACCEPTED): _REFUSED,
+    (Phase.STOPPING, Trigger.ACK_REFUSED): _REFUSED,
+    (Phase.STOPPING, Trigger.NO_ANSWER): _REFUSED,
+    (Phase.STOPPING, Trigger.DEADLINE): _REFUSED,
+}
+
+
+class TransitionError(RuntimeError):
+    """A phase change the table does not allow (a bug in the session, never the vehicle's)."""
+
+
+def next_phase(phase: Phase, trigger: Trigger, target: Phase) -> Phase:
+    """``target`` if the table allows (phase, trigger) -> target; TransitionError if not."""
+    allowed = TRANSITIONS.get((phase, trigger))
+    if allowed is None or target not in allowed:
+        raise TransitionError(f"{phase.value} --{trigger.value}--> {target.value} is not allowed")
+    return target
+
+
+class Since(StrEnum):
+    """What a deadline is measured from."""
+
+    PHASE_START = "phase start"
+    PHASE_START_NO_SAMPLE = "phase start, while no LOCAL_POSITION_NED has come"
+    LAST_SAMPLE = "the last new LOCAL_POSITION_NED"
+    FIRST_BAD_SIGNATURE = "the first badly signed packet"
+    ACK_ACCEPTED = "the ACK that accepted the step's request"
+
+
+@dataclass(frozen=True)
+class Deadline:
+    """A bound on a phase: ``setting`` (a SessionSettings field, seconds) after ``since``.
+
+    When it passes, ``trigger`` is fed to the table. It is not armed while ``since`` has not
+    happened (no bad signature yet, no ACK yet, no sample yet).
+    """
+
+    setting: str
+    since: Since
+    trigger: Trigger
+    inclusive: bool = False  # passed at elapsed >= limit (else elapsed > limit)
+
+    def passed(self, since_s: float, limit_s: float, now: float) -> bool:
+        if self.since is Since.ACK_ACCEPTED:
+            return now > since_s + limit_s  # a moment fixed when the ACK came
+        elapsed = now - since_s
+        return elapsed >= limit_s if self.inclusive else elapsed > limit_s
+
+
+_CONFIRM = Deadline("confirm_timeout_s", Since.ACK_ACCEPTED, Trigger.DEADLINE)
+_STALE_ABORT = Deadline("stale_abort_s", Since.LAST_SAMPLE, Trigger.TELEMETRY_STALE)
+
+# Per phase, checked in this order. STREAMING after its first sample and STOPPING had no bound
+# before issue 15: STREAMING now gives up when telemetry is older than telemetry_timeout_s, and
+# STOPPING after stop_timeout_s (its request alone ends it within ack_attempts * ack_timeout_s
+# unless the vehicle keeps answering IN_PROGRESS).
+DEADLINES: dict[Phase, tuple[Deadline, ...]] = {
+    Phase.CONNECTING: (
+        Deadline(
+            "bad_signature_fail_s",
+            Since.FIRST_BAD_SIGNATURE,
+            Trigger.BAD_SIGNATURES,
+            inclusive=True,
+        ),
+        Deadline("connect_timeout_s", Since.PHASE_START, Trigger.DEADLINE),
+    ),
+    Phase.STREAMING: (
+        Deadline("telemetry_timeout_s", Since.PHASE_START_NO_SAMPLE, Trigger.DEADLINE),
+        Deadline("telemetry_timeout_s", Since.LAST_SAMPLE, Trigger.TELEMETRY_STALE),
+    ),
+    Phase.OFFBOARD: (_CONFIRM, _STALE_ABORT),
+    Phase.ARMING: (_CONFIRM, _STALE_ABORT),
+    Phase.ACTIVE: (_STALE_ABORT,),
+    Phase.LEAVING: (Deadline("leave_timeout_s", Since.PHASE_START, Trigger.DEADLINE),),
+    Phase.LANDING: (Deadline("land_timeout_s", Since.PHASE_START, Trigger.DEADLINE),),
+    Phase.STOPPING: (Deadline("stop_timeout_s", Since.PHASE_START, Trigger.DEADLINE),),
+    Phase.DONE: (),
+    Phase.FAILED: (),
+}
