@@ -400,9 +400,10 @@ def _loop(
         output = session.poll(mono())
         for m in output.messages:
             conn.send(m)
+        if controlled:
+            rec.latency_ms.append((perf() - arrived) * 1e3)
         _print_events(out, output.events)
         if newest is not None and controlled:
-            rec.latency_ms.append((perf() - arrived) * 1e3)
             if next_progress is None:
                 next_progress = newest.t_s
             if newest.t_s >= next_progress:
