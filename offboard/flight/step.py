@@ -19,11 +19,11 @@ from offboard.link import convert
 class WireStep:
     """One step: ``command`` (finalized: clamped, non-finite replaced by hover, stamped with the
     sample's vehicle time t_s), whether the controller's own command was not finite, the
-    exception text when it raised (hover sent), and the controller's wall time in ms."""
+    exception when it raised (hover sent), and the controller's wall time in ms."""
 
     command: Command
     nonfinite: bool
-    error: str | None
+    error: Exception | None
     step_ms: float
 
 
@@ -32,12 +32,12 @@ def step_on_wire(
 ) -> WireStep:
     """``controller.update(obs)`` made safe to send: an exception or a non-finite command
     becomes the level hover, every field is clamped (thrust 0..1, rates +-max_rate_rad_s)."""
-    error = None
+    error: Exception | None = None
     t0 = time.perf_counter()
     try:
         cmd = controller.update(obs)
     except Exception as exc:  # a failing controller must not stop the stream: hover instead
-        error = f"{type(exc).__name__}: {exc}"
+        error = exc
         cmd = Command(obs.t_s, float("nan"), np.zeros(3))
     step_ms = (time.perf_counter() - t0) * 1e3
     final, bad = convert.finalize_command(
