@@ -97,15 +97,19 @@ class SessionSettings:
 
 @dataclass
 class Counters:
+    """What the session counted: setpoints sent (keep-alive resends and stale-telemetry hovers
+    among them), COMMAND_LONGs sent and ACKs received (by result name), packets that did not
+    decode, and signature rejections (wrongly signed, or unsigned while we sign)."""
+
     setpoints: int = 0
     keepalive_resends: int = 0
     stale_hovers: int = 0
     commands_long: int = 0
     acks: int = 0
+    results: dict[str, int] = field(default_factory=dict)
     bad_packets: int = 0
     bad_signatures: int = 0
     unsigned_rejected: int = 0
-    results: dict[str, int] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
