@@ -18,6 +18,7 @@ import numpy as np
 from offboard.cli.args import UsageError, parse_vec3, positive_int
 from offboard.config import CONTROLLERS
 from offboard.flight.provenance import RunRecord, RunRecordError, find_run_json, run_json_applies
+from offboard.flight.summary import summarize_flight
 from offboard.link import convert
 from offboard.replay import (
     EXIT_BAD_INPUT,
@@ -275,6 +276,19 @@ def _outcome_report(
     from offboard.metrics import percentiles_ms
 
     v = log.vehicle
+    ran = [r for r in o.rows if r.ran and r.computed is not None]
+    flight = summarize_flight(
+        [r.sample.obs.t_s for r in ran],
+        np.array([r.sample.obs.pos_ned_m for r in ran], dtype=float).reshape(len(ran), 3),
+        [r.computed.thrust for r in ran if r.computed is not None],
+        (float(target[0]), float(target[1]), float(target[2])),
+        dt_s=setup.cfg.dt_s,
+        t0_s=None,
+        step_ms=o.step_ms,
+        nan_commands=o.nan_commands,
+        seed=setup.seed,
+        cfg=setup.cfg,
+    )
     return {
         "rows_written": rows_written,
         "commands_compared": o.compared,
@@ -296,6 +310,7 @@ def _outcome_report(
         "controller_errors": o.controller_errors,
         "controller_step_ms": percentiles_ms(np.asarray(o.step_ms)),
         "out_dir": str(out_dir),
+        "flight": flight.to_json(),
     }
 
 
