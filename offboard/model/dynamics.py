@@ -89,20 +89,52 @@ def step(
     return _step_t(xt, ut, c, _step_consts(c, float(dt_s)), float(dt_s), nt).T
 
 
+BACKENDS = ("numba", "numpy")
+"""Array backends of the particle step: the compiled kernel (``offboard.model.kernel``) and this
+module's numpy code, its readable reference; the two give bit-identical states."""
+
+
 class Stepper:
     """``step`` for one vehicle and step size on component-major arrays, for hot loops.
 
-    ``stepper(xt, ut, nt)`` takes xt (12, M), ut (4, M) and noise nt (6, M) or None, all
+    ``stepper(xt, ut, nt)`` takes xt (12, M), ut (4, M) and noise nt (6, M), (6, 1) or None, all
     C-contiguous, and returns the next state (12, M); ``step`` is this on transposed views.
+    backend "numba" runs the compiled kernel (imported here, on first use), "numpy" this module.
     """
 
-    def __init__(self, p: VehicleParams, dt_s: float) -> None:
+    def __init__(self, p: VehicleParams, dt_s: float, backend: str = "numpy") -> None:
+        if backend not in BACKENDS:
+            raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
         self.dt_s = float(dt_s)
+        self.backend = backend
         self._c = _consts(p)
         self._sc = _step_consts(self._c, self.dt_s)
+        self.kernel_consts: np.ndarray | None = None
+        if backend == "numba":
+            from offboard.model import kernel
+
+            self.kernel_consts = kernel.pack_consts(self._c, self._sc, self.dt_s)
 
     def __call__(self, xt: np.ndarray, ut: np.ndarray, nt: np.ndarray | None = None) -> np.ndarray:
-        return _step_t(xt, ut, self._c, self._sc, self.dt_s, nt)
+        if self.kernel_consts is None:
+            return _step_t(xt, ut, self._c, self._sc, self.dt_s, nt)
+        from offboard.model import kernel
+
+        out = np.empty_like(xt)
+        if nt is None:
+            mode, noise = kernel.NOISE_NONE, kernel.EMPTY_NOISE
+        else:
+            mode = kernel.NOISE_COLUMN if nt.shape[1] == 1 else kernel.NOISE_FULL
+            noise = np.ascontiguousarray(nt, dtype=float)
+        kernel.step_into(
+            np.ascontiguousarray(xt, dtype=float),
+            np.ascontiguousarray(ut, dtype=float),
+            noise,
+            mode,
+            self.kernel_consts,
+            out,
+        )
+        return out
 
 
 class _Consts:

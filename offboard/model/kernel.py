@@ -1,0 +1,332 @@
+"""The compiled particle step (numba): the model step of ``offboard.model.dynamics``, the
+distance of eq. 28 and the improved planner's rollout, bit-identical to the numpy reference.
+
+Import cost and compile time are paid once, when a PF-MPC policy is built (before any arming):
+every function has an explicit signature on C-contiguous float64 arrays, so it is compiled
+(or loaded from numba's cache, ``cache=True``) when this module is imported and can never be
+compiled again mid-flight; an array of another layout is a TypeError, never a compile. The
+callers make every array C-contiguous (``np.ascontiguousarray``) first.
+
+Bit-identity with numpy is by construction, and checked by ``tests/test_core_kernel.py``:
+- exp is numpy's own: numpy's float64 exp on AVX-512 is Intel SVML's ``__svml_exp8_ha``, which
+  numpy's extension module exports; the kernel calls that symbol on the same 8-lane blocks.
+- sin, cos and sqrt are libm's / IEEE's in both (numpy reverts float64 sin/cos to libm).
+- the small matrix products numpy hands to OpenBLAS are written out in the order and with the
+  fused multiply-adds that OpenBLAS's kernel uses (found by exhaustive search on this machine's
+  OpenBLAS 0.3.31): a (K, K) @ (K, M) product with M >= 2 is a fused chain over k ascending,
+  with M = 1 numpy calls gemv instead, whose order depends on K (``_dot4_m1``, ``_dot2_m1``).
+  Another BLAS or CPU may order them differently: ``offboard.flight.provenance`` records the
+  BLAS core and SIMD features in run.json, and ``self_check`` compares kernel and reference.
+- np.maximum / np.minimum keep NaN and return the second operand on ties, as here.
+Randomness stays in numpy: every normal draw is made by the caller's Generator with the same
+calls in the same order as the numpy backend, and passed in (docs/paper.md).
+
+Constants are packed in one float64 vector (``pack_consts``); component-major arrays: states
+(12, M), inputs (4, M), noise (6, M) or one column (6, 1) broadcast to all particles.
+"""
+
+from __future__ import annotations
+
+import math
+
+import llvmlite.binding as _llb
+import numpy as np
+import numpy._core._multiarray_umath as _npy_umath
+from llvmlite import ir as _ir
+from numba import njit, types
+from numba.core import cgutils
+from numba.extending import intrinsic
+
+from offboard.model.rotations import PITCH_LIMIT_RAD
+
+_llb.load_library_permanently(_npy_umath.__file__)  # numpy's SVML symbols, for exp
+
+NOISE_NONE = 0
+NOISE_FULL = 1  # noise (6, M): one column per particle
+NOISE_COLUMN = 2  # noise (6, 1): the same push for every particle
+
+# Layout of the constants vector.
+_FMAX, _NEG_INV_M, _G = 0, 1, 2
+_DRAG, _INV_J, _GYRO = 3, 6, 9
+_S2MAX = 12
+_LMD, _OML, _IGJ, _GAIN, _DECAY = 13, 16, 17, 20, 23
+_DT, _HALF_DT2, _HALF_DT, _PL = 26, 27, 28, 29
+_AINV, _A = 30, 46
+N_CONSTS = 62
+
+# Layout of the reference vector (eq. 27 frozen at one measurement).
+_RY, _RR, _RNEG_INV_TS, _RHAS_DIR, _RFRAME, _RYDIFF = 0, 3, 6, 7, 8, 12
+N_REF = 13
+
+
+@intrinsic
+def _fma(typingctx, a, b, c):  # type: ignore[no-untyped-def]
+    """a * b + c rounded once (what OpenBLAS's FMA instructions compute)."""
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        d = _ir.DoubleType()
+        fn = cgutils.get_or_insert_function(
+            builder.module, _ir.FunctionType(d, [d, d, d]), "llvm.fma.f64"
+        )
+        return builder.call(fn, args)
+
+    return sig, codegen
+
+
+@intrinsic
+def _svml_exp8(typingctx, buf):  # type: ignore[no-untyped-def]
+    """In place exp of buf[0:8] by numpy's ``__svml_exp8_ha`` (the lanes are independent)."""
+    sig = types.void(buf)
+
+    def codegen(context, builder, signature, args):  # type: ignore[no-untyped-def]
+        ary = context.make_array(signature.args[0])(context, builder, args[0])
+        vt = _ir.VectorType(_ir.DoubleType(), 8)
+        fn = cgutils.get_or_insert_function(
+            builder.module, _ir.FunctionType(vt, [vt]), "__svml_exp8_ha"
+        )
+        ptr = builder.bitcast(ary.data, vt.as_pointer())
+        builder.store(builder.call(fn, [builder.load(ptr, align=8)]), ptr, align=8)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+_OPTS = {"fastmath": False, "cache": True, "nogil": True, "error_model": "numpy"}
+
+
+@njit("void(float64[::1], float64[::1])", **_OPTS)
+def exp_into(x: np.ndarray, out: np.ndarray) -> None:
+    """out = np.exp(x), bit for bit, for x, out (n,)."""
+    buf = np.zeros(8)
+    n = x.size
+    for s in range(0, n, 8):
+        k = min(8, n - s)
+        for i in range(8):
+            buf[i] = x[s + i] if i < k else 0.0
+        _svml_exp8(buf)
+        for i in range(k):
+            out[s + i] = buf[i]
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _np_max(a: float, b: float) -> float:
+    """np.maximum(a, b): NaN propagates, ties return b."""
+    return a if (a > b or a != a) else b
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _np_min(a: float, b: float) -> float:
+    """np.minimum(a, b): NaN propagates, ties return b."""
+    return a if (a < b or a != a) else b
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _dot4(K: np.ndarray, o: int, b0: float, b1: float, b2: float, b3: float, m1: bool) -> float:
+    """Row o of a (4, 4) matrix in K times a column: OpenBLAS's gemm order, gemv's when M = 1."""
+    if m1:
+        return (K[o] * b0 + K[o + 2] * b2) + (K[o + 1] * b1 + K[o + 3] * b3)
+    return _fma(K[o + 3], b3, _fma(K[o + 2], b2, _fma(K[o + 1], b1, K[o] * b0)))
+
+
+@njit(
+    "void(float64[:, ::1], float64[:, ::1], float64[:, ::1], int64, float64[::1], "
+    "float64[:, ::1])",
+    **_OPTS,
+)
+def step_into(
+    xt: np.ndarray,
+    ut: np.ndarray,
+    nt: np.ndarray,
+    noise_mode: int,
+    K: np.ndarray,
+    out: np.ndarray,
+) -> None:
+    """One model step (dynamics._step_t) of xt (12, M) under ut (4, M) into out (12, M)."""
+    m = xt.shape[1]
+    m1 = m == 1
+    dt = K[_DT]
+    for j in range(m):
+        r0, r1, r2 = xt[9, j], xt[10, j], xt[11, j]
+        s0, s1, s2 = math.sin(xt[6, j]), math.sin(xt[7, j]), math.sin(xt[8, j])
+        c0, c1, c2 = math.cos(xt[6, j]), math.cos(xt[7, j]), math.cos(xt[8, j])
+        g0 = (r1 * r2) * K[_GYRO]
+        g1 = (r2 * r0) * K[_GYRO + 1]
+        g2 = (r0 * r1) * K[_GYRO + 2]
+        d0 = ut[0, j] * K[_FMAX]
+        oml = K[_OML]
+        d1 = (r0 * K[_LMD] + oml * ut[1, j]) * K[_IGJ] + g0
+        d2 = (r1 * K[_LMD + 1] + oml * ut[2, j]) * K[_IGJ + 1] + g1
+        d3 = (r2 * K[_LMD + 2] + oml * ut[3, j]) * K[_IGJ + 2] + g2
+        s2max = K[_S2MAX]
+        q0 = _np_min(_np_max(_dot4(K, _AINV, d0, d1, d2, d3, m1), 0.0), s2max)
+        q1 = _np_min(_np_max(_dot4(K, _AINV + 4, d0, d1, d2, d3, m1), 0.0), s2max)
+        q2 = _np_min(_np_max(_dot4(K, _AINV + 8, d0, d1, d2, d3, m1), 0.0), s2max)
+        q3 = _np_min(_np_max(_dot4(K, _AINV + 12, d0, d1, d2, d3, m1), 0.0), s2max)
+        w0 = _dot4(K, _A, q0, q1, q2, q3, m1)
+        w1 = _dot4(K, _A + 4, q0, q1, q2, q3, m1)
+        w2 = _dot4(K, _A + 8, q0, q1, q2, q3, m1)
+        w3 = _dot4(K, _A + 12, q0, q1, q2, q3, m1)
+        neg_f = w0 * K[_NEG_INV_M]
+        spcr = s1 * c0
+        v0, v1, v2 = xt[3, j], xt[4, j], xt[5, j]
+        a0 = (c2 * spcr + s2 * s0) * neg_f - K[_DRAG] * v0
+        a1 = (s2 * spcr - c2 * s0) * neg_f - K[_DRAG + 1] * v1
+        a2 = ((c1 * c0) * neg_f + K[_G]) - K[_DRAG + 2] * v2
+        h0 = (w1 - g0) * K[_INV_J]
+        h1 = (w2 - g1) * K[_INV_J + 1]
+        h2 = (w3 - g2) * K[_INV_J + 2]
+        if noise_mode != NOISE_NONE:
+            jn = j if noise_mode == NOISE_FULL else 0
+            a0 += nt[0, jn]
+            a1 += nt[1, jn]
+            a2 += nt[2, jn]
+            h0 += nt[3, jn]
+            h1 += nt[4, jn]
+            h2 += nt[5, jn]
+        hd2 = K[_HALF_DT2]
+        out[0, j] = (a0 * hd2 + xt[0, j]) + dt * v0
+        out[1, j] = (a1 * hd2 + xt[1, j]) + dt * v1
+        out[2, j] = (a2 * hd2 + xt[2, j]) + dt * v2
+        out[3, j] = a0 * dt + v0
+        out[4, j] = a1 * dt + v1
+        out[5, j] = a2 * dt + v2
+        n0 = h0 * K[_GAIN] + K[_DECAY] * r0
+        n1 = h1 * K[_GAIN + 1] + K[_DECAY + 1] * r1
+        n2 = h2 * K[_GAIN + 2] + K[_DECAY + 2] * r2
+        out[9, j] = n0
+        out[10, j] = n1
+        out[11, j] = n2
+        hdt = K[_HALF_DT]
+        i0 = (r0 + n0) * hdt
+        i1 = (r1 + n1) * hdt
+        i2 = (r2 + n2) * hdt
+        a = i1 * s0 + i2 * c0
+        out[6, j] = (a * (s1 / c1) + i0) + xt[6, j]
+        pitch = (i1 * c0 - i2 * s0) + xt[7, j]
+        out[7, j] = _np_max(_np_min(pitch, K[_PL]), -K[_PL])
+        out[8, j] = a / c1 + xt[8, j]
+
+
+@njit("void(float64[:, ::1], float64[::1], float64[::1], float64[::1])", **_OPTS)
+def distance_into(rows: np.ndarray, R: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> None:
+    """d of eq. 28 (Reference.distance_rows) of positions rows (>= 3, M) into out (M,);
+    scratch (M,) is overwritten."""
+    m = rows.shape[1]
+    if R[_RHAS_DIR] == 0.0:
+        for j in range(m):
+            dn = rows[0, j] - R[_RR]
+            de = rows[1, j] - R[_RR + 1]
+            vert = rows[2, j] - R[_RR + 2]
+            out[j] = math.sqrt((vert * vert + dn * dn) + de * de)
+        return
+    f00, f01, f10, f11 = R[_RFRAME], R[_RFRAME + 1], R[_RFRAME + 2], R[_RFRAME + 3]
+    for j in range(m):
+        e0 = rows[0, j] - R[_RY]
+        e1 = rows[1, j] - R[_RY + 1]
+        if m == 1:  # numpy's gemv
+            al0 = _fma(f00, e0, f01 * e1)
+        else:
+            al0 = _fma(f01, e1, f00 * e0)
+        scratch[j] = _np_max(al0, 0.0) * R[_RNEG_INV_TS]
+        out[j] = al0
+    exp_into(scratch, scratch)
+    for j in range(m):
+        al0 = out[j]
+        e0 = rows[0, j] - R[_RY]
+        e1 = rows[1, j] - R[_RY + 1]
+        if m == 1:
+            al1 = _fma(f10, e0, f11 * e1)
+        else:
+            al1 = _fma(f11, e1, f10 * e0)
+        behind = _np_min(al0, 0.0)
+        vert = (rows[2, j] - R[_RR + 2]) - scratch[j] * R[_RYDIFF]
+        out[j] = math.sqrt((vert * vert + al1 * al1) + behind * behind)
+
+
+@njit(
+    "void(float64[:, ::1], float64[:, :, ::1], float64[:, :, ::1], int64, float64[::1], "
+    "float64[::1], float64, float64[:, :, ::1], float64[::1])",
+    **_OPTS,
+)
+def rollout_into(
+    xt0: np.ndarray,
+    inputs: np.ndarray,
+    noise: np.ndarray,
+    noise_mode: int,
+    K: np.ndarray,
+    R: np.ndarray,
+    lam: float,
+    states: np.ndarray,
+    cost: np.ndarray,
+) -> None:
+    """The improved planner's rollouts: from xt0 (12, M) under inputs (N_P, 4, M) with noise
+    (N_P, 6, M) (NOISE_FULL) or noise[0] (6, 1) every step (NOISE_COLUMN); states (N_P + 1, 12, M)
+    receives xt0 and every step; cost (M,) the eq. 29 cost (PathCost, same order of operations)."""
+    n = inputs.shape[0]
+    m = xt0.shape[1]
+    states[0] = xt0
+    d = np.empty(m)
+    scratch = np.empty(m)
+    distance_into(xt0, R, d, scratch)
+    for j in range(m):
+        cost[j] = lam * d[j]
+    for k in range(n):
+        nt = noise[k] if noise_mode == NOISE_FULL else noise[0]
+        step_into(states[k], inputs[k], nt, noise_mode, K, states[k + 1])
+        distance_into(states[k + 1], R, d, scratch)
+        for j in range(m):
+            cost[j] += lam * d[j]
+    fin = states[n]
+    w = 1.0 - lam
+    for j in range(m):
+        e0 = R[_RR] - fin[0, j]
+        e1 = R[_RR + 1] - fin[1, j]
+        e2 = R[_RR + 2] - fin[2, j]
+        if m == 1:  # numpy's einsum on one column
+            ss = (e0 * e0 + e2 * e2) + e1 * e1
+        else:
+            ss = (e0 * e0 + e1 * e1) + e2 * e2
+        cost[j] += w * math.sqrt(ss)
+
+
+def pack_consts(c: object, sc: object, dt: float) -> np.ndarray:
+    """The constants vector of dynamics' _Consts c and _StepConsts sc for step size dt."""
+    K = np.zeros(N_CONSTS)
+    K[_FMAX] = c.fmax  # type: ignore[attr-defined]
+    K[_NEG_INV_M] = -c.inv_m  # type: ignore[attr-defined]
+    K[_G] = c.g  # type: ignore[attr-defined]
+    K[_DRAG : _DRAG + 3] = c.drag_over_m.ravel()  # type: ignore[attr-defined]
+    K[_INV_J : _INV_J + 3] = c.inv_j.ravel()  # type: ignore[attr-defined]
+    K[_GYRO : _GYRO + 3] = c.gyro.ravel()  # type: ignore[attr-defined]
+    K[_S2MAX] = c.s2_max  # type: ignore[attr-defined]
+    K[_LMD : _LMD + 3] = sc.lag_minus_decay.ravel()  # type: ignore[attr-defined]
+    K[_OML] = sc.one_minus_lag  # type: ignore[attr-defined]
+    K[_IGJ : _IGJ + 3] = sc.inv_gain_j.ravel()  # type: ignore[attr-defined]
+    K[_GAIN : _GAIN + 3] = sc.gain.ravel()  # type: ignore[attr-defined]
+    K[_DECAY : _DECAY + 3] = sc.decay.ravel()  # type: ignore[attr-defined]
+    K[_DT] = dt
+    K[_HALF_DT2] = 0.5 * dt * dt
+    K[_HALF_DT] = 0.5 * dt
+    K[_PL] = PITCH_LIMIT_RAD
+    K[_AINV : _AINV + 16] = np.asarray(c.a_inv).ravel()  # type: ignore[attr-defined]
+    K[_A : _A + 16] = np.asarray(c.a).ravel()  # type: ignore[attr-defined]
+    return K
+
+
+def pack_reference(start_ned_m: np.ndarray, target_ned_m: np.ndarray, ts_m: float,
+                   direction: np.ndarray) -> np.ndarray:  # fmt: skip
+    """The reference vector of a Reference (eq. 27): start, target, -1/T_s, frame."""
+    R = np.zeros(N_REF)
+    R[_RY : _RY + 3] = start_ned_m
+    R[_RR : _RR + 3] = target_ned_m
+    R[_RNEG_INV_TS] = -1.0 / ts_m
+    R[_RHAS_DIR] = 1.0 if direction.any() else 0.0
+    c, s = direction
+    R[_RFRAME : _RFRAME + 4] = (c, s, -s, c)
+    R[_RYDIFF] = start_ned_m[2] - target_ned_m[2]
+    return R
+
+
+EMPTY_NOISE = np.zeros((6, 1))
+EMPTY_NOISE3 = np.zeros((1, 6, 1))
