@@ -1,6 +1,6 @@
 """Configuration: frozen dataclasses with the paper's values as defaults, loadable from TOML.
 
-A TOML file mirrors the dataclasses: top-level ``dt_s`` and ``controller``, and the tables
+A TOML file mirrors the dataclasses: top-level ``dt_s``, ``controller`` and ``backend``, and the tables
 ``[vehicle]``, ``[noise]``, ``[filter]``, ``[planner]``, ``[improved]`` and ``[pid]``. Any key
 may be left out (the default stays); an unknown key is an error that names it.
 """
@@ -23,6 +23,8 @@ Vec6 = tuple[float, float, float, float, float, float]
 
 RESAMPLING_SCHEMES = ("systematic", "stratified", "multinomial")
 CONTROLLERS = ("paper", "improved", "pid")
+BACKENDS = ("numba", "numpy")
+"""Array backends of the particle step: the compiled kernel, or the numpy reference."""
 PAPER_TARGET_NED_M = (20.0, 0.0, -5.0)
 """The paper's target (20, 0, 5) z-up, in local NED m."""
 REACH_RADIUS_M = 0.5
@@ -141,6 +143,9 @@ class Config:
 
     dt_s: float = 0.01  # Delta, the model's sampling time
     controller: str = "improved"  # "paper" (sec. III as written), "improved" or "pid"
+    # "numba": the compiled particle step (offboard/model/kernel.py); "numpy": the reference.
+    # Bit-identical commands either way; pid flies no particle step and never loads numba.
+    backend: str = "numba"
     vehicle: VehicleParams = field(default_factory=VehicleParams)
     noise: NoiseParams = field(default_factory=NoiseParams)
     filter: FilterParams = field(default_factory=FilterParams)
@@ -154,6 +159,8 @@ class Config:
             raise ConfigError(
                 f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
             )
+        if self.backend not in BACKENDS:
+            raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         im = self.improved
         _check_positive("improved.step_s", im.step_s)
         _check_positive("improved.temperature", im.temperature)
@@ -288,7 +295,7 @@ def config_to_dict(cfg: Any) -> dict[str, Any]:
 def to_toml(cfg: Config) -> str:
     """Serialize a Config as TOML that load_config reads back to an equal Config."""
     data = config_to_dict(cfg)
-    lines = [f"{k} = {_toml_value(data.pop(k))}" for k in ("dt_s", "controller")]
+    lines = [f"{k} = {_toml_value(data.pop(k))}" for k in ("dt_s", "controller", "backend")]
     for section, values in data.items():
         lines.append(f"\n[{section}]")
         lines.extend(f"{k} = {_toml_value(v)}" for k, v in values.items())

@@ -40,8 +40,11 @@ class OffboardController:
         self.target_ned_m = _finite_vec3(target_ned_m, "target")
         self.rng = rng
         v = cfg.vehicle
-        self.filter = ParticleFilter(v, cfg.filter, cfg.dt_s, rng)
         self.policy: Policy = make_policy(cfg.controller, cfg, rng)
+        # The filter predicts with the policy's particle step: the compiled kernel for the
+        # PF-MPC policies (compiled or loaded from cache here, before any arming), numpy for pid.
+        self.backend = self.policy.backend
+        self.filter = ParticleFilter(v, cfg.filter, cfg.dt_s, rng, backend=self.backend)
         self.disturbance: DisturbanceObserver | None = self.policy.disturbance_observer()
         self._hover = np.array([v.hover_thrust, 0.0, 0.0, 0.0])
         self._lo, self._hi = v.input_limits

@@ -8,6 +8,8 @@ the terminal term; changing that order would change the commands.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from offboard.control.reference import Reference
@@ -19,15 +21,20 @@ class PathCost:
     States are given as rows (at least 3, M): [north, east, down, ...] m, component-major.
     """
 
-    def __init__(self, reference: Reference, lam: float, start_rows: np.ndarray) -> None:
+    def __init__(
+        self, reference: Reference, lam: float, start_rows: np.ndarray, backend: str = "numpy"
+    ) -> None:
         self.reference = reference
         self.lam = lam
-        self.value = lam * reference.distance_rows(start_rows)
+        self._distance = (
+            _kernel_distance(reference) if backend == "numba" else reference.distance_rows
+        )
+        self.value = lam * self._distance(start_rows)
         self._finished = False
 
     def add_step(self, rows: np.ndarray) -> np.ndarray:
         """Add lambda * d of one horizon step's states; returns d (M,) m (eq. 28)."""
-        d = self.reference.distance_rows(rows)
+        d = self._distance(rows)
         self.value += self.lam * d
         return d
 
@@ -43,3 +50,20 @@ class PathCost:
         err = self.reference.target_ned_m[:, None] - final_rows[:3]
         self.value += (1.0 - self.lam) * np.sqrt(np.einsum("ij,ij->j", err, err))
         return self.value
+
+
+def _kernel_distance(reference: Reference) -> Callable[[np.ndarray], np.ndarray]:
+    """reference.distance_rows computed by the compiled kernel (bit-identical)."""
+    from offboard.model import kernel
+
+    packed = kernel.pack_reference(
+        reference.start_ned_m, reference.target_ned_m, reference.ts_m, reference.direction
+    )
+
+    def distance(rows: np.ndarray) -> np.ndarray:
+        rows = np.ascontiguousarray(rows, dtype=float)
+        out = np.empty(rows.shape[1])
+        kernel.distance_into(rows, packed, out, np.empty(rows.shape[1]))
+        return out
+
+    return distance

@@ -42,13 +42,15 @@ class ImprovedPfMpcPlanner:
         dt_s: float,
         process_var: ArrayLike,
         rng: np.random.Generator,
+        backend: str = "numpy",
     ) -> None:
         self.vehicle = vehicle
         self.params = params
         self.improved = improved
         self.rng = rng
         self.step_s = improved.step_s
-        self._step = dynamics.Stepper(vehicle, self.step_s)
+        self.backend = backend
+        self._step = dynamics.Stepper(vehicle, self.step_s, backend)
         self._std = np.asarray(improved.noise_std, dtype=float)
         # xi is specified per dt_s; averaged over a longer step its std shrinks by sqrt(dt/step).
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float) * min(1.0, dt_s / self.step_s))
@@ -67,6 +69,43 @@ class ImprovedPfMpcPlanner:
         t_old = self.nominal_t_s + self.step_s * np.arange(n)
         t_new = t_s + self.step_s * np.arange(n)
         return np.stack([np.interp(t_new, t_old, self.nominal[:, i]) for i in range(4)], axis=1)
+
+    def _rollout_kernel(
+        self,
+        xt: np.ndarray,
+        inputs: np.ndarray,
+        xi: np.ndarray | None,
+        push: np.ndarray | None,
+        reference: Reference,
+    ) -> tuple[np.ndarray, list[np.ndarray]]:
+        """The loop of ``plan`` in one compiled call: eq. 29 costs (M,) and the states, each
+        (M, 12), of xt (12, M) rolled out under inputs (N_P, 4, M) with xi or push."""
+        from offboard.model import kernel
+
+        n, _, m = inputs.shape
+        if xi is not None:
+            mode, noise = kernel.NOISE_FULL, xi
+        elif push is not None:
+            mode, noise = kernel.NOISE_COLUMN, push[None]
+        else:
+            mode, noise = kernel.NOISE_NONE, kernel.EMPTY_NOISE3
+        buf = np.empty((n + 1, dynamics.NX, m))
+        cost = np.empty(m)
+        assert self._step.kernel_consts is not None
+        kernel.rollout_into(
+            xt,
+            inputs,
+            np.ascontiguousarray(noise, dtype=float),
+            mode,
+            self._step.kernel_consts,
+            kernel.pack_reference(
+                reference.start_ned_m, reference.target_ned_m, reference.ts_m, reference.direction
+            ),
+            float(self.params.lam),
+            buf,
+            cost,
+        )
+        return cost, [b.T for b in buf]
 
     def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
         """``plan`` on the belief, its rollouts pushed by the belief's disturbance estimate."""
@@ -128,13 +167,17 @@ class ImprovedPfMpcPlanner:
                 xi += push
 
         xt = np.ascontiguousarray(particles.T)
-        path_cost = PathCost(reference, p.lam, xt[:3])
-        states = [particles]
-        for j in range(n):
-            xt = self._step(xt, inputs[j], push if xi is None else xi[j])
-            states.append(xt.T)
-            path_cost.add_step(xt)
-        cost = path_cost.finish(xt)
+        if self._step.kernel_consts is not None:
+            cost, states = self._rollout_kernel(xt, inputs, xi, push, reference)
+            states[0] = particles
+        else:
+            path_cost = PathCost(reference, p.lam, xt[:3])
+            states = [particles]
+            for j in range(n):
+                xt = self._step(xt, inputs[j], push if xi is None else xi[j])
+                states.append(xt.T)
+                path_cost.add_step(xt)
+            cost = path_cost.finish(xt)
         logq = (logw - np.max(logw)) - (cost - np.min(cost)) / self.improved.temperature
         if self.improved.averaging:
             q = np.exp(logq - np.max(logq))

@@ -50,12 +50,14 @@ class PfMpcPlanner:
         dt_s: float,
         process_var: ArrayLike,
         rng: np.random.Generator,
+        backend: str = "numpy",
     ) -> None:
         self.vehicle = vehicle
         self.params = params
         self.dt_s = dt_s
         self.rng = rng
-        self._step = dynamics.Stepper(vehicle, dt_s)
+        self.backend = backend
+        self._step = dynamics.Stepper(vehicle, dt_s, backend)
         self._u_std = input_std(vehicle, params)[:, None]
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float))[:, None]
         self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))
@@ -96,7 +98,7 @@ class PfMpcPlanner:
             xi *= self._xi_std
         xt = np.ascontiguousarray(particles.T)
         lw = logw - np.max(logw)
-        path_cost = PathCost(reference, p.lam, xt[:3])
+        path_cost = PathCost(reference, p.lam, xt[:3], self.backend)
         u_last = np.broadcast_to(np.asarray(u_prev, dtype=float)[:, None], (4, m))
         inputs = np.empty((n, 4, m))
         states = [particles]

@@ -42,6 +42,8 @@ class CascadedPid:
     """The baseline's loops with their state (integrator, derivative filter, last time); a
     ``Policy`` on the belief's mean state."""
 
+    backend = "numpy"  # no rollouts: its filter runs the numpy step and numba is never loaded
+
     def __init__(self, vehicle: VehicleParams, params: PidParams) -> None:
         self.vehicle = vehicle
         self.params = params

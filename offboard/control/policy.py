@@ -50,7 +50,13 @@ class Decision:
 
 @runtime_checkable
 class Policy(Protocol):
-    """A control policy on the particle filter's belief."""
+    """A control policy on the particle filter's belief.
+
+    backend: the array backend of its particle step ("numba" or "numpy"); the filter's predict
+    runs on the same one, so a policy without rollouts ("numpy") never loads the kernel.
+    """
+
+    backend: str
 
     def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
         """The input for the belief at vehicle time t_s (s), towards reference.target_ned_m
@@ -68,14 +74,16 @@ PolicyFactory = Callable[[Config, np.random.Generator], Policy]
 def _paper(cfg: Config, rng: np.random.Generator) -> Policy:
     from offboard.control.pf_mpc import PfMpcPlanner
 
-    return PfMpcPlanner(cfg.vehicle, cfg.planner, cfg.dt_s, cfg.filter.process_var, rng)
+    return PfMpcPlanner(
+        cfg.vehicle, cfg.planner, cfg.dt_s, cfg.filter.process_var, rng, cfg.backend
+    )
 
 
 def _improved(cfg: Config, rng: np.random.Generator) -> Policy:
     from offboard.control.improved_mpc import ImprovedPfMpcPlanner
 
     return ImprovedPfMpcPlanner(
-        cfg.vehicle, cfg.planner, cfg.improved, cfg.dt_s, cfg.filter.process_var, rng
+        cfg.vehicle, cfg.planner, cfg.improved, cfg.dt_s, cfg.filter.process_var, rng, cfg.backend
     )
 
 

@@ -32,8 +32,11 @@ class ParticleFilter:
         dt_s: float,
         rng: np.random.Generator,
         particles: int | None = None,
+        backend: str = "numpy",
     ) -> None:
         self.vehicle = vehicle
+        self.backend = backend
+        self._steppers: dict[float, dynamics.Stepper] = {}
         self.params = params
         self.dt_s = dt_s
         self.rng = rng
@@ -78,11 +81,20 @@ class ParticleFilter:
             return
         n_full = int(elapsed_s / self.dt_s + 1e-9)
         rest = elapsed_s - n_full * self.dt_s
-        uu = np.broadcast_to(u, (self.m, dynamics.NU))
-        x = self.particles
+        ut = np.array(np.broadcast_to(u, (self.m, dynamics.NU)).T, dtype=float, order="C")
+        xt = np.ascontiguousarray(self.particles.T)
         for h in [self.dt_s] * n_full + ([rest] if rest > 1e-9 else []):
-            x = dynamics.step(x, uu, self.vehicle, h, self._process_noise(accel_ned_m_s2))
-        self.particles = x
+            noise = self._process_noise(accel_ned_m_s2)
+            nt = None if noise is None else np.ascontiguousarray(noise.T)
+            xt = self._stepper(h)(xt, ut, nt)
+        self.particles = xt.T
+
+    def _stepper(self, h_s: float) -> dynamics.Stepper:
+        """The particle step of size h_s on this filter's backend (one per step size)."""
+        s = self._steppers.get(h_s)
+        if s is None:
+            s = self._steppers[h_s] = dynamics.Stepper(self.vehicle, h_s, self.backend)
+        return s
 
     def _process_noise(self, accel_ned_m_s2: np.ndarray | None = None) -> np.ndarray | None:
         noise = None

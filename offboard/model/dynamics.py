@@ -120,7 +120,10 @@ class Stepper:
             return _step_t(xt, ut, self._c, self._sc, self.dt_s, nt)
         from offboard.model import kernel
 
-        out = np.empty_like(xt)
+        # The result has the layout numpy's step gives (np.empty_like(xt)): later numpy
+        # reductions (einsum in PathCost.finish) order their sums by the memory layout.
+        out = np.empty_like(xt, dtype=float)
+        res = out if out.flags.c_contiguous else np.empty(xt.shape)
         if nt is None:
             mode, noise = kernel.NOISE_NONE, kernel.EMPTY_NOISE
         else:
@@ -132,8 +135,10 @@ class Stepper:
             noise,
             mode,
             self.kernel_consts,
-            out,
+            res,
         )
+        if res is not out:
+            out[...] = res
         return out
 
 

@@ -130,8 +130,7 @@ def _dot4(K: np.ndarray, o: int, b0: float, b1: float, b2: float, b3: float, m1:
 
 
 @njit(
-    "void(float64[:, ::1], float64[:, ::1], float64[:, ::1], int64, float64[::1], "
-    "float64[:, ::1])",
+    "void(float64[:, ::1], float64[:, ::1], float64[:, ::1], int64, float64[::1], float64[:, ::1])",
     **_OPTS,
 )
 def step_into(

@@ -1,0 +1,175 @@
+"""The compiled particle step (offboard/model/kernel.py) against its numpy reference: the same
+random inputs give bit-identical states, distances, costs and commands; pid never loads numba;
+nothing compiles after the controller is built."""
+
+from __future__ import annotations
+
+import hashlib
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from offboard.config import Config, with_overrides
+from offboard.control.cost import PathCost
+from offboard.control.improved_mpc import ImprovedPfMpcPlanner
+from offboard.control.pf_mpc import PfMpcPlanner
+from offboard.control.reference import Reference
+from offboard.model import dynamics
+from offboard.simulate import simulate
+
+CFG = Config()
+V = CFG.vehicle
+SIZES = (1, 20, 1000)
+TARGET = np.array([20.0, 0.0, -5.0])
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    return np.ascontiguousarray(a, dtype=float).view(np.int64)
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    """Bit-identical (NaN payloads and the sign of zero included)."""
+    return a.shape == b.shape and bool(np.array_equal(_bits(a), _bits(b)))
+
+
+def _states(rng: np.random.Generator, m: int) -> np.ndarray:
+    """Random states (12, M): positions, velocities, attitudes up to 1.5 rad, fast rates."""
+    x = np.empty((12, m))
+    x[:3] = rng.normal(0.0, 5.0, (3, m))
+    x[3:6] = rng.normal(0.0, 2.0, (3, m))
+    x[6:9] = rng.normal(0.0, 0.5, (3, m))
+    x[9:] = rng.normal(0.0, 1.0, (3, m))
+    return x
+
+
+@pytest.mark.parametrize("m", SIZES)
+@pytest.mark.parametrize("dt_s", [0.01, 0.05, 0.0037])
+def test_step_is_bit_identical(m: int, dt_s: float) -> None:
+    rng = np.random.default_rng(m)
+    ref = dynamics.Stepper(V, dt_s, "numpy")
+    ker = dynamics.Stepper(V, dt_s, "numba")
+    for noise in (None, rng.normal(0.0, 3.0, (6, m)), rng.normal(0.0, 3.0, (6, 1))):
+        x = _states(rng, m)
+        u = np.empty((4, m))
+        u[0] = rng.uniform(-0.2, 1.2, m)  # thrust beyond both rotor limits
+        u[1:] = rng.normal(0.0, 0.5, (3, m))
+        assert _same(ref(x, u, noise), ker(x, u, noise))
+        # A layout numpy's step would keep (after a resampling) is kept, values unchanged.
+        xf = np.asfortranarray(x)
+        a, b = ref(xf, u, noise), ker(xf, u, noise)
+        assert _same(a, b) and a.flags.f_contiguous == b.flags.f_contiguous
+
+
+@pytest.mark.parametrize("m", SIZES)
+@pytest.mark.parametrize("target", [(20.0, 0.0, -5.0), (0.0, 0.0, -5.0), (3.0, -4.0, 2.0)])
+def test_reference_distance_is_bit_identical(m: int, target: tuple[float, float, float]) -> None:
+    rng = np.random.default_rng(7 + m)
+    ref = Reference.for_planner(rng.normal(0.0, 1.0, 3), np.array(target), CFG.planner)
+    for rows in (_states(rng, m), np.asfortranarray(_states(rng, m))):
+        a = PathCost(ref, 0.46, rows, "numpy")
+        b = PathCost(ref, 0.46, rows, "numba")
+        assert _same(a.value, b.value)
+        nxt = _states(rng, m)
+        assert _same(a.add_step(nxt), b.add_step(nxt))
+        assert _same(a.finish(nxt), b.finish(nxt))
+
+
+def _belief(m: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    x = np.zeros((m, 12))
+    x[:, :3] = rng.normal(0.0, 0.05, (m, 3))
+    x[:, 3:6] = rng.normal(0.0, 0.2, (m, 3))
+    x[:, 6:9] = rng.normal(0.0, 0.02, (m, 3))
+    return x, rng.normal(0.0, 1.0, m)
+
+
+@pytest.mark.parametrize("m", SIZES)
+@pytest.mark.parametrize("push", [None, np.array([0.3, -0.2, 0.1])])
+@pytest.mark.parametrize("process_noise", [False, True])
+def test_improved_rollouts_are_bit_identical(
+    m: int, push: np.ndarray | None, process_noise: bool
+) -> None:
+    im = with_overrides(CFG, **{"improved.process_noise": process_noise}).improved
+    x, logw = _belief(m, 11)
+    ref = Reference.for_planner(np.zeros(3), TARGET, CFG.planner)
+    plans = []
+    for backend in ("numpy", "numba"):
+        pl = ImprovedPfMpcPlanner(
+            V, CFG.planner, im, CFG.dt_s, CFG.filter.process_var, np.random.default_rng(5), backend
+        )
+        # Two calls: the second starts from the warm-started plan.
+        pl.plan(x, logw, np.array([0.5, 0.0, 0.0, 0.0]), ref, 0.0, push)
+        plans.append(pl.plan(x, logw, np.array([0.5, 0.0, 0.0, 0.0]), ref, 0.01, push))
+    a, b = plans
+    assert _same(a.cost, b.cost) and _same(a.u, b.u) and _same(a.sequence, b.sequence)
+    assert all(_same(sa, sb) for sa, sb in zip(a.states, b.states, strict=True))
+
+
+@pytest.mark.parametrize("m", SIZES)
+def test_paper_plan_is_bit_identical(m: int) -> None:
+    x, logw = _belief(m, 12)
+    ref = Reference.for_planner(np.zeros(3), TARGET, CFG.planner)
+    plans = []
+    for backend in ("numpy", "numba"):
+        pl = PfMpcPlanner(
+            V, CFG.planner, CFG.dt_s, CFG.filter.process_var, np.random.default_rng(6), backend
+        )
+        plans.append(pl.plan(x, logw, np.array([0.5, 0.0, 0.0, 0.0]), ref))
+    a, b = plans
+    assert a.resamples == b.resamples and a.best == b.best
+    assert _same(a.cost, b.cost) and _same(a.u, b.u) and _same(a.sequence, b.sequence)
+    assert all(_same(sa, sb) for sa, sb in zip(a.states, b.states, strict=True))
+
+
+def _command_hash(controller: str, backend: str, duration_s: float) -> str:
+    cfg = with_overrides(CFG, controller=controller, backend=backend)
+    r = simulate(cfg, seed=3, duration_s=duration_s)
+    return hashlib.sha256(np.ascontiguousarray(r.commands).tobytes()).hexdigest()
+
+
+def test_simulate_commands_hash_identically_over_15_s() -> None:
+    assert _command_hash("improved", "numpy", 15.0) == _command_hash("improved", "numba", 15.0)
+
+
+def test_paper_simulate_commands_hash_identically() -> None:
+    assert _command_hash("paper", "numpy", 3.0) == _command_hash("paper", "numba", 3.0)
+
+
+def test_kernel_never_compiles_after_import() -> None:
+    from offboard.model import kernel
+
+    _command_hash("improved", "numba", 0.3)
+    for fn in (kernel.step_into, kernel.distance_into, kernel.rollout_into, kernel.exp_into):
+        assert len(fn.signatures) == 1, fn
+    # Another layout is refused, not compiled.
+    xf = np.asfortranarray(np.zeros((12, 3)))
+    with pytest.raises(TypeError):
+        kernel.step_into(xf, np.zeros((4, 3)), kernel.EMPTY_NOISE, 0, np.zeros(62), xf)
+    assert len(kernel.step_into.signatures) == 1
+
+
+def test_pid_controller_does_not_import_numba() -> None:
+    code = (
+        "import sys, numpy as np\n"
+        "import offboard.controller as c\n"
+        "from offboard.config import Config, with_overrides\n"
+        "from offboard.interfaces import Observation\n"
+        "ctrl = c.make_controller(with_overrides(Config(), controller='pid'), np.zeros(3), 0)\n"
+        "for k in range(3):\n"
+        "    ctrl.update(Observation(t_s=0.01 * k, pos_ned_m=np.zeros(3)))\n"
+        "assert ctrl.backend == 'numpy'\n"
+        "print('numba' in sys.modules, 'offboard.model.kernel' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "False"]
+
+
+def test_backend_is_a_config_key_checked_by_name() -> None:
+    from offboard.config import ConfigError, config_from_dict
+
+    assert config_from_dict({"backend": "numpy"}).backend == "numpy"
+    with pytest.raises(ConfigError, match="backend"):
+        config_from_dict({"backend": "fortran"})
