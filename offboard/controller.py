@@ -24,6 +24,7 @@ from offboard.control.reference import Reference
 from offboard.estimation.disturbance import DisturbanceObserver
 from offboard.estimation.particle_filter import ParticleFilter
 from offboard.interfaces import Command, Observation
+from offboard.platform_info import pin_blas_threads
 
 
 class OffboardController:
@@ -44,6 +45,7 @@ class OffboardController:
         # The filter predicts with the policy's particle step: the compiled kernel for the
         # PF-MPC policies (compiled or loaded from cache here, before any arming), numpy for pid.
         self.backend = self.policy.backend
+        self.blas_threads = pin_blas_threads()  # one BLAS thread in every controller process
         self.filter = ParticleFilter(v, cfg.filter, cfg.dt_s, rng, backend=self.backend)
         self.disturbance: DisturbanceObserver | None = self.policy.disturbance_observer()
         self._hover = np.array([v.hover_thrust, 0.0, 0.0, 0.0])

@@ -249,6 +249,9 @@ class Setup:
     origin: str  # "run.json", "banner", "flags/defaults"
     own: tuple[int, int]
     notes: list[str] = field(default_factory=list)
+    # Fields of run.json's platform record that differ here ('numpy 2.4.6 -> 2.3.0'): then the
+    # commands need not be bit-identical and a mismatch is a note, not an error.
+    platform_differences: list[str] = field(default_factory=list)
 
 
 def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.Namespace) -> Setup:
@@ -298,13 +301,18 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
         from offboard.cli import UsageError
 
         raise UsageError(str(exc)) from None
+    platform_differences: list[str] = []
+    if run is not None and isinstance(run.get("platform"), dict):
+        from offboard.platform_info import fingerprint, fingerprint_differences
+
+        platform_differences = fingerprint_differences(run["platform"], fingerprint(cfg.backend))
     if args.seed is not None:
         if origin != "flags/defaults" and args.seed != seed:
             notes.append(f"--seed {args.seed} replaces the flight's seed {seed}")
         seed = args.seed
     if args.target is not None:
         target = args.target  # parse_vec3 made it three finite floats
-    return Setup(cfg, seed, target, origin, own, notes)
+    return Setup(cfg, seed, target, origin, own, notes, platform_differences)
 
 
 # --- the replay itself (pure: samples in, rows out) ---------------------------------------------
@@ -333,6 +341,10 @@ class ReplayOutcome:
     controller_errors: int = 0
     filter_resets: int = 0
     nan_commands: int = 0
+    # Largest |computed - recorded| over the compared commands: thrust (0..1), rates rad/s.
+    max_deviation: dict[str, float] = field(
+        default_factory=lambda: {"thrust": 0.0, "rates_rad_s": 0.0}
+    )
 
 
 def _cmd_json(c: Command) -> dict[str, float]:
@@ -390,6 +402,10 @@ def replay_samples(
         out.steps += 1
         if s.recorded is not None:
             row.match = same_command(sent, s.recorded)
+            dev = out.max_deviation
+            dev["thrust"] = max(dev["thrust"], abs(float(sent.thrust) - float(s.recorded.thrust)))
+            dr = np.abs(np.asarray(sent.rates_frd_rad_s, dtype=float) - s.recorded.rates_frd_rad_s)
+            dev["rates_rad_s"] = max(dev["rates_rad_s"], float(np.max(dr)))
             out.compared += 1
             out.matched += row.match
             if not row.match and out.first_mismatch is None:

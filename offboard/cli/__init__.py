@@ -6,12 +6,16 @@ Each subcommand lives in its own module of this package exposing ``add_arguments
 
 from __future__ import annotations
 
-import importlib
-import sys
-from collections.abc import Sequence
+from offboard.platform_info import pin_blas_environment
 
-from offboard import __version__
-from offboard.cli.args import (
+pin_blas_environment()  # one BLAS thread, set before numpy loads (the controller pins it too)
+
+import importlib  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+
+from offboard import __version__  # noqa: E402
+from offboard.cli.args import (  # noqa: E402
     OneLineParser,
     UsageError,
     parse_vec3,

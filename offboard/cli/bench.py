@@ -19,6 +19,14 @@ import numpy as np
 from offboard.bench import PARTICLE_COUNTS, repetitions, time_controller_step
 from offboard.cli.args import UsageError, positive_int
 from offboard.config import CONTROLLERS, Config, with_overrides
+from offboard.platform_info import fingerprint
+
+
+def make_policy_backend(cfg: Config) -> str:
+    """The backend the controller built from cfg actually runs (pid: numpy)."""
+    from offboard.controller import make_controller
+
+    return make_controller(cfg, np.zeros(3), 0).backend
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -57,21 +65,37 @@ def run(args: argparse.Namespace) -> int:
         by_controller[name] = {}
         for m in counts:
             reps = repetitions(m, args.quick)
-            fig = time_controller_step(cfg, m, reps)
+            fig: dict[str, Any] = dict(time_controller_step(cfg, m, reps))
+            backend = make_policy_backend(cfg)
+            fig["backend"] = backend
+            if backend != "numpy":
+                # The numpy reference, timed in the same run: the figure is the ratio.
+                ref = time_controller_step(with_overrides(cfg, backend="numpy"), m, reps)
+                fig["numpy_p50"] = ref["p50"]
+                fig["speedup_vs_numpy"] = (
+                    ref["p50"] / fig["p50"] if ref["p50"] and fig["p50"] else None
+                )
             by_controller[name][str(m)] = fig
-            print(f"{name:9s} M={m:5d} N_P={args.horizon}: p50 {fig['p50']:7.2f} ms  "
-                  f"p99 {fig['p99']:7.2f} ms  ({reps} steps)", flush=True)  # fmt: skip
+            ratio = (
+                f"  numpy {fig['numpy_p50']:7.2f} ms  x{fig['speedup_vs_numpy']:.1f}"
+                if "numpy_p50" in fig
+                else ""
+            )
+            print(f"{name:9s} M={m:5d} N_P={args.horizon} [{backend}]: p50 {fig['p50']:7.2f} ms  "
+                  f"p99 {fig['p99']:7.2f} ms  ({reps} steps){ratio}", flush=True)  # fmt: skip
     default = base.controller if base.controller in by_controller else controllers[0]
     out = {
         "controller_step_ms": by_controller[default],
         "controller": default,
         "by_controller": by_controller,
         "horizon": args.horizon,
+        "backend": base.backend,
         "machine": {
             "python": platform.python_version(),
             "numpy": np.__version__,
             "cpus": os.cpu_count(),
             "platform": platform.platform(),
+            "fingerprint": fingerprint(base.backend),
         },
     }
     if args.json:

@@ -252,7 +252,16 @@ def run(args: argparse.Namespace) -> int:
         _say(args, f"plot: {plot_note}")
     elif args.plot:
         _say(args, f"plot: {out_dir / 'replay.png'}")
-    if outcome.first_mismatch is not None:
+    if outcome.first_mismatch is not None and setup.platform_differences:
+        dev = outcome.max_deviation
+        _say(
+            args,
+            f"note: {outcome.compared - outcome.matched} commands differ from the recording, "
+            f"largest deviation thrust {dev['thrust']:.3g}, rates {dev['rates_rad_s']:.3g} "
+            f"rad/s: the flight was recorded on another platform "
+            f"({'; '.join(setup.platform_differences)}), so bit-equality is not expected",
+        )
+    elif outcome.first_mismatch is not None:
         fm = outcome.first_mismatch
         sys.stderr.write(
             f"offboard replay: error: command {fm['index']} (t {fm['t_s']:.3f} s) "
@@ -280,6 +289,8 @@ def _outcome_report(
         "commands_compared": o.compared,
         "commands_matched": o.matched,
         "first_mismatch": o.first_mismatch,
+        "max_deviation": o.max_deviation,
+        "platform_differences": setup.platform_differences,
         "system_id": sysid,
         "autopilot": v.autopilot_name if v is not None else None,
         "own_log": ours,

@@ -18,6 +18,7 @@ from typing import Any
 
 from offboard import __version__
 from offboard.config import Config, ConfigError, config_from_dict, config_to_dict
+from offboard.platform_info import fingerprint
 
 Vec3 = tuple[float, float, float]
 PROGRAM = "offboard fly"
@@ -69,6 +70,9 @@ class RunRecord:
     tlog: str = "offboard.tlog"
     version: str = __version__
     started_utc: str | None = None
+    # offboard.platform_info.fingerprint: backend, numpy/numba versions, SIMD, BLAS core and
+    # threads; written when None. Replay demands bit-equality only on an equal platform.
+    platform: dict[str, Any] | None = None
 
     def banner(self) -> str:
         return banner(self.seed, self.target_ned_m, self.version)
@@ -90,6 +94,7 @@ class RunRecord:
             "signed": self.signed,
             "tlog": self.tlog,
             "started_utc": self.started_utc or _utc_now(),
+            "platform": self.platform or fingerprint(self.config.backend),
         }
 
     @classmethod
@@ -116,6 +121,7 @@ class RunRecord:
             source_component=compid,
             tlog=str(run.get("tlog", "")),
             version=str(run.get("version", "")),
+            platform=run["platform"] if isinstance(run.get("platform"), dict) else None,
         )
 
 

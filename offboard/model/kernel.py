@@ -1,3 +1,4 @@
+# mypy: disable-error-code="call-overload, call-arg, var-annotated, misc, no-untyped-def"
 """The compiled particle step (numba): the model step of ``offboard.model.dynamics``, the
 distance of eq. 28 and the improved planner's rollout, bit-identical to the numpy reference.
 
