@@ -130,7 +130,7 @@ def fingerprint(backend: str) -> dict[str, Any]:
 
 def fingerprint_differences(recorded: dict[str, Any], here: dict[str, Any]) -> list[str]:
     """Why results may differ: 'numpy 2.4.6 -> 2.3.0' per field that changed (threads aside)."""
-    keys = ("backend", "numpy", "numba", "machine", "simd", "blas")
+    keys: tuple[str, ...] = ("backend", "numpy", "numba", "machine", "simd", "blas")
     if recorded.get("backend") == "numpy" and here.get("backend") == "numpy":
         keys = ("numpy", "machine", "simd", "blas")
     return [

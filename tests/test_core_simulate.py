@@ -30,6 +30,7 @@ def _check_sane(s: dict) -> None:
     assert s["states_finite"]
 
 
+@pytest.mark.slow
 def test_improved_pf_mpc_reaches_paper_target_within_15_s() -> None:
     results = [_fly("improved", seed) for seed in SEEDS]
     for s in results:
@@ -40,6 +41,7 @@ def test_improved_pf_mpc_reaches_paper_target_within_15_s() -> None:
     ]
 
 
+@pytest.mark.slow
 @pytest.mark.xfail(
     strict=True,
     reason="the paper's planner as written (one best particle, random walk around the last "
@@ -47,10 +49,20 @@ def test_improved_pf_mpc_reaches_paper_target_within_15_s() -> None:
     "see docs/paper.md, 'What the paper's planner achieves'",
 )
 def test_paper_pf_mpc_as_written_reaches_paper_target_within_15_s() -> None:
-    results = [_fly("paper", seed) for seed in SEEDS]
-    for s in results:
+    # Same assertion as over all seeds, but the sweep stops once 9 of 10 is out of reach: the
+    # verdict is then certain and the remaining seeds cannot change it.
+    needed = 9
+    results = []
+    for seed in SEEDS:
+        s = _fly("paper", seed)
         _check_sane(s)  # sanity holds even where the target is not reached
-    assert sum(s["reached"] and s["time_to_target_s"] <= 15.0 for s in results) >= 9
+        results.append(s)
+        misses = sum(not (r["reached"] and r["time_to_target_s"] <= 15.0) for r in results)
+        if misses > len(SEEDS) - needed:
+            break
+    reached = sum(s["reached"] and s["time_to_target_s"] <= 15.0 for s in results)
+    assert reached + (len(SEEDS) - len(results)) >= needed  # the best the unflown seeds allow
+    assert reached >= needed
 
 
 def test_simulate_is_deterministic_for_a_seed() -> None:
