@@ -1,0 +1,46 @@
+"""Whether the compiled kernel is bit-identical to the numpy reference on this machine.
+
+The kernel (``offboard.model.kernel``) reproduces numpy's results by calling numpy's own
+AVX-512 exp (Intel SVML's ``__svml_exp8_ha``) and by writing out the summation order of
+OpenBLAS 0.3.31's SkylakeX kernels. On another CPU or BLAS it would either not run (no
+AVX-512: the exp would be an illegal instruction) or not match, so "numba" falls back to the
+numpy reference there: the same numbers, only slower. This module decides, without importing
+numba or the kernel.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.util
+from functools import cache
+
+from offboard.platform_info import blas_core, simd_features
+
+DERIVED_BLAS = ("OpenBLAS 0.3.31", "SkylakeX")
+"""The BLAS version (prefix) and core whose summation order the kernel writes out."""
+
+
+@cache
+def unsupported_reason() -> str | None:
+    """None when the kernel runs bit-identical to numpy here, else why not (one line)."""
+    if importlib.util.find_spec("numba") is None:
+        return "numba is not installed"
+    if "avx512f" not in simd_features():
+        return "the CPU has no AVX-512, which the kernel's exp (numpy's own) needs"
+    try:
+        import numpy._core._multiarray_umath as umath
+
+        if not hasattr(ctypes.CDLL(umath.__file__), "__svml_exp8_ha"):
+            return "this numpy build does not export SVML's __svml_exp8_ha"
+    except (ImportError, OSError) as exc:
+        return f"numpy's SVML exp cannot be loaded ({exc})"
+    core = blas_core()
+    version, name = DERIVED_BLAS
+    if not (core.startswith(version) and core.endswith(name)):
+        return f"numpy's BLAS is {core}; the kernel writes out {version} {name}'s sum order"
+    return None
+
+
+def effective_backend(requested: str) -> str:
+    """The backend a controller runs: "numba" only where it is bit-identical, else "numpy"."""
+    return "numpy" if requested == "numba" and unsupported_reason() is not None else requested
