@@ -21,6 +21,7 @@ from typing import Any, TextIO
 import numpy as np
 
 from offboard.config import PAPER_TARGET_NED_M, Config, to_toml
+from offboard.flight.clock import SessionClock
 from offboard.flight.outcome import (
     EXIT_INTERRUPTED,
     Level,
@@ -36,6 +37,8 @@ from offboard.interfaces import CommandSource, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError
 from offboard.link.events import ControllerFailed, Event
+from offboard.link.phases import Phase
+from offboard.link.session import Output as SessionOutput
 from offboard.link.session import Session, SessionSettings
 from offboard.link.tlog import TlogWriter
 from offboard.metrics import percentiles_ms
@@ -64,6 +67,7 @@ class FlyOptions:
     verbosity: int = 1  # 0 quiet, 1 normal, 2 verbose
     controller_factory: Callable[[Config, np.ndarray, int], CommandSource] | None = None
     progress_period_s: float = 1.0  # vehicle seconds between progress lines
+    lockstep: bool = False  # the vehicle is a lockstep simulator: timers on its clock
 
 
 @dataclass
@@ -347,7 +351,11 @@ def _loop(
     which samples were answered (docs/flying.md).
     """
     perf = time.perf_counter
-    mono = time.monotonic
+    clock = SessionClock(opts.lockstep, time.monotonic())
+
+    def mono() -> float:
+        return clock.now(time.monotonic())
+
     session.start(mono())
     next_progress: float | None = None
     stop_asked = 0
@@ -365,6 +373,7 @@ def _loop(
                 break
             obs = session.receive(msg, mono())
             if obs is not None:
+                clock.sample(obs.t_s, time.monotonic())
                 if newest is not None and session.controlling:
                     rec.skipped += 1
                 # Whether a sample is controlled is decided as it arrives (a HEARTBEAT later in
@@ -380,7 +389,17 @@ def _loop(
                     session.stop(now)
             else:
                 session.answer(newest, now)
-        output = session.poll(mono())
+        # In lockstep the session acts only at samples (or when the vehicle is silent): what it
+        # sends then reaches the vehicle at the same frame on every run.
+        if (
+            newest is not None
+            or not opts.lockstep
+            or session.phase == Phase.CONNECTING
+            or clock.stalled(time.monotonic())
+        ):
+            output = session.poll(mono())
+        else:
+            output = SessionOutput([], [])
         for m in output.messages:
             conn.send(m)
         if controlled:

@@ -498,7 +498,8 @@ class Streams:
             return ap.DENIED
         self.intervals[mid] = iv
         if iv is not None:
-            self.next_due[mid] = -(-now_us // iv) * iv  # the next multiple of iv from t = 0
+            # the next multiple of iv after now (a frame due now has gone out already)
+            self.next_due[mid] = (now_us // iv + 1) * iv
         return ap.ACCEPTED
 
     def due(self, now_us: int) -> list[int]:

@@ -10,9 +10,12 @@ import argparse
 import signal
 import time
 
+import numpy as np
+
 from offboard.cli.args import positive_float
 from offboard.cli.fly import add_common_arguments, options_from_args
 from offboard.config import PAPER_TARGET_NED_M
+from offboard.controller import make_controller
 from offboard.demo import (
     EXIT_STUB,
     free_udp_port,
@@ -58,6 +61,10 @@ def run(args: argparse.Namespace) -> int:
         out.error(f"cannot create the log directory {log_dir}: {exc.strerror or exc}")
         return EXIT_STUB
     opts.log_dir = log_dir
+    opts.lockstep = args.lockstep
+    # The controller is built (and its kernel compiled) before the stub starts its clock.
+    controller = make_controller(opts.cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed)
+    opts.controller_factory = lambda cfg, target, seed: controller
     port = free_udp_port()
     opts.url = f"udpin:127.0.0.1:{port}"
     cmd = stub_command(port, opts.seed, log_dir, args.lockstep)

@@ -75,6 +75,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="ID",
         help="fly this autopilot system id (default: the first autopilot heard)",
     )
+    p.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="the vehicle is a lockstep simulator (sitl-stub --lockstep): run the session's "
+        "timers on its clock, so the same seed flies the same flight",
+    )
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key, 32 raw bytes")
     p.add_argument(
         "--signing-passphrase",
@@ -115,6 +121,7 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
         control_rate_hz=args.control_rate,
         system_id=sysid,
         verbosity=0 if args.quiet else (2 if args.verbose else 1),
+        lockstep=bool(getattr(args, "lockstep", False)),
     )
 
 

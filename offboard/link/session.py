@@ -302,7 +302,11 @@ class Session:
             self._timers(now)
             self._commands(now)
             self._keepalive(now)
-        out = Output(self._outbox, self._events)
+        # Setpoints last: a lockstep vehicle advances its clock on the setpoint, so a command
+        # of the same pass must reach it first to take effect at the same frame on every run.
+        setpoints = [m for m in self._outbox if m.get_type() == "SET_ATTITUDE_TARGET"]
+        others = [m for m in self._outbox if m.get_type() != "SET_ATTITUDE_TARGET"]
+        out = Output(others + setpoints, self._events)
         self._outbox, self._events = [], []
         return out
 
