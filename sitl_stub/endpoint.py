@@ -1,7 +1,9 @@
 """One UDP endpoint of the stub (live vehicle and ``--replay``): socket, peers, poll, send.
 
-``udpin:HOST:PORT`` (or ``udp:``) binds HOST:PORT and answers whoever talks to it: up to
-``MAX_PEERS`` recent peers, each forgotten after ``peer_timeout_s`` of silence.
+URLs follow the grammar shared with ``offboard fly`` (``offboard.protocol.url``), UDP forms only.
+``udpin:HOST:PORT`` (or ``udp:``, ``udp://``, bare ``HOST:PORT``) binds HOST:PORT and answers
+whoever talks to it: up to ``MAX_PEERS`` recent peers, each forgotten after
+``peer_timeout_s`` of silence.
 ``udpout:HOST:PORT`` binds an ephemeral port and sends to HOST:PORT.
 Wall times are monotonic seconds.
 """
@@ -11,6 +13,8 @@ from __future__ import annotations
 import select
 import socket
 import time
+
+from offboard.protocol import url as url_grammar
 
 MAX_PEERS = 8  # udpin: answer up to this many recent peers (a GCS and an offboard program)
 PEER_TIMEOUT_S = 10.0
@@ -24,23 +28,21 @@ class ConnectError(ValueError):
 
 
 def parse_connect(url: str) -> tuple[str, str, int]:
-    """'udpin:HOST:PORT' | 'udp:HOST:PORT' | 'udpout:HOST:PORT' -> (kind, host, port)."""
-    scheme, sep, rest = url.partition(":")
-    if not sep or scheme not in ("udpin", "udp", "udpout"):
-        raise ConnectError(
-            f"unsupported connection {url!r} (use udpin:HOST:PORT or udpout:HOST:PORT)"
-        )
-    host, sep, port_text = rest.rpartition(":")
-    if not sep or not host:
-        raise ConnectError(f"expected HOST:PORT in {url!r}")
+    """A URL of the shared grammar (``offboard.protocol.url``) -> (kind, host, port).
+
+    kind is 'udpin' (listen: ``udpin:``, ``udp:``, ``udp://``, ``udpin://``, bare HOST:PORT) or
+    'udpout' (``udpout:``, ``udpout://``); the stub speaks UDP only, so TCP and serial URLs are
+    a ConnectError, as is anything outside the grammar.
+    """
     try:
-        port = int(port_text)
-    except ValueError:
-        raise ConnectError(f"bad port in {url!r}") from None
-    kind = "udpout" if scheme == "udpout" else "udpin"
-    if not (0 <= port <= 65535) or (kind == "udpout" and port == 0):
-        raise ConnectError(f"bad port in {url!r}")
-    return kind, host, port
+        ep = url_grammar.parse(url)
+    except url_grammar.UrlError as exc:
+        raise ConnectError(str(exc)) from None
+    if ep.kind not in (url_grammar.UDP_IN, url_grammar.UDP_OUT):
+        raise ConnectError(
+            f"sitl-stub speaks UDP only, not {url!r} (use udpin:HOST:PORT or udpout:HOST:PORT)"
+        )
+    return ep.kind, ep.host, ep.port
 
 
 class UdpEndpoint:

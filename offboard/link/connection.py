@@ -1,14 +1,15 @@
 """The thin adapter that owns a pymavlink connection: open, receive, send, sign, log.
 
-Accepts pymavlink connection strings (``udpin:0.0.0.0:14540``, ``udpout:HOST:PORT``,
-``tcp:HOST:PORT``, ``/dev/ttyACM0`` or ``/dev/ttyUSB0,57600``) and MAVSDK-style URLs
-(``udpin://0.0.0.0:14540``, ``udp://:14540``, ``udpout://HOST:PORT``, ``tcp://HOST:PORT``,
-``serial:///dev/ttyUSB0:57600``). Every packet received or sent goes to the tlog writer, if any.
+Accepts the URLs of ``offboard.protocol.url`` (the grammar ``sitl-stub`` shares): pymavlink
+strings (``udpin:0.0.0.0:14540``, ``udpout:HOST:PORT``, ``tcp:HOST:PORT``, ``/dev/ttyACM0`` or
+``/dev/ttyUSB0,57600``), MAVSDK-style URLs (``udpin://0.0.0.0:14540``, ``udp://:14540``,
+``udpout://HOST:PORT``, ``tcp://HOST:PORT``, ``serial:///dev/ttyUSB0:57600``) and bare
+``HOST:PORT``. A serial device without pyserial installed is a one-line error naming
+``pip install -e ".[serial]"``. Every packet received or sent goes to the tlog writer, if any.
 """
 
 from __future__ import annotations
 
-import re
 import select
 import time
 from pathlib import Path
@@ -16,6 +17,7 @@ from typing import Any
 
 from offboard.link import convert
 from offboard.protocol import signing
+from offboard.protocol import url as url_grammar
 from offboard.protocol.dialect import mavlink
 from offboard.protocol.tlog import TlogWriter
 
@@ -24,44 +26,25 @@ class LinkError(Exception):
     """A connection that cannot be opened or used; the message is one line for the user."""
 
 
-_PORT = r"(\d{1,5})"
+SERIAL_HINT = 'serial links need pyserial: pip install -e ".[serial]"'
 
 
 def normalize_url(url: str) -> str:
-    """A pymavlink connection string for a pymavlink or MAVSDK-style URL; LinkError if bad."""
-    u = url.strip()
-    if not u:
-        raise LinkError("empty connection URL")
-    m = re.fullmatch(r"(udp|udpin|udpout|tcp|tcpin)://([^:/]*):" + _PORT, u)
-    if m:
-        scheme, host, port = m.groups()
-        if scheme == "udp":
-            scheme = "udpin"  # MAVSDK: udp://[host]:port listens
-        if not host:
-            host = "0.0.0.0" if scheme in ("udpin", "tcpin") else "127.0.0.1"
-        return _check_port(f"{scheme}:{host}:{port}", port)
-    m = re.fullmatch(r"serial://(/[^:]+)(?::(\d+))?", u)
-    if m:
-        dev, baud = m.groups()
-        return f"{dev},{baud}" if baud else dev
-    m = re.fullmatch(r"(udp|udpin|udpout|udpbcast|tcp|tcpin):([^:]*):" + _PORT, u)
-    if m:
-        scheme, host, port = m.groups()
-        if not host:
-            host = "0.0.0.0" if scheme in ("udp", "udpin", "tcpin") else "127.0.0.1"
-        return _check_port(f"{scheme}:{host}:{port}", port)
-    if re.fullmatch(r"(/|COM)[^,]*(,\d+)?", u):
-        return u
-    raise LinkError(
-        f"cannot read the connection URL {url!r}: use e.g. udpin:0.0.0.0:14540, "
-        "udpout:127.0.0.1:14580, tcp:127.0.0.1:5760, /dev/ttyACM0,57600 or udp://:14540"
-    )
+    """A pymavlink connection string for any URL of ``offboard.protocol.url``; LinkError if bad."""
+    try:
+        return url_grammar.parse(url).pymavlink
+    except url_grammar.UrlError as exc:
+        raise LinkError(str(exc)) from None
 
 
-def _check_port(result: str, port: str) -> str:
-    if not 0 < int(port) < 65536:
-        raise LinkError(f"port {port} is out of range 1..65535")
-    return result
+def _check_serial_support(url: str) -> None:
+    """LinkError with the install hint when url is a serial device and pyserial is missing."""
+    if not url_grammar.parse(url).is_serial:
+        return
+    try:
+        import serial  # noqa: F401
+    except ImportError:
+        raise LinkError(f"cannot open {url}: {SERIAL_HINT}") from None
 
 
 def signing_key(key_file: str | None, passphrase: str | None) -> bytes | None:
@@ -128,6 +111,7 @@ class Connection:
         from pymavlink import mavutil
 
         self.url = normalize_url(url)
+        _check_serial_support(self.url)
         self.tlog = tlog
         self.sent = 0
         self.received = 0
