@@ -1,8 +1,10 @@
-"""The ``sitl-stub`` command (also ``python -m sitl_stub``): a PX4-like stub vehicle over UDP."""
+"""The ``sitl-stub`` command (also ``python -m sitl_stub``): a PX4-like (or, with
+``--autopilot ardupilot``, ArduCopter-like) stub vehicle over UDP."""
 
 from __future__ import annotations
 
 import argparse
+import copy
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -16,10 +18,15 @@ from offboard.cli.args import (
     probability,
 )
 from offboard.config import Config, ConfigError, load_config
+from sitl_stub import ardupilot, autopilot
+from sitl_stub.ardupilot import CopterParams
 from sitl_stub.autopilot import AutopilotParams
 from sitl_stub.mavlink import key_from_passphrase
+from sitl_stub.params import Parameters
 from sitl_stub.server import ConnectError, Server, ServerOptions, parse_connect, print_line
-from sitl_stub.vehicle import VehicleOptions
+from sitl_stub.vehicle import AUTOPILOTS, VehicleOptions
+
+DEFAULT_CONNECT = "udpout:127.0.0.1:14540"
 
 PROG = "sitl-stub"
 
@@ -32,6 +39,29 @@ def _connect(text: str) -> str:
     return text
 
 
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}")
+    try:
+        return name.strip().upper(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"bad value in {text!r}") from None
+
+
+def _home(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        lat, lon, alt = (float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected LAT,LON,ALT (deg, deg, m), got {text!r}"
+        ) from None
+    if not (-90 <= lat <= 90 and -180 <= lon <= 180 and -1000 <= alt <= 10000):
+        raise argparse.ArgumentTypeError(f"home {text!r} is out of range")
+    return lat, lon, alt
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(
         prog=PROG,
@@ -42,10 +72,51 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--connect",
         type=_connect,
-        default="udpout:127.0.0.1:14540",
+        action="append",
         metavar="URL",
         help="udpout:HOST:PORT (send there, default udpout:127.0.0.1:14540) or "
-        "udpin:HOST:PORT (listen, answer whoever talks; port 0 = any free port)",
+        "udpin:HOST:PORT (listen, answer whoever talks; port 0 = any free port); the "
+        "URL grammar of offboard fly, UDP forms; repeat for more outputs",
+    )
+    p.add_argument(
+        "--gcs",
+        type=_connect,
+        action="append",
+        default=[],
+        metavar="URL",
+        help="one more output with the same telemetry, e.g. a ground station on "
+        "udpout:127.0.0.1:14550 (repeatable; commands are taken from any peer)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=AUTOPILOTS,
+        default="px4",
+        help="personality on the wire: px4 (default) or ardupilot (ArduCopter modes, "
+        "GUID_OPTIONS thrust semantics, GUID_TIMEOUT)",
+    )
+    p.add_argument(
+        "--param",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a parameter of the personality at start, as PARAM_SET would "
+        "(e.g. GUID_OPTIONS=8); repeatable",
+    )
+    p.add_argument(
+        "--home",
+        type=_home,
+        default=(47.397742, 8.545594, 488.0),
+        metavar="LAT,LON,ALT",
+        help="home (deg, deg, m AMSL) of HOME_POSITION / GLOBAL_POSITION_INT "
+        "(default PX4 SITL's 47.397742,8.545594,488)",
+    )
+    p.add_argument(
+        "--prearm-s",
+        type=non_negative_float,
+        default=0.0,
+        metavar="S",
+        help="pre-arm checks pass this long after boot (SYS_STATUS health bit; 0)",
     )
     p.add_argument(
         "--rate-hz",
@@ -185,10 +256,19 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, ServerO
         autopilot=AutopilotParams(
             offboard_loss_timeout_s=args.offboard_loss_timeout,
             failsafe_hold_s=args.failsafe_hold_s,
+            prearm_s=args.prearm_s,
         ),
+        personality=args.autopilot,
+        copter=CopterParams(prearm_s=args.prearm_s),
+        home_lat_deg=args.home[0],
+        home_lon_deg=args.home[1],
+        home_alt_m=args.home[2],
     )
+    _check_params(vopts, args.param)
+    connects = args.connect or [DEFAULT_CONNECT]
     sopts = ServerOptions(
-        connect=args.connect,
+        connect=connects[0],
+        gcs=tuple(connects[1:]) + tuple(args.gcs),
         lockstep=args.lockstep,
         lockstep_timeout_s=args.lockstep_timeout_s,
         duration_s=args.duration,
@@ -203,13 +283,30 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, ServerO
     return vopts, sopts
 
 
+def _check_params(vopts: VehicleOptions, sets: list[tuple[str, float]]) -> None:
+    """--param NAME=VALUE: checked against the personality's table (ValueError naming a bad
+    one) on a copy of its settings; the vehicle applies them at start (initial_params)."""
+    is_copter = vopts.personality == "ardupilot"
+    specs = ardupilot.PARAM_SPECS if is_copter else autopilot.PARAM_SPECS
+    table = Parameters(specs, copy.copy(vopts.copter if is_copter else vopts.autopilot))
+    for name, value in sets:
+        _msg, reason = table.set(name, value)
+        if reason == "unknown_param":
+            names = ", ".join(s.name for s in specs)
+            raise ValueError(f"--param {name}: no such {vopts.personality} parameter ({names})")
+        if reason is not None:
+            raise ValueError(f"--param {name}={value:g}: refused ({reason.replace('_', ' ')})")
+    vopts.initial_params = tuple(sets)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.replay is not None:
         from sitl_stub.replay import run_replay
 
+        connect = (args.connect or [DEFAULT_CONNECT])[0]
         return run_replay(
-            args.replay, args.connect, args.speed or 1.0, args.system, args.json, print_line
+            args.replay, connect, args.speed or 1.0, args.system, args.json, print_line
         )
     if args.speed is not None or args.system is not None:
         sys.stderr.write(f"{PROG}: error: --speed and --system need --replay FILE.tlog\n")

@@ -17,6 +17,7 @@ import numpy as np
 from offboard.protocol import ids, modes
 from offboard.protocol.modes import Px4Main as Main
 from offboard.protocol.modes import Px4Sub as Sub
+from sitl_stub.params import INT32, Parameters, ParamSpec
 
 # MAV_RESULT
 ACCEPTED = ids.RESULT_ACCEPTED
@@ -46,6 +47,27 @@ FORCE_MAGIC = ids.ARM_FORCE_MAGIC
 
 custom_mode = modes.px4_custom_mode
 mode_name = modes.px4_mode_name
+
+# MAV_SEVERITY of the STATUSTEXTs the autopilots send
+SEVERITY_CRITICAL = 2
+SEVERITY_WARNING = 4
+SEVERITY_INFO = 6
+
+NAN_DEFAULT = 0.0
+CommandRule = tuple[tuple[int, ...], dict[int, float]]
+"""(params it uses that must be finite, {optional param: its default when NaN}), 0-based.
+
+MAVLink's rule: NaN in a param means "default"; in a required one, and inf or an
+out-of-range value anywhere it is used, the command is DENIED. Params not listed are unused:
+any value is accepted and ignored."""
+
+COMMANDS: dict[int, CommandRule] = {
+    CMD_COMPONENT_ARM_DISARM: ((0,), {1: 0.0}),
+    CMD_DO_SET_MODE: ((0, 1), {2: 0.0}),
+    CMD_NAV_LAND: ((), {}),
+    CMD_NAV_LOITER_UNLIM: ((), {}),
+}
+"""The PX4 commander's commands and the params each reads."""
 
 
 @dataclass(frozen=True)
@@ -81,14 +103,29 @@ class Demand:
 
 @dataclass
 class AutopilotParams:
-    """Commander timings (PX4 parameter names in brackets)."""
+    """Commander timings (PX4 parameter names in brackets; PARAM_SET changes them)."""
 
     offboard_loss_timeout_s: float = 1.0  # [COM_OF_LOSS_T]
     proof_of_life_window_s: float = 1.0
     proof_of_life_min_count: int = 2  # >= 2 Hz over the window
-    failsafe_hold_s: float = 3.0  # hold, then land
-    land_disarm_s: float = 0.5  # landed this long in a landing mode -> disarm
+    failsafe_hold_s: float = 3.0  # hold, then land [COM_FAIL_ACT_T]
+    land_disarm_s: float = 0.5  # landed this long in a landing mode -> disarm [COM_DISARM_LAND]
     land_speed_m_s: float = 0.7  # [MPC_LAND_SPEED]
+    offboard_loss_action: int = 0  # [COM_OBL_RC_ACT] 4 (Land): land at once; else hold, land
+    hover_thrust: float = 0.5  # [MPC_THR_HOVER] the vehicle's (read only: set from its model)
+    prearm_s: float = 0.0  # pre-arm checks pass this long after boot (health bit, arming)
+
+
+PARAM_SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("COM_DISARM_LAND", "land_disarm_s", lo=0.0, hi=20.0),
+    ParamSpec("COM_FAIL_ACT_T", "failsafe_hold_s", lo=0.0, hi=25.0),
+    ParamSpec("COM_OBL_RC_ACT", "offboard_loss_action", INT32, lo=0, hi=7),
+    ParamSpec("COM_OF_LOSS_T", "offboard_loss_timeout_s", lo=0.0, hi=60.0),
+    ParamSpec("MPC_LAND_SPEED", "land_speed_m_s", lo=0.1, hi=5.0),
+    ParamSpec("MPC_THR_HOVER", "hover_thrust", lo=0.1, hi=0.8, readonly=True),
+)
+"""PX4's names for the stub commander's tunables (sorted, as PX4 lists them)."""
+OBL_LAND = 4
 
 
 @dataclass
@@ -102,8 +139,14 @@ class Counters:
 class Autopilot:
     """The commander state machine. Starts disarmed, landed, in AUTO.LOITER (PX4's Hold)."""
 
+    AUTOPILOT_TYPE = ids.AUTOPILOT_PX4
+    NAME = "PX4"
+    COMMANDS = COMMANDS
+
     def __init__(self, params: AutopilotParams | None = None) -> None:
         self.p = params or AutopilotParams()
+        self.params = Parameters(PARAM_SPECS, self.p)
+        self.texts: list[tuple[int, str]] = []  # STATUSTEXTs to send: (MAV_SEVERITY, text)
         self.armed = False
         self.main: int = Main.AUTO
         self.sub: int = Sub.LOITER
@@ -149,6 +192,29 @@ class Autopilot:
     @property
     def mode_name(self) -> str:
         return mode_name(self.main, self.sub)
+
+    @property
+    def flying_external(self) -> bool:
+        """In the mode that flies SET_ATTITUDE_TARGET (OFFBOARD)."""
+        return self.main == Main.OFFBOARD
+
+    @property
+    def landing(self) -> bool:
+        return self.main == Main.AUTO and self.sub == Sub.LAND
+
+    def prearm_ok(self, now_us: int) -> bool:
+        """Pre-arm checks pass (SYS_STATUS health bit MAV_SYS_STATUS_PREARM_CHECK)."""
+        return now_us >= _us(self.p.prearm_s)
+
+    def on_set_mode_message(self, base_mode: int, custom: int, now_us: int) -> tuple[int, int]:
+        """SET_MODE (message 11) -> (command id of the ACK, MAV_RESULT): PX4 turns it into
+        DO_SET_MODE and answers as for that command."""
+        main, sub = modes.px4_mode(custom)
+        result = self.on_command(CMD_DO_SET_MODE, (float(base_mode), main, sub), now_us)
+        return CMD_DO_SET_MODE, DENIED if result is None else result
+
+    def _say(self, text: str, severity: int = SEVERITY_INFO) -> None:
+        self.texts.append((severity, text))
 
     @property
     def last_setpoint(self) -> Setpoint | None:
@@ -209,7 +275,14 @@ class Autopilot:
         self._enter(Main.AUTO, Sub.LOITER)
         return ACCEPTED
 
-    def update(self, now_us: int, landed: bool, pos_ned_m: np.ndarray, yaw_rad: float) -> None:
+    def update(
+        self,
+        now_us: int,
+        landed: bool,
+        pos_ned_m: np.ndarray,
+        yaw_rad: float,
+        vel_ned_m_s: np.ndarray | None = None,
+    ) -> None:
         """Advance the timers: offboard loss, failsafe hold -> land, landing -> disarm."""
         self._now_us = now_us
         self._landed = landed
@@ -221,7 +294,8 @@ class Autopilot:
                 self.failsafe = "hold"
                 self._failsafe_start_us = now_us
                 self._enter(Main.AUTO, Sub.LOITER, keep_failsafe=True)
-                if landed:
+                self._say("Failsafe: no offboard setpoints, holding", SEVERITY_CRITICAL)
+                if landed or self.p.offboard_loss_action == OBL_LAND:
                     self.failsafe = "land"
                     self._enter(Main.AUTO, Sub.LAND, keep_failsafe=True)
             else:
@@ -272,6 +346,7 @@ class Autopilot:
                 self._hold_pos = np.array(self._pos, dtype=float)
                 self._hold_yaw = self._yaw
             self.main, self.sub = main, (sub if main == Main.AUTO else 0)
+            self._say(f"Mode: {self.mode_name}")
         self.changed = True
 
     def _disarm(self) -> None:
@@ -279,6 +354,11 @@ class Autopilot:
         self.failsafe = None
         self._landed_since_us = None
         self.changed = True
+        self._say("Disarmed")
+
+    def _deny_arming(self, why: str, result: int = DENIED) -> int:
+        self._say(f"Arming denied: {why}", SEVERITY_CRITICAL)
+        return result
 
     def _arm_disarm(self, p1: float, p2: float, now_us: int) -> int:
         if not (math.isfinite(p1) and math.isfinite(p2)):
@@ -288,17 +368,20 @@ class Autopilot:
             if self.armed:
                 return ACCEPTED
             if not self._landed and not force:
-                return DENIED
+                return self._deny_arming("not landed")
             if self.main == Main.AUTO and self.sub == Sub.LAND:
-                return DENIED
+                return self._deny_arming("landing")
             if self.main == Main.OFFBOARD and not self.offboard_alive(now_us):
-                return TEMPORARILY_REJECTED
+                return self._deny_arming("no offboard signal", TEMPORARILY_REJECTED)
             if self.main in (Main.MANUAL, Main.ACRO, Main.STABILIZED):
-                return DENIED
+                return self._deny_arming("manual control lost")
+            if not self.prearm_ok(now_us) and not force:
+                return self._deny_arming("preflight checks not passed", TEMPORARILY_REJECTED)
             self.armed = True
             self._hold_pos = np.array(self._pos, dtype=float)
             self._hold_yaw = self._yaw
             self.changed = True
+            self._say("Armed by external command")
             return ACCEPTED
         if p1 == 0.0:
             if not self.armed:

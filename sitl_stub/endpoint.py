@@ -145,3 +145,17 @@ class UdpEndpoint:
 
     def close(self) -> None:
         self.sock.close()
+
+
+def poll_all(endpoints: list[UdpEndpoint], timeout: float) -> list[tuple[int, bytes, Address]]:
+    """Wait up to timeout s on all endpoints -> [(endpoint index, data, sender)]."""
+    socks = {ep.sock.fileno(): i for i, ep in enumerate(endpoints)}
+    try:
+        ready, _, _ = select.select(list(socks), [], [], timeout)
+    except (OSError, ValueError):
+        return []
+    got: list[tuple[int, bytes, Address]] = []
+    for fd in ready:
+        i = socks[fd]
+        got.extend((i, data, addr) for data, addr in endpoints[i].poll(0.0))
+    return got

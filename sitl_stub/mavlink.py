@@ -20,6 +20,7 @@ from offboard.protocol.framing import split_datagram as split_datagram
 from offboard.protocol.framing import strip_signature as strip_signature
 from offboard.protocol.signing import key_from_passphrase as key_from_passphrase
 
+ARDUPILOT_MESSAGE_IDS: frozenset[int] = frozenset(mavlink2.mavlink_map)
 REPLAY_NEW_STREAM_SLACK = 6_000_000  # 1 minute in 10 us units
 
 
@@ -27,9 +28,15 @@ class Codec:
     """Packs outgoing messages as (system, component) and decodes incoming packets."""
 
     def __init__(
-        self, system: int = 1, component: int = 1, key: bytes | None = None, link_id: int = 0
+        self,
+        system: int = 1,
+        component: int = 1,
+        key: bytes | None = None,
+        link_id: int = 0,
+        known_ids: frozenset[int] = COMMON_MESSAGE_IDS,
     ) -> None:
         self.key = key
+        self.known_ids = known_ids  # others are rejected as 'unknown_message' (PX4: common)
         self._tx = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
         self._rx = mavlink2.MAVLink(None)
         self._stream_ts: dict[tuple[int, int, int], int] = {}
@@ -63,7 +70,7 @@ class Codec:
             _, msg_id, src_sys, src_comp, iflags = framing.header(packet)
             if iflags & ~IFLAG_SIGNED:
                 return None, "bad_header"
-            if msg_id not in COMMON_MESSAGE_IDS:  # a PX4 vehicle knows the common set only
+            if msg_id not in self.known_ids:  # a PX4 vehicle knows the common set only
                 return None, "unknown_message"
             try:
                 msg = self._rx.decode(bytearray(packet))

@@ -48,6 +48,17 @@ class TruthWriter:
 
 
 @dataclass
+class PeerStats:
+    """Counters of one peer (an address that talked to the stub or that it sends to)."""
+
+    datagrams: int = 0  # datagrams received from it
+    accepted: int = 0  # messages from it accepted
+    rejected: int = 0  # messages and fragments from it rejected
+    commands: int = 0  # COMMAND_LONG / COMMAND_INT from it (each answered by one ACK)
+    sent: int = 0  # packets sent to it
+
+
+@dataclass
 class Stats:
     """Counters of a run; ``to_json`` gives the --json document."""
 
@@ -61,6 +72,15 @@ class Stats:
     link_duplicated_in: int = 0
     link_duplicated_out: int = 0
     lockstep_fallbacks: int = 0
+    pack_errors: int = 0
+    peers: dict[str, PeerStats] = field(default_factory=dict)
+
+    def peer(self, name: str) -> PeerStats:
+        """The counters of peer ``name`` ('udp HOST:PORT'), created on first use."""
+        got = self.peers.get(name)
+        if got is None:
+            got = self.peers[name] = PeerStats()
+        return got
 
     def reject(self, reason: str) -> None:
         self.packets_received += 1
@@ -85,7 +105,10 @@ class Stats:
             link_duplicated_in=self.link_duplicated_in,
             link_duplicated_out=self.link_duplicated_out,
             lockstep_fallbacks=self.lockstep_fallbacks,
+            pack_errors=self.pack_errors,
         )
+        if len(self.peers) > 1:  # one peer: the totals above are its counters
+            doc["peers"] = {name: vars(p).copy() for name, p in sorted(self.peers.items())}
         return doc
 
 

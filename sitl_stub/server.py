@@ -31,15 +31,24 @@ import numpy as np
 
 from offboard.protocol import ids, type_mask
 from sitl_stub.clock import Clock
-from sitl_stub.endpoint import Address, ConnectError, UdpEndpoint, parse_connect
+from sitl_stub.endpoint import Address, ConnectError, UdpEndpoint, parse_connect, poll_all
 from sitl_stub.faults import LinkFaults
-from sitl_stub.mavlink import Codec, mavlink2, split_datagram, strip_signature
+from sitl_stub.mavlink import (
+    ARDUPILOT_MESSAGE_IDS,
+    COMMON_MESSAGE_IDS,
+    Codec,
+    mavlink2,
+    split_datagram,
+    strip_signature,
+)
 from sitl_stub.records import Stats, TlogWriter, TruthWriter, write_json
 from sitl_stub.vehicle import TRUTH_COLUMNS, Vehicle, VehicleOptions
 
 __all__ = ["ConnectError", "Server", "ServerOptions", "parse_connect", "print_line"]
 
 RECEIVE_BUFFER_BYTES = 1 << 20
+# Replies that every peer is told (the vehicle's news); the others go to the asker only.
+BROADCAST_REPLIES = frozenset({ids.MSG_HEARTBEAT, ids.MSG_STATUSTEXT, ids.MSG_PARAM_VALUE})
 
 
 @dataclass
@@ -47,6 +56,7 @@ class ServerOptions:
     """How the vehicle is connected, paced and recorded."""
 
     connect: str = "udpout:127.0.0.1:14540"
+    gcs: tuple[str, ...] = ()  # more endpoints (--gcs, a second --connect): same telemetry
     lockstep: bool = False
     lockstep_timeout_s: float = 0.5
     lockstep_start_timeout_s: float = 3.0
@@ -62,12 +72,14 @@ class ServerOptions:
 
 class Outgoing(NamedTuple):
     """A packed packet on its way out: signed wire bytes, unsigned bytes for the tlog, and
-    whether it is a telemetry frame (primary) with its time_boot_ms."""
+    whether it is a telemetry frame (primary) with its time_boot_ms; to: (endpoint index,
+    address) of the one peer it answers, None for every peer."""
 
     wire: bytes
     clean: bytes
     primary: bool
     t_ms: int
+    to: tuple[int, Address] | None = None
 
 
 class Incoming(NamedTuple):
@@ -76,14 +88,23 @@ class Incoming(NamedTuple):
     data: bytes
     addr: Address
     stale: bool
+    ep: int = 0
 
 
 class Server:
-    """One stub vehicle on one UDP socket."""
+    """One stub vehicle on its UDP sockets (--connect, then each --gcs)."""
 
     def __init__(self, vopts: VehicleOptions, sopts: ServerOptions) -> None:
         self.sopts = sopts
-        self.endpoint = UdpEndpoint(sopts.connect, receive_buffer_bytes=RECEIVE_BUFFER_BYTES)
+        self.endpoints: list[UdpEndpoint] = []
+        try:
+            for url in (sopts.connect, *sopts.gcs):
+                self.endpoints.append(UdpEndpoint(url, receive_buffer_bytes=RECEIVE_BUFFER_BYTES))
+        except (ConnectError, OSError):
+            for ep in self.endpoints:
+                ep.close()
+            raise
+        self.endpoint = self.endpoints[0]
         self.kind = self.endpoint.kind
         self.local_address: Address = self.endpoint.local_address
         seeds = np.random.SeedSequence(sopts.seed).spawn(5)
@@ -94,7 +115,8 @@ class Server:
         self._in: LinkFaults[Incoming] = LinkFaults(s.drop, s.duplicate, s.latency_ms, rngs[3])
         # lockstep heartbeats on the wall clock draw their faults from a stream of their own
         self._out_wall: LinkFaults[Outgoing] = LinkFaults(s.drop, s.duplicate, 0.0, rngs[4])
-        self.codec = Codec(key=sopts.signing_key)
+        known = ARDUPILOT_MESSAGE_IDS if vopts.personality == "ardupilot" else COMMON_MESSAGE_IDS
+        self.codec = Codec(key=sopts.signing_key, known_ids=known)
         self.stats = Stats()
         self._stop = threading.Event()
         self._tlog: TlogWriter | None = None
@@ -119,10 +141,13 @@ class Server:
     # ---- public -------------------------------------------------------------------------
     def describe(self) -> str:
         """The one start-up line: where the vehicle listens or sends."""
-        where = self.endpoint.describe()
+        where = "; ".join(ep.describe() for ep in self.endpoints)
         clock = "lockstep" if self.sopts.lockstep else "real time"
         signing = ", signing" if self.sopts.signing_key is not None else ""
-        return f"sitl-stub: PX4-like vehicle sysid 1 compid 1 {where} (MAVLink 2, {clock}{signing})"
+        name = self.vehicle.autopilot.NAME
+        return (
+            f"sitl-stub: {name}-like vehicle sysid 1 compid 1 {where} (MAVLink 2, {clock}{signing})"
+        )
 
     def stop(self) -> None:
         """Ask the loop to end (thread-safe); records are flushed by run()."""
@@ -163,7 +188,8 @@ class Server:
             self._truth.close()
         if self.sopts.json_path is not None:
             write_json(self.sopts.json_path, self.summary())
-        self.endpoint.close()
+        for ep in self.endpoints:
+            ep.close()
 
     def summary(self) -> dict[str, Any]:
         a = self.vehicle.autopilot
@@ -176,6 +202,11 @@ class Server:
                 "mode": a.mode_name,
                 "armed": a.armed,
                 "lockstep": self.sopts.lockstep,
+                "autopilot": "ardupilot"
+                if a.AUTOPILOT_TYPE == ids.AUTOPILOT_ARDUPILOTMEGA
+                else "px4",
+                "params": a.params.as_dict(),
+                "param_sets": a.params.sets,
             }
         )
 
@@ -241,19 +272,36 @@ class Server:
             return ids.MSG_LOCAL_POSITION_NED
         return ids.MSG_ATTITUDE
 
-    def _send_all(self, msgs: list[mavlink2.MAVLink_message], reply: bool = False) -> None:
+    def _send_all(
+        self,
+        msgs: list[mavlink2.MAVLink_message],
+        reply: bool = False,
+        to: tuple[int, Address] | None = None,
+    ) -> None:
         for m in msgs:
-            self._send(m, reply=reply)
+            only = None if m.get_msgId() in BROADCAST_REPLIES else to
+            self._send(m, reply=reply, to=only)
 
-    def _send(self, msg: mavlink2.MAVLink_message, wall: bool = False, reply: bool = False) -> None:
+    def _send(
+        self,
+        msg: mavlink2.MAVLink_message,
+        wall: bool = False,
+        reply: bool = False,
+        to: tuple[int, Address] | None = None,
+    ) -> None:
         """Through the simulated link faults onto the wire. In lockstep, replies (ACKs and
         requested messages) and wall-clock heartbeats skip the latency: the simulated clock
         stands still while the vehicle waits for an answer, so they would never arrive."""
         faults = self._out_wall if wall else self._out
-        wire, clean = self.codec.pack(msg)
+        try:
+            wire, clean = self.codec.pack(msg)
+        except Exception:  # a field out of its wire range: a bug, counted, never fatal
+            self.stats.pack_errors += 1
+            return
         mid = msg.get_msgId()
         primary = mid == self._primary_id()
-        out = Outgoing(wire, clean, primary, getattr(msg, "time_boot_ms", 0) if primary else 0)
+        t_ms = getattr(msg, "time_boot_ms", 0) if primary else 0
+        out = Outgoing(wire, clean, primary, t_ms, to)
         if mid == ids.MSG_HEARTBEAT:
             self.clock.heartbeat_sent(time.monotonic())
         copies = faults.copies()
@@ -274,7 +322,17 @@ class Server:
             self._wire_out(out)
 
     def _wire_out(self, out: Outgoing) -> None:
-        if not self.endpoint.send(out.wire):
+        sent = 0
+        targets = (
+            [(i, a) for i, ep in enumerate(self.endpoints) for a in ep.peers()]
+            if out.to is None
+            else [out.to]
+        )
+        for i, addr in targets:
+            if self.endpoints[i].send_to(out.wire, addr):
+                sent += 1
+                self.stats.peer(self._peer_name(i, addr)).sent += 1
+        if not sent:
             return
         self.stats.packets_sent += 1
         if self._tlog is not None:
@@ -298,13 +356,16 @@ class Server:
             self._truth.flush()
 
     # ---- incoming -----------------------------------------------------------------------
-    def _poll(self, timeout: float) -> None:
-        for data, addr in self.endpoint.poll(timeout):
-            self._datagram_arrived(data, addr)
+    def _peer_name(self, ep: int, addr: Address) -> str:
+        return f"udp {addr[0]}:{addr[1]}"
 
-    def _datagram_arrived(self, data: bytes, addr: Address) -> None:
+    def _poll(self, timeout: float) -> None:
+        for ep, data, addr in poll_all(self.endpoints, timeout):
+            self._datagram_arrived(data, addr, ep)
+
+    def _datagram_arrived(self, data: bytes, addr: Address, ep: int = 0) -> None:
         if not self._in.active:
-            self._process_datagram(data, addr, answer=True)
+            self._process_datagram(data, addr, answer=True, ep=ep)
             return
         stale = False
         t_ms = None
@@ -325,14 +386,14 @@ class Server:
         # In lockstep only setpoints are delayed (commands would wait for a clock that waits).
         if self._in.latency_us > 0 and (not self.sopts.lockstep or t_ms is not None):
             for _ in range(copies):
-                self._in.hold(self.vehicle.t_us, Incoming(data, addr, stale))
+                self._in.hold(self.vehicle.t_us, Incoming(data, addr, stale, ep))
             return
         for _ in range(copies):
-            self._process_datagram(data, addr, answer=False, stale=stale)
+            self._process_datagram(data, addr, answer=False, stale=stale, ep=ep)
 
     def _release_in(self) -> None:
         for held in self._in.due(self.vehicle.t_us):
-            self._process_datagram(held.data, held.addr, answer=False, stale=held.stale)
+            self._process_datagram(held.data, held.addr, answer=False, stale=held.stale, ep=held.ep)
 
     def _peek_setpoint(self, data: bytes) -> int | None:
         """time_boot_ms of a valid-looking SET_ATTITUDE_TARGET in data (for lockstep), else None."""
@@ -348,21 +409,31 @@ class Server:
         return None
 
     def _process_datagram(
-        self, data: bytes, addr: Address, answer: bool, stale: bool | None = None
+        self,
+        data: bytes,
+        addr: Address,
+        answer: bool,
+        stale: bool | None = None,
+        ep: int = 0,
     ) -> None:
         """Frame, check, decode and apply one datagram; every piece is counted, none raises.
 
         answer: a valid setpoint in it may release the lockstep clock. stale: whether its
-        setpoint was judged stale on arrival (None: judge now).
+        setpoint was judged stale on arrival (None: judge now). ep: the endpoint it came in on.
+        Replies are sent even when the message is counted as rejected (a DENIED ACK).
         """
         self.stats.datagrams_received += 1
+        peer = self.stats.peer(self._peer_name(ep, addr))
+        peer.datagrams += 1
         for piece in split_datagram(data):
             if piece.reason is not None:
                 self.stats.reject(piece.reason)
+                peer.rejected += 1
                 continue
             msg, reason = self.codec.decode(piece.data)
             if msg is None:
                 self.stats.reject(reason or "bad_packet")
+                peer.rejected += 1
                 continue
             is_sp = msg.get_msgId() == ids.MSG_SET_ATTITUDE_TARGET
             if is_sp and (self.clock.is_stale(int(msg.time_boot_ms)) if stale is None else stale):
@@ -374,16 +445,23 @@ class Server:
                 replies, reason = self.vehicle.handle(msg)
             except Exception:  # the vehicle must outlive any input
                 replies, reason = [], "handler_error"
+            if msg.get_msgId() in (ids.MSG_COMMAND_LONG, ids.MSG_COMMAND_INT):
+                peer.commands += 1
             if reason is not None:
                 self.stats.reject(reason)
+                peer.rejected += 1
+                if replies and reason not in ("own_echo", "other_target"):
+                    self.endpoints[ep].heard_from(addr)
+                    self._send_all(replies, reply=True, to=(ep, addr))
                 continue
             self.stats.accept()
-            self.endpoint.heard_from(addr)
+            peer.accepted += 1
+            self.endpoints[ep].heard_from(addr)
             if self._tlog is not None:
                 self._tlog.write(self._log_us(), strip_signature(piece.data))
             if not self.clock.started:
                 self._start_clock()
-            self._send_all(replies, reply=True)
+            self._send_all(replies, reply=True, to=(ep, addr))
             if answer and is_sp:
                 self._answered(int(msg.time_boot_ms))
 

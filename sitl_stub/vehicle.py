@@ -3,6 +3,13 @@
 No sockets and no wall clock: ``handle(msg)`` takes a decoded MAVLink message and returns the
 replies; ``step()`` advances one physics step (integer microseconds) and returns the messages due
 then. The server owns the wire and decides when to call ``step``.
+
+The autopilot is a personality: PX4's commander (``sitl_stub.autopilot``) or ArduCopter's
+(``sitl_stub.ardupilot``); the vehicle does what both share: every COMMAND_LONG / COMMAND_INT
+answered by exactly one COMMAND_ACK (NaN in an optional param = its default; NaN/inf/out of
+range where used = DENIED; unknown = UNSUPPORTED; a handler bug = FAILED), PING, the parameter
+protocol over the personality's table, message intervals (SET/GET_MESSAGE_INTERVAL,
+REQUEST_DATA_STREAM), requested messages, and STATUSTEXT for the autopilot's news.
 """
 
 from __future__ import annotations
@@ -16,7 +23,9 @@ from offboard.config import Config
 from offboard.protocol import ids, type_mask
 from offboard.protocol.dialect import mavlink as mavlink2
 from sitl_stub import autopilot as ap
+from sitl_stub.ardupilot import ArduCopter, CopterParams
 from sitl_stub.flight import PositionController, RatePID, attitude_rates
+from sitl_stub.params import param_name
 from sitl_stub.physics import Plant, mix_prioritized
 from sitl_stub.sensors import Environment, Sensors
 
@@ -35,6 +44,14 @@ AUTOPILOT_VERSION = ids.MSG_AUTOPILOT_VERSION
 HOME_POSITION = ids.MSG_HOME_POSITION
 MESSAGE_INTERVAL = ids.MSG_MESSAGE_INTERVAL
 EXTENDED_SYS_STATE = ids.MSG_EXTENDED_SYS_STATE
+GLOBAL_POSITION_INT = mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT
+GPS_RAW_INT = mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT
+MSG_PING = mavlink2.MAVLINK_MSG_ID_PING
+MSG_SET_MODE = mavlink2.MAVLINK_MSG_ID_SET_MODE
+MSG_PARAM_REQUEST_LIST = mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_LIST
+MSG_PARAM_REQUEST_READ = mavlink2.MAVLINK_MSG_ID_PARAM_REQUEST_READ
+MSG_PARAM_SET = mavlink2.MAVLINK_MSG_ID_PARAM_SET
+MSG_REQUEST_DATA_STREAM = mavlink2.MAVLINK_MSG_ID_REQUEST_DATA_STREAM
 # Send order within one step: the position last, so that it closes a telemetry frame.
 STREAM_ORDER = (
     HEARTBEAT,
@@ -43,6 +60,8 @@ STREAM_ORDER = (
     EXTENDED_SYS_STATE,
     HOME_POSITION,
     AUTOPILOT_VERSION,
+    GPS_RAW_INT,
+    GLOBAL_POSITION_INT,
     ATTITUDE_TARGET,
     ATTITUDE_QUATERNION,
     ATTITUDE,
@@ -54,18 +73,29 @@ CMD_GET_MESSAGE_INTERVAL = ids.CMD_GET_MESSAGE_INTERVAL
 CMD_SET_MESSAGE_INTERVAL = ids.CMD_SET_MESSAGE_INTERVAL
 CMD_REQUEST_MESSAGE = ids.CMD_REQUEST_MESSAGE
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = ids.CMD_REQUEST_AUTOPILOT_CAPABILITIES
-# Parameters (0-based) each handled command reads; they must be finite.
-USED_PARAMS: dict[int, tuple[int, ...]] = {
-    ap.CMD_COMPONENT_ARM_DISARM: (0, 1),
-    ap.CMD_DO_SET_MODE: (0, 1, 2),
-    ap.CMD_NAV_LAND: (),
-    ap.CMD_NAV_LOITER_UNLIM: (),
-    CMD_SET_MESSAGE_INTERVAL: (0, 1),
-    CMD_GET_MESSAGE_INTERVAL: (0,),
-    CMD_REQUEST_MESSAGE: (0,),
-    CMD_REQUEST_AUTOPILOT_CAPABILITIES: (0,),
-    CMD_GET_HOME_POSITION: (),
+# The vehicle's own commands (both personalities) and the params each reads (ap.CommandRule).
+VEHICLE_COMMANDS: dict[int, ap.CommandRule] = {
+    CMD_SET_MESSAGE_INTERVAL: ((0, 1), {}),
+    CMD_GET_MESSAGE_INTERVAL: ((0,), {}),
+    CMD_REQUEST_MESSAGE: ((0,), {}),
+    CMD_REQUEST_AUTOPILOT_CAPABILITIES: ((), {}),
+    CMD_GET_HOME_POSITION: ((), {}),
 }
+MAX_MESSAGE_ID = (1 << 24) - 1  # MAVLink 2 message ids are 24 bits
+MAX_INTERVAL_US = (1 << 31) - 1  # MESSAGE_INTERVAL.interval_us is int32
+# REQUEST_DATA_STREAM (MAV_DATA_STREAM) -> the streams of it the vehicle has
+DATA_STREAMS: dict[int, tuple[int, ...]] = {
+    mavlink2.MAV_DATA_STREAM_EXTENDED_STATUS: (SYS_STATUS, GPS_RAW_INT),
+    mavlink2.MAV_DATA_STREAM_POSITION: (LOCAL_POSITION_NED, GLOBAL_POSITION_INT),
+    mavlink2.MAV_DATA_STREAM_EXTRA1: (ATTITUDE,),
+    mavlink2.MAV_DATA_STREAM_RAW_CONTROLLER: (ATTITUDE_TARGET,),
+}
+DATA_STREAMS[mavlink2.MAV_DATA_STREAM_ALL] = tuple(
+    m for ms in list(DATA_STREAMS.values()) for m in ms
+)
+PREARM_CHECK = mavlink2.MAV_SYS_STATUS_PREARM_CHECK
+EARTH_RADIUS_M = 6_378_137.0
+AUTOPILOTS = ("px4", "ardupilot")
 
 TRUTH_COLUMNS = (
     "t_s,pos_n_m,pos_e_m,pos_d_m,vel_n_m_s,vel_e_m_s,vel_d_m_s,roll_rad,pitch_rad,yaw_rad,"
@@ -89,6 +119,7 @@ _SENSORS = (
     | (1 << 25)  # AHRS, battery
 )
 PX4_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | 255  # v1.14.0 release
+ARDUCOPTER_VERSION = (4 << 24) | (6 << 16) | (2 << 8) | 255  # V4.6.2 release
 
 
 @dataclass
@@ -103,6 +134,9 @@ class VehicleOptions:
     process_noise: bool = True
     measurement_noise: bool = True
     autopilot: ap.AutopilotParams = field(default_factory=ap.AutopilotParams)
+    personality: str = "px4"  # or "ardupilot" (sitl-stub --autopilot)
+    copter: CopterParams = field(default_factory=CopterParams)
+    initial_params: tuple[tuple[str, float], ...] = ()  # PARAM_SETs applied at start
     home_lat_deg: float = 47.397742  # PX4 SITL default home
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
@@ -130,7 +164,22 @@ class Vehicle:
         self.plant = Plant(self.p)
         self.rate_pid = RatePID(self.p)
         self.pos_ctrl = PositionController(self.p)
-        self.autopilot = ap.Autopilot(opts.autopilot)
+        self.autopilot: ap.Autopilot | ArduCopter
+        if opts.personality == "ardupilot":
+            opts.copter.hover_thrust = self.p.hover_thrust
+            self.autopilot = ArduCopter(opts.copter, self.p.gravity_m_s2)
+            self.version = ARDUCOPTER_VERSION
+        elif opts.personality == "px4":
+            opts.autopilot.hover_thrust = self.p.hover_thrust
+            self.autopilot = ap.Autopilot(opts.autopilot)
+            self.version = PX4_VERSION
+        else:
+            raise ValueError(f"unknown autopilot {opts.personality!r} (use px4 or ardupilot)")
+        self.commands = {**VEHICLE_COMMANDS, **self.autopilot.COMMANDS}
+        for name, value in opts.initial_params:
+            _msg, reason = self.autopilot.params.set(name, value)
+            if reason is not None:
+                raise ValueError(f"parameter {name}={value:g}: {reason.replace('_', ' ')}")
         process_var = cfg.noise.process_var if opts.process_noise else (0.0,) * 6
         meas_var = cfg.noise.measurement_var if opts.measurement_noise else (0.0,) * 6
         self.env_us = frame_us(1.0 / cfg.dt_s)
@@ -162,6 +211,8 @@ class Vehicle:
             AUTOPILOT_VERSION: None,
             HOME_POSITION: 2_000_000,
             EXTENDED_SYS_STATE: 500_000,
+            GLOBAL_POSITION_INT: 200_000,
+            GPS_RAW_INT: 1_000_000,
         }
 
     # ---- the clock ----------------------------------------------------------------------
@@ -198,7 +249,9 @@ class Vehicle:
 
     def _update_autopilot(self) -> None:
         pl = self.plant
-        self.autopilot.update(self.t_us, pl.on_ground, pl.pos_ned_m, float(pl.euler_rad[2]))
+        self.autopilot.update(
+            self.t_us, pl.on_ground, pl.pos_ned_m, float(pl.euler_rad[2]), pl.vel_ned_m_s
+        )
 
     def _control(self) -> None:
         """Inner loops for the autopilot's demand -> rotor speed command."""
@@ -255,6 +308,30 @@ class Vehicle:
         mid = msg.get_msgId()
         if mid == ids.MSG_SET_ATTITUDE_TARGET:
             return [], self._setpoint(msg)
+        if mid in (ids.MSG_COMMAND_LONG, ids.MSG_COMMAND_INT):
+            try:
+                return self._command_message(msg)
+            except Exception:  # a bug: still exactly one ACK, and the vehicle lives on
+                ack = mavlink2.MAVLink_command_ack_message(
+                    msg.command, ap.FAILED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+                )
+                return [ack], "handler_error"
+        if mid == MSG_PING:
+            return self._ping(msg)
+        if mid in (MSG_PARAM_REQUEST_LIST, MSG_PARAM_REQUEST_READ, MSG_PARAM_SET):
+            return self._param(msg)
+        if mid == MSG_SET_MODE:
+            return self._set_mode_message(msg)
+        if mid == MSG_REQUEST_DATA_STREAM:
+            return [], self._request_data_stream(msg)
+        if mid == ids.MSG_TIMESYNC and msg.tc1 == 0:
+            return [mavlink2.MAVLink_timesync_message(self.t_us * 1000, msg.ts1)], None
+        return [], None
+
+    def _command_message(
+        self, msg: mavlink2.MAVLink_message
+    ) -> tuple[list[mavlink2.MAVLink_message], str | None]:
+        mid = msg.get_msgId()
         if mid == ids.MSG_COMMAND_LONG:
             params = (
                 msg.param1,
@@ -276,10 +353,72 @@ class Vehicle:
                 float(msg.y),
                 msg.z,
             )
-            return self._command(msg, msg.command, params)
-        if mid == ids.MSG_TIMESYNC and msg.tc1 == 0:
-            return [mavlink2.MAVLink_timesync_message(self.t_us * 1000, msg.ts1)], None
-        return [], None
+        return self._command(msg, msg.command, params)
+
+    def _ping(self, msg: mavlink2.MAVLink_message) -> tuple[list[mavlink2.MAVLink_message], None]:
+        """MAVLink's ping protocol: a request (target 0/0) is answered with the same seq and
+        time_usec, addressed to the sender; a PING addressed to us is an answer: ignored."""
+        if msg.target_system != 0 or msg.target_component != 0:
+            return [], None
+        reply = mavlink2.MAVLink_ping_message(
+            msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        return [reply], None
+
+    def _param(
+        self, msg: mavlink2.MAVLink_message
+    ) -> tuple[list[mavlink2.MAVLink_message], str | None]:
+        params = self.autopilot.params
+        mid = msg.get_msgId()
+        if mid == MSG_PARAM_REQUEST_LIST:
+            return params.all_messages(), None
+        name = param_name(msg.param_id)
+        if mid == MSG_PARAM_REQUEST_READ:
+            reply = params.read(name, int(msg.param_index))
+            return ([reply], None) if reply is not None else ([], "unknown_param")
+        value, reason = params.set(name, float(msg.param_value))
+        if reason is None:
+            self._say(f"Parameter {name} = {params.value(name):g}")
+        return ([value] if value is not None else []), reason
+
+    def _set_mode_message(
+        self, msg: mavlink2.MAVLink_message
+    ) -> tuple[list[mavlink2.MAVLink_message], str | None]:
+        command, result = self.autopilot.on_set_mode_message(
+            int(msg.base_mode), int(msg.custom_mode), self.t_us
+        )
+        ack = mavlink2.MAVLink_command_ack_message(
+            command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+        )
+        return [ack, *self._news()], None
+
+    def _request_data_stream(self, msg: mavlink2.MAVLink_message) -> str | None:
+        """REQUEST_DATA_STREAM: start (rate Hz > 0) or stop the stream group's messages."""
+        group = DATA_STREAMS.get(int(msg.req_stream_id))
+        if group is None:
+            return "unknown_stream"
+        defaults = self.default_intervals()
+        for mid in group:
+            if msg.start_stop == 0 or msg.req_message_rate == 0:
+                self.streams.set(mid, -1, self.t_us, defaults)
+            else:
+                self.streams.set(mid, 1e6 / msg.req_message_rate, self.t_us, defaults)
+        return None
+
+    def _say(self, text: str, severity: int = ap.SEVERITY_INFO) -> None:
+        self.autopilot.texts.append((severity, text))
+
+    def _news(self) -> list[mavlink2.MAVLink_message]:
+        """A HEARTBEAT if the mode or arming changed, and the autopilot's STATUSTEXTs."""
+        out = []
+        a = self.autopilot
+        if a.changed:
+            a.changed = False
+            out.append(self.heartbeat())
+        for severity, text in a.texts:
+            out.append(mavlink2.MAVLink_statustext_message(severity, text.encode()[:50]))
+        a.texts.clear()
+        return out
 
     def _setpoint(self, msg: mavlink2.MAVLink_message) -> str | None:
         mask = int(msg.type_mask)
@@ -322,56 +461,61 @@ class Vehicle:
                 command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
             )
 
-        used = USED_PARAMS.get(command)
-        if used is None:
+        rule = self.commands.get(command)
+        if rule is None:
             return [ack(ap.UNSUPPORTED)], None
-        if not all(math.isfinite(params[i]) for i in used):
+        required, optional = rule
+        if not all(math.isfinite(params[i]) for i in required):
             return [ack(ap.DENIED)], "non_finite"
+        p = list(params)
+        for i, default in optional.items():
+            if math.isnan(p[i]):
+                p[i] = default  # MAVLink: NaN = "use the default"
+            elif not math.isfinite(p[i]):
+                return [ack(ap.DENIED)], "non_finite"
+        params = tuple(p)
         extra: list[mavlink2.MAVLink_message] = []
         result: int | None
         if command == CMD_SET_MESSAGE_INTERVAL:
-            result = self.streams.set(
-                int(params[0]), params[1], self.t_us, self.default_intervals()
-            )
+            mid_f, iv_f = params[0], params[1]
+            if not _is_id(mid_f, MAX_MESSAGE_ID) or iv_f > MAX_INTERVAL_US:
+                result = ap.DENIED
+            else:
+                result = self.streams.set(int(mid_f), iv_f, self.t_us, self.default_intervals())
         elif command == CMD_GET_MESSAGE_INTERVAL:
-            mid = int(params[0])
-            if mid in self.streams.intervals:
+            mid = int(params[0]) if _is_id(params[0], 0xFFFF) else -1  # message_id is uint16
+            if mid < 0:
+                pass
+            elif mid in self.streams.intervals:
                 iv = self.streams.intervals[mid]
                 iv_us = -1 if iv is None else iv
                 extra.append(mavlink2.MAVLink_message_interval_message(mid, iv_us))
             else:
                 extra.append(mavlink2.MAVLink_message_interval_message(mid, 0))
-            result = ap.ACCEPTED
+            result = ap.ACCEPTED if mid >= 0 else ap.DENIED
         elif command in (
             CMD_REQUEST_MESSAGE,
             CMD_REQUEST_AUTOPILOT_CAPABILITIES,
             CMD_GET_HOME_POSITION,
         ):
             mid = {
-                CMD_REQUEST_MESSAGE: int(params[0]),
+                CMD_REQUEST_MESSAGE: int(params[0]) if _is_id(params[0], MAX_MESSAGE_ID) else -1,
                 CMD_REQUEST_AUTOPILOT_CAPABILITIES: AUTOPILOT_VERSION,
                 CMD_GET_HOME_POSITION: HOME_POSITION,
             }[command]
-            built = self.build(mid)
+            built = self.build(mid) if mid >= 0 else None
             result = ap.DENIED if built is None else ap.ACCEPTED
             if built is not None:
                 extra.append(built)
         else:
             result = self.autopilot.on_command(command, params, self.t_us)
-            if result is None:  # pragma: no cover - USED_PARAMS and the autopilot agree
+            if result is None:  # pragma: no cover - COMMANDS and the autopilot agree
                 result = ap.UNSUPPORTED
-        replies = [ack(result), *extra]
-        if self.autopilot.changed:
-            self.autopilot.changed = False
-            replies.append(self.heartbeat())
-        return replies, None
+        return [ack(result), *extra, *self._news()], None
 
     # ---- outgoing -----------------------------------------------------------------------
     def _emit(self) -> list[mavlink2.MAVLink_message]:
-        out = []
-        if self.autopilot.changed:  # mode/arming changed: tell at once, as well as at 1 Hz
-            self.autopilot.changed = False
-            out.append(self.heartbeat())
+        out = self._news()  # mode/arming changed: tell at once, as well as at 1 Hz
         for mid in self.streams.due(self.t_us):
             built = self.build(mid)
             if built is not None:
@@ -385,8 +529,7 @@ class Vehicle:
     def landed_state(self) -> int:
         if self.plant.on_ground:
             return ids.LANDED_STATE_ON_GROUND
-        a = self.autopilot
-        if a.main == ap.Main.AUTO and a.sub == ap.Sub.LAND:
+        if self.autopilot.landing:
             return ids.LANDED_STATE_LANDING
         return ids.LANDED_STATE_IN_AIR
 
@@ -394,7 +537,7 @@ class Vehicle:
         a = self.autopilot
         return mavlink2.MAVLink_heartbeat_message(
             ids.TYPE_QUADROTOR,
-            ids.AUTOPILOT_PX4,
+            a.AUTOPILOT_TYPE,
             a.base_mode,
             a.custom_mode,
             a.system_status,
@@ -420,13 +563,36 @@ class Vehicle:
             )
         if mid == ATTITUDE_TARGET:
             q = self.q_sp if self.q_sp is not None else pl.quat_wxyz
-            mask = self.sp_type_mask if self.autopilot.main == ap.Main.OFFBOARD else 0
+            mask = self.sp_type_mask if self.autopilot.flying_external else 0
             return mavlink2.MAVLink_attitude_target_message(
                 t_ms, mask, list(q), *self.rates_sp, self.thrust_cmd
             )
         if mid == SYS_STATUS:
+            health = _SENSORS | (PREARM_CHECK if self.autopilot.prearm_ok(self.t_us) else 0)
+            present = _SENSORS | PREARM_CHECK
             return mavlink2.MAVLink_sys_status_message(
-                _SENSORS, _SENSORS, _SENSORS, 200, 16200, -1, 100, 0, 0, 0, 0, 0, 0
+                present, present, health, 200, 16200, -1, 100, 0, 0, 0, 0, 0, 0
+            )
+        if mid == GLOBAL_POSITION_INT:
+            lat, lon, alt_mm = self.global_position()
+            v = pl.vel_ned_m_s
+            yaw_cdeg = round(math.degrees(float(pl.euler_rad[2])) % 360.0 * 100) % 36000
+            return mavlink2.MAVLink_global_position_int_message(
+                t_ms,
+                lat,
+                lon,
+                alt_mm,
+                round(-float(pl.pos_ned_m[2]) * 1000),
+                *(_i16(x * 100) for x in v),
+                yaw_cdeg,
+            )
+        if mid == GPS_RAW_INT:
+            lat, lon, alt_mm = self.global_position()
+            v = pl.vel_ned_m_s
+            speed = float(np.hypot(v[0], v[1]))
+            cog = round(math.degrees(math.atan2(v[1], v[0])) % 360.0 * 100) % 36000
+            return mavlink2.MAVLink_gps_raw_int_message(
+                self.t_us, 3, lat, lon, alt_mm, 80, 120, min(65534, round(speed * 100)), cog, 12
             )
         if mid == SYSTEM_TIME:
             return mavlink2.MAVLink_system_time_message(0, t_ms)
@@ -450,13 +616,24 @@ class Vehicle:
         if mid == AUTOPILOT_VERSION:
             caps = (
                 mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | mavlink2.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
             )
             return mavlink2.MAVLink_autopilot_version_message(
-                caps, PX4_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1, [0] * 18
+                caps, self.version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1, [0] * 18
             )
         return None
+
+    def global_position(self) -> tuple[int, int, int]:
+        """(lat degE7, lon degE7, alt AMSL mm) of the true position: home + local NED, flat."""
+        o = self.opts
+        n, e, d = (float(x) for x in self.plant.pos_ned_m)
+        lat = o.home_lat_deg + math.degrees(n / EARTH_RADIUS_M)
+        lon = o.home_lon_deg + math.degrees(
+            e / (EARTH_RADIUS_M * math.cos(math.radians(o.home_lat_deg)))
+        )
+        return round(lat * 1e7), round(lon * 1e7), round((o.home_alt_m - d) * 1000)
 
     def truth_row(self) -> list[str]:
         """One truth.csv row (strings, TRUTH_COLUMNS order) for now."""
@@ -511,3 +688,12 @@ class Streams:
             nxt = self.next_due[mid] + iv
             self.next_due[mid] = nxt if nxt > now_us else (now_us // iv + 1) * iv
         return out
+
+
+def _is_id(x: float, highest: int) -> bool:
+    """x is a whole number in 0..highest (a message id given as a float param)."""
+    return 0 <= x <= highest and x == int(x)
+
+
+def _i16(x: float) -> int:
+    return max(-32768, min(32767, round(x)))
