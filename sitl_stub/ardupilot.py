@@ -53,6 +53,8 @@ HOLD_MODES = (Mode.STABILIZE, Mode.ALT_HOLD, Mode.LOITER, Mode.POSHOLD, Mode.BRA
 SETTABLE = (*HOLD_MODES, *GUIDED_MODES, Mode.RTL, Mode.LAND)
 NOT_ARMABLE = (Mode.LAND, Mode.RTL, Mode.BRAKE)
 CLIMB_GAIN_1_S = 3.0  # vertical-speed error -> acceleration (climb-rate guided thrust)
+CLIMB_I_1_S = 0.5  # its integral (normalized thrust per m/s per s), as ArduPilot's VEL_Z PID
+CLIMB_I_MAX = 0.3
 
 
 @dataclass
@@ -107,6 +109,7 @@ class ArduCopter:
         self._hold_yaw = 0.0
         self._rtl_landing = False
         self._now_us = 0
+        self._climb_int = 0.0
 
     # ---- what the HEARTBEAT shows ---------------------------------------------------------
     @property
@@ -193,12 +196,21 @@ class ArduCopter:
         vel_ned_m_s: np.ndarray | None = None,
     ) -> None:
         """Advance the timers: GUID_TIMEOUT, RTL's landing, landing -> disarm."""
-        self._now_us = now_us
         self._landed = landed
         self._pos = pos_ned_m
         self._yaw = yaw_rad
         if vel_ned_m_s is not None:
             self._vel = vel_ned_m_s
+        dt_s = (now_us - self._now_us) / 1e6
+        self._now_us = now_us
+        climb = self._climb_setpoint()
+        if climb is None or not self.armed or landed:
+            self._climb_int = 0.0
+        else:
+            err_up = climb + float(self._vel[2])
+            self._climb_int = float(
+                np.clip(self._climb_int + CLIMB_I_1_S * err_up * dt_s, -CLIMB_I_MAX, CLIMB_I_MAX)
+            )
         if self.armed and self.flying_external and self._last_sp is not None:
             if not self.offboard_alive(now_us) and self.failsafe is None:
                 self.failsafe = "guid_timeout"
@@ -239,6 +251,17 @@ class ArduCopter:
         return ap.Demand("hold", pos_sp_ned_m=pos, yaw_sp_rad=self._hold_yaw)
 
     # ---- internals ------------------------------------------------------------------------
+    def _climb_setpoint(self) -> float | None:
+        """The climb rate (m/s up) the guided mode flies now, None if it flies thrust."""
+        sp = self._last_sp
+        if not self.flying_external or sp is None:
+            return None
+        if self.failsafe == "guid_timeout":
+            return 0.0
+        if self.p.guid_options & modes.GUID_OPTIONS_REAL_THRUST:
+            return None
+        return self._climb_rate(sp.thrust)
+
     def _climb_rate(self, thrust: float) -> float:
         """Guided thrust field read as a climb rate (m/s, up): 0.5 holds."""
         c = (thrust - 0.5) * 2.0
@@ -248,7 +271,7 @@ class ArduCopter:
         """Normalized thrust for a climb rate (m/s up), vertical-speed loop around hover."""
         err_up = climb_m_s - (-float(self._vel[2]))
         acc_up = CLIMB_GAIN_1_S * err_up
-        thrust = self.p.hover_thrust * (1.0 + acc_up / self.gravity_m_s2)
+        thrust = self.p.hover_thrust * (1.0 + acc_up / self.gravity_m_s2) + self._climb_int
         return float(np.clip(thrust, 0.0, 1.0))
 
     def _say(self, text: str, severity: int = ap.SEVERITY_INFO) -> None:

@@ -164,6 +164,12 @@ def refusal_text(r: Refused) -> str:
         return (
             f"the vehicle left {convert.offboard_label(r.kind)} before it was armed (now {r.mode})"
         )
+    if w == Why.GUID_OPTIONS:
+        return (
+            f"ArduPilot's GUID_OPTIONS is {r.value}: bit 3 (value 8) is not set, so it would "
+            "read our thrust as a climb rate (0.5 = hold); set GUID_OPTIONS to include 8 "
+            f"(e.g. param set GUID_OPTIONS {r.value | 8}) and fly again"
+        )
     if w == Why.STAYED:
         return (
             f"the vehicle stayed in {r.mode} {r.limit_s:g} s after "

@@ -53,6 +53,7 @@ class Why(StrEnum):
     LEFT_OFFBOARD = "left offboard"
     STAYED = "stayed"
     NOT_LANDED = "not landed"
+    GUID_OPTIONS = "GUID_OPTIONS bit 3 clear"  # ArduPilot would read our thrust as climb rate
 
 
 class Cause(StrEnum):
@@ -121,6 +122,7 @@ class Refused:
     packets: int = 0  # badly signed or unsigned packets counted
     unkeyed: bool = False  # the vehicle signs its packets and we have no key
     vehicle_said: str | None = None  # its last STATUSTEXT
+    value: int = 0  # GUID_OPTIONS as read back
 
 
 @dataclass(frozen=True)

@@ -49,6 +49,7 @@ class Trigger(StrEnum):
     BAD_SIGNATURES = "only badly signed packets"
     DEADLINE = "deadline passed"
     ALREADY_SAFE = "vehicle already holding, landing or disarmed"
+    THRUST_IS_CLIMB_RATE = "ArduPilot GUID_OPTIONS bit 3 clear"  # read back before arming
     STOP = "stop asked"
 
 
@@ -70,6 +71,9 @@ TRANSITIONS: dict[tuple[Phase, Trigger], frozenset[Phase]] = {
     (Phase.STREAMING, Trigger.DEADLINE): _REFUSED,
     (Phase.STREAMING, Trigger.TELEMETRY_STALE): _REFUSED,
     (Phase.STREAMING, Trigger.READY): _to(Phase.OFFBOARD),
+    (Phase.STREAMING, Trigger.THRUST_IS_CLIMB_RATE): _REFUSED,
+    (Phase.OFFBOARD, Trigger.THRUST_IS_CLIMB_RATE): _REFUSED,
+    (Phase.ARMING, Trigger.THRUST_IS_CLIMB_RATE): _REFUSED,
     (Phase.STREAMING, Trigger.STOP): _to(Phase.LEAVING, Phase.DONE),
     (Phase.OFFBOARD, Trigger.SHOWS_OFFBOARD): _to(Phase.ARMING),
     (Phase.OFFBOARD, Trigger.ACK_REFUSED): _REFUSED,

@@ -223,8 +223,22 @@ class Session:
         elif kind == "STATUSTEXT":
             self._event(VehicleText(convert.text_of(msg.text)))
         elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) == "GUID_OPTIONS":
-            self._event(GuidOptions(int(msg.param_value)))
+            self._guid_options(msg, now)
         return obs
+
+    def _guid_options(self, msg: Any, now: float) -> None:
+        """ArduPilot's GUID_OPTIONS read back: without bit 3 it would take our thrust for a
+        climb rate, so the session refuses before arming (after arming it only warns)."""
+        value = int(msg.param_value) if np.isfinite(msg.param_value) else 0
+        self._event(GuidOptions(value))
+        v = self.vehicle
+        if v is None or v.kind != convert.ARDUPILOT:
+            return
+        before_arming = (Phase.STREAMING, Phase.OFFBOARD, Phase.ARMING)
+        if value & convert.ARDUPILOT_GUID_OPTIONS_REAL_THRUST or self._phase not in before_arming:
+            return
+        refused = Refused(Why.GUID_OPTIONS, Step.STREAM, self._phase, value=value, mode=v.mode)
+        self._refuse(now, Trigger.THRUST_IS_CLIMB_RATE, refused)
 
     def _bad_data(self, msg: Any, now: float) -> None:
         self.counters.bad_packets += 1
