@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from offboard.protocol.dialect import mavlink as M
+from offboard.protocol.dialect import mavlink as M  # noqa: N812
 from sitl_stub import autopilot as ap
 from tests.test_stub_protocol import acks, command_long, gcs, make_vehicle
 
