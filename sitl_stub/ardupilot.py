@@ -67,7 +67,7 @@ class CopterParams:
     land_speed_m_s: float = 0.5  # [LAND_SPEED] cm/s
     speed_up_m_s: float = 2.5  # [WPNAV_SPEED_UP] cm/s
     speed_down_m_s: float = 1.5  # [WPNAV_SPEED_DN] cm/s
-    land_disarm_s: float = 0.5  # landed this long in LAND -> disarmed
+    land_disarm_s: float = 0.0  # landed in LAND -> disarmed at once (as the real SITL does)
     prearm_s: float = 0.0  # pre-arm checks pass this long after boot
 
 

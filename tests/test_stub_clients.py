@@ -15,10 +15,10 @@ from pathlib import Path
 import pytest
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
-from offboard.demo import free_udp_port  # noqa: E402
-from tests.stub_helpers import StubProcess  # noqa: E402
+from offboard.demo import free_udp_port
+from tests.stub_helpers import StubProcess
 
 CLIENT = Path(__file__).parent / "clients" / "spec_client.py"
 ENV = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}

@@ -21,7 +21,7 @@ import sys
 import time
 
 os.environ["MAVLINK20"] = "1"
-from pymavlink import mavutil  # noqa: E402
+from pymavlink import mavutil
 
 NAN = float("nan")
 
