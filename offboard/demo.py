@@ -23,6 +23,7 @@ from offboard.fly import (
 )
 
 EXIT_STUB = 1
+LOCKSTEP_PATIENCE_S = 5.0  # wall s the stub (and our session clock) wait before running alone
 
 
 def free_udp_port() -> int:
@@ -50,7 +51,9 @@ def stub_command(
         str(log_dir / "vehicle.json"),
     ]
     if lockstep:
-        cmd.append("--lockstep")
+        # a loaded machine may pause either program for a while: the stub then waits for our
+        # answer instead of free-running, so the same seed flies the same flight
+        cmd += ["--lockstep", "--lockstep-timeout-s", str(LOCKSTEP_PATIENCE_S)]
     return cmd + list(extra or [])
 
 

@@ -68,6 +68,7 @@ class FlyOptions:
     controller_factory: Callable[[Config, np.ndarray, int], CommandSource] | None = None
     progress_period_s: float = 1.0  # vehicle seconds between progress lines
     lockstep: bool = False  # the vehicle is a lockstep simulator: timers on its clock
+    lockstep_stall_s: float = 2.0  # lockstep: wall s without telemetry before the wall drives
 
 
 @dataclass
@@ -351,7 +352,7 @@ def _loop(
     which samples were answered (docs/flying.md).
     """
     perf = time.perf_counter
-    clock = SessionClock(opts.lockstep, time.monotonic())
+    clock = SessionClock(opts.lockstep, time.monotonic(), stall_s=opts.lockstep_stall_s)
 
     def mono() -> float:
         return clock.now(time.monotonic())

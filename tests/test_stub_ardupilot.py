@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import math
 
+from test_stub_protocol import acks, command_long, gcs, make_vehicle
+
 from offboard.protocol.dialect import mavlink as M  # noqa: N812
 from sitl_stub import autopilot as ap
-from tests.test_stub_protocol import acks, command_long, gcs, make_vehicle
 
 NAN = math.nan
 

@@ -16,9 +16,9 @@ import pytest
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil
+from stub_helpers import StubProcess
 
 from offboard.demo import free_udp_port
-from tests.stub_helpers import StubProcess
 
 CLIENT = Path(__file__).parent / "clients" / "spec_client.py"
 ENV = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}

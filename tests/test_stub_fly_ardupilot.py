@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import json
 
+from test_fly_e2e import FLIGHT_TIMEOUT_S, Stub, fly, summary
+
 from offboard.demo import free_udp_port
-from tests.test_fly_e2e import FLIGHT_TIMEOUT_S, Stub, fly, summary
 
 
 def test_fly_flies_the_ardupilot_personality(tmp_path):

@@ -18,6 +18,7 @@ from offboard.config import PAPER_TARGET_NED_M
 from offboard.controller import make_controller
 from offboard.demo import (
     EXIT_STUB,
+    LOCKSTEP_PATIENCE_S,
     free_udp_port,
     plot_flight,
     start_stub,
@@ -62,6 +63,7 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_STUB
     opts.log_dir = log_dir
     opts.lockstep = args.lockstep
+    opts.lockstep_stall_s = LOCKSTEP_PATIENCE_S
     # The controller is built (and its kernel compiled) before the stub starts its clock.
     controller = make_controller(opts.cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed)
     opts.controller_factory = lambda cfg, target, seed: controller
