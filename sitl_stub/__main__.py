@@ -6,8 +6,9 @@ from __future__ import annotations
 import argparse
 import copy
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 from offboard.cli.args import (
     OneLineParser,
@@ -62,13 +63,110 @@ def _home(text: str) -> tuple[float, float, float]:
     return lat, lon, alt
 
 
+def _knobs() -> tuple[tuple[str, Callable[[str], Any], Any, str, str], ...]:
+    """The stub's numeric knobs: (flag, argparse type, default, metavar, help)."""
+    positive, prob, nonneg = positive_float, probability, non_negative_float
+    return (
+        (
+            "--home",
+            _home,
+            (47.397742, 8.545594, 488.0),
+            "LAT,LON,ALT",
+            "home (deg, deg, m AMSL) of HOME_POSITION / GLOBAL_POSITION_INT "
+            "(default PX4 SITL's 47.397742,8.545594,488)",
+        ),
+        (
+            "--prearm-s",
+            non_negative_float,
+            0.0,
+            "S",
+            "pre-arm checks pass this long after boot (SYS_STATUS health bit; 0)",
+        ),
+        (
+            "--rate-hz",
+            positive,
+            100.0,
+            "HZ",
+            "LOCAL_POSITION_NED and ATTITUDE rate, and the lockstep frame (100)",
+        ),
+        ("--physics-hz", positive, 1000.0, "HZ", "RK4 integration rate (1000)"),
+        ("--seed", integer, 0, "INT", "seed of all randomness (0)"),
+        ("--wind", parse_vec3, (0.0, 0.0, 0.0), "N,E,D", "steady wind, m/s NED"),
+        ("--gust", nonneg, 0.0, "M_S", "gust standard deviation, m/s (Gauss-Markov, 2 s)"),
+        ("--drop", prob, 0.0, "P", "packet loss probability"),
+        ("--latency-ms", nonneg, 0.0, "MS", "one-way link latency each way, ms (simulated time)"),
+        ("--duplicate", prob, 0.0, "P", "packet duplication probability"),
+        (
+            "--offboard-loss-timeout",
+            positive,
+            1.0,
+            "S",
+            "no valid setpoint this long in OFFBOARD -> failsafe (1.0, COM_OF_LOSS_T)",
+        ),
+        (
+            "--failsafe-hold-s",
+            nonneg,
+            3.0,
+            "S",
+            "failsafe: hold this long, then land and disarm (3.0)",
+        ),
+        (
+            "--lockstep-timeout-s",
+            positive,
+            0.5,
+            "S",
+            "lockstep: wall time to wait for an answer before free-running (0.5)",
+        ),
+    )
+
+
+def _options() -> tuple[tuple[str, Callable[[str], Any], str, str], ...]:
+    """The stub's optional values without a default: (flag, argparse type, metavar, help)."""
+    positive = positive_float
+    return (
+        (
+            "--config",
+            Path,
+            "FILE.toml",
+            "offboard config: [vehicle] = the TRUE parameters, [noise] = default noise",
+        ),
+        ("--duration", positive, "S", "end after S simulated seconds"),
+        ("--log", Path, "DIR", "write DIR/vehicle.tlog and DIR/truth.csv"),
+        ("--json", Path, "PATH", "write counters as JSON on exit"),
+        (
+            "--replay",
+            Path,
+            "FILE.tlog",
+            "play this tlog's vehicle telemetry at the recorded timing instead of "
+            "flying (commands are ACKed, setpoints only counted)",
+        ),
+        ("--speed", positive, "X", "--replay: play X times faster (default 1)"),
+        (
+            "--system",
+            integer,
+            "ID",
+            "--replay: the system to play (default: the first autopilot that "
+            "sends LOCAL_POSITION_NED)",
+        ),
+    )
+
+
+def _switches() -> tuple[tuple[str, str], ...]:
+    """The stub's on/off flags: (flag, help)."""
+    return (
+        ("--no-noise", "no process and no measurement noise"),
+        ("--no-process-noise", "no process noise"),
+        ("--no-measurement-noise", "no measurement noise"),
+        ("--lockstep", "simulated time advances one telemetry period per answering setpoint"),
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = OneLineParser(
         prog=PROG,
         description="A PX4-like stub quadcopter (the paper's dynamics) "
         "speaking MAVLink 2 over UDP, for testing offboard controllers without PX4.",
     )
-    positive, prob, nonneg = positive_float, probability, non_negative_float
     p.add_argument(
         "--connect",
         type=_connect,
@@ -103,120 +201,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="set a parameter of the personality at start, as PARAM_SET would "
         "(e.g. GUID_OPTIONS=8); repeatable",
     )
-    p.add_argument(
-        "--home",
-        type=_home,
-        default=(47.397742, 8.545594, 488.0),
-        metavar="LAT,LON,ALT",
-        help="home (deg, deg, m AMSL) of HOME_POSITION / GLOBAL_POSITION_INT "
-        "(default PX4 SITL's 47.397742,8.545594,488)",
-    )
-    p.add_argument(
-        "--prearm-s",
-        type=non_negative_float,
-        default=0.0,
-        metavar="S",
-        help="pre-arm checks pass this long after boot (SYS_STATUS health bit; 0)",
-    )
-    p.add_argument(
-        "--rate-hz",
-        type=positive,
-        default=100.0,
-        metavar="HZ",
-        help="LOCAL_POSITION_NED and ATTITUDE rate, and the lockstep frame (100)",
-    )
-    p.add_argument(
-        "--physics-hz",
-        type=positive,
-        default=1000.0,
-        metavar="HZ",
-        help="RK4 integration rate (1000)",
-    )
-    p.add_argument(
-        "--config",
-        type=Path,
-        metavar="FILE.toml",
-        help="offboard config: [vehicle] = the TRUE parameters, [noise] = default noise",
-    )
-    p.add_argument(
-        "--seed", type=integer, default=0, metavar="INT", help="seed of all randomness (0)"
-    )
-    p.add_argument("--no-noise", action="store_true", help="no process and no measurement noise")
-    p.add_argument("--no-process-noise", action="store_true", help="no process noise")
-    p.add_argument("--no-measurement-noise", action="store_true", help="no measurement noise")
-    p.add_argument(
-        "--wind",
-        type=parse_vec3,
-        default=(0.0, 0.0, 0.0),
-        metavar="N,E,D",
-        help="steady wind, m/s NED",
-    )
-    p.add_argument(
-        "--gust",
-        type=nonneg,
-        default=0.0,
-        metavar="M_S",
-        help="gust standard deviation, m/s (Gauss-Markov, 2 s)",
-    )
-    p.add_argument("--drop", type=prob, default=0.0, metavar="P", help="packet loss probability")
-    p.add_argument(
-        "--latency-ms",
-        type=nonneg,
-        default=0.0,
-        metavar="MS",
-        help="one-way link latency each way, ms (simulated time)",
-    )
-    p.add_argument(
-        "--duplicate", type=prob, default=0.0, metavar="P", help="packet duplication probability"
-    )
-    p.add_argument(
-        "--offboard-loss-timeout",
-        type=positive,
-        default=1.0,
-        metavar="S",
-        help="no valid setpoint this long in OFFBOARD -> failsafe (1.0, COM_OF_LOSS_T)",
-    )
-    p.add_argument(
-        "--failsafe-hold-s",
-        type=nonneg,
-        default=3.0,
-        metavar="S",
-        help="failsafe: hold this long, then land and disarm (3.0)",
-    )
-    p.add_argument(
-        "--lockstep",
-        action="store_true",
-        help="simulated time advances one telemetry period per answering setpoint",
-    )
-    p.add_argument(
-        "--lockstep-timeout-s",
-        type=positive,
-        default=0.5,
-        metavar="S",
-        help="lockstep: wall time to wait for an answer before free-running (0.5)",
-    )
-    p.add_argument("--duration", type=positive, metavar="S", help="end after S simulated seconds")
-    p.add_argument(
-        "--log", type=Path, metavar="DIR", help="write DIR/vehicle.tlog and DIR/truth.csv"
-    )
-    p.add_argument("--json", type=Path, metavar="PATH", help="write counters as JSON on exit")
-    p.add_argument(
-        "--replay",
-        type=Path,
-        metavar="FILE.tlog",
-        help="play this tlog's vehicle telemetry at the recorded timing instead of "
-        "flying (commands are ACKed, setpoints only counted)",
-    )
-    p.add_argument(
-        "--speed", type=positive, metavar="X", help="--replay: play X times faster (default 1)"
-    )
-    p.add_argument(
-        "--system",
-        type=integer,
-        metavar="ID",
-        help="--replay: the system to play (default: the first autopilot that "
-        "sends LOCAL_POSITION_NED)",
-    )
+    for flag, kind, default, metavar, text in _knobs():
+        p.add_argument(flag, type=kind, default=default, metavar=metavar, help=text)
+    for flag, kind, metavar, text in _options():
+        p.add_argument(flag, type=kind, metavar=metavar, help=text)
+    for flag, text in _switches():
+        p.add_argument(flag, action="store_true", help=text)
     sign = p.add_mutually_exclusive_group()
     sign.add_argument(
         "--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes)"

@@ -97,17 +97,19 @@ class SessionSettings:
 
 @dataclass
 class Counters:
-    """What the session counted: setpoints sent (keep-alive resends and stale-telemetry hovers
-    among them), COMMAND_LONGs sent and ACKs received (by result name), packets that did not
-    decode, and signature rejections (wrongly signed, or unsigned while we sign)."""
+    """What the session counted (bad_signatures: wrongly signed; unsigned_rejected: unsigned
+    while we sign)."""
 
     setpoints: int = 0
+    """SET_ATTITUDE_TARGETs sent, of which:"""
     keepalive_resends: int = 0
     stale_hovers: int = 0
     commands_long: int = 0
+    """COMMAND_LONGs sent (retries included), answered by:"""
     acks: int = 0
     results: dict[str, int] = field(default_factory=dict)
     bad_packets: int = 0
+    """Packets that did not decode, of which signature rejections:"""
     bad_signatures: int = 0
     unsigned_rejected: int = 0
 
