@@ -1,21 +1,32 @@
 """``offboard compare``: fly every controller on every scenario and seed headless; tabulate.
 
 All controllers meet the same truth model, noise, gusts and lost samples for a seed (see
-``simulate``). Per controller and scenario the JSON holds ``reached_fraction`` and, for every
-other figure, ``{"mean": .., "worst": ..}`` over the seeds, worst being the largest value; a seed
-that never reached counts the scenario's duration as its time_to_target_s.
+``simulate``). Per controller and scenario the JSON holds ``reached_fraction`` with its 95 %
+Wilson ``reached_interval`` and, for every other figure, ``{"mean": .., "worst": ..,
+"interval": [low, high]}`` over the seeds, worst being the largest value, interval the 95 %
+bootstrap interval of the mean (``offboard.stats``); a seed that never reached counts the
+scenario's duration as its time_to_target_s. Controllers are compared pairwise seed by seed
+(Wilcoxon signed-rank) on PAIRED_FIGURES.
+
+Each flight is a pure function ``fly(config, flight, duration)`` -> figures, run by an
+``Executor``: in this process, a local process pool, a local dask cluster, or a running
+dask.distributed cluster (``--scheduler``), with the same figures on each.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from concurrent.futures import ProcessPoolExecutor
+import time
+import uuid
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 import numpy as np
 
+from offboard import stats
 from offboard.config import Config, with_overrides
 from offboard.control.reference import Reference
 from offboard.metrics import rms, saturated_fraction, total_variation_per_s
@@ -31,6 +42,8 @@ FIGURES = (
     "input_total_variation",
     "controller_step_ms",
 )
+PAIRED_FIGURES = ("time_to_target_s", "rms_path_error_m")
+"""The figures compared between controllers seed by seed (Wilcoxon signed-rank)."""
 PATH_STRIDE = 5  # keep every 5th truth sample of the paths that are plotted
 
 
@@ -91,19 +104,229 @@ def fly(cfg: Config, flight: Flight, duration_s: float | None = None) -> dict[st
     return out
 
 
-def _fly_task(task: tuple[Config, Flight, float | None]) -> dict[str, Any]:
+FlightTask = tuple[Config, Flight, float | None]
+"""The arguments of one call of ``fly``: everything a worker needs, picklable."""
+Progress = Callable[[int, int], None]
+"""``progress(done, total)``, called as flights finish."""
+EXECUTORS = ("pool", "dask")
+DEFAULT_EXECUTOR = "pool"
+"""What ``--jobs J`` (J > 1) runs on without ``--scheduler``: a process pool, measured faster
+than a local dask cluster for small sweeps (docs/benchmarks.md, "Executors")."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Executor:
+    """Where the flights of a sweep run.
+
+    scheduler: the address of a running dask.distributed scheduler (``tcp://HOST:8786``): the
+    flights go to its workers. Otherwise jobs = 1 flies them in this process, and jobs > 1 in
+    ``jobs`` processes on this machine: a process pool (kind "pool") or a dask LocalCluster on
+    loopback (kind "dask"). On dask, a flight that raised is retried ``retries`` times, and the
+    flights of a worker that died are rescheduled on the others by the scheduler
+    (``distributed.scheduler.allowed-failures``, default 3 deaths per flight).
+    """
+
+    jobs: int = 1
+    scheduler: str | None = None
+    kind: str = DEFAULT_EXECUTOR
+    retries: int = 2
+
+    def __post_init__(self) -> None:
+        if self.jobs < 1:
+            raise ValueError(f"jobs must be at least 1, got {self.jobs}")
+        if self.kind not in EXECUTORS:
+            raise ValueError(f"executor must be one of {', '.join(EXECUTORS)}, got {self.kind!r}")
+
+    @property
+    def uses_dask(self) -> bool:
+        return self.scheduler is not None or (self.jobs > 1 and self.kind == "dask")
+
+    def describe(self) -> str:
+        if self.scheduler is not None:
+            return f"dask scheduler {self.scheduler}"
+        if self.jobs == 1:
+            return "1 process"
+        return f"{self.jobs} {'local dask workers' if self.kind == 'dask' else 'processes'}"
+
+
+class SchedulerUnreachableError(OSError):
+    """The dask scheduler of --scheduler did not answer; the message says which and why."""
+
+
+def _fly_task(task: FlightTask) -> dict[str, Any]:
     return fly(*task)
 
 
-def aggregate(per_seed: list[dict[str, Any]]) -> dict[str, Any]:
-    """{reached_fraction, FIGURE: {mean, worst}} over the seeds' figures."""
+def run_flights(
+    tasks: Sequence[FlightTask],
+    executor: Executor | None = None,
+    progress: Progress | None = None,
+) -> list[dict[str, Any]]:
+    """Fly every task on the executor; the figures in the order of tasks.
+
+    Results stream back as they finish (``progress(done, total)`` after each); the figures of a
+    task do not depend on where or in which order it ran (``fly`` is a pure function of its
+    arguments, apart from the wall-clock ``controller_step_ms``).
+    """
+    ex = executor or Executor()
+    figures: list[dict[str, Any] | None] = [None] * len(tasks)
+    done = 0
+
+    def finished(i: int, fig: dict[str, Any]) -> None:
+        nonlocal done
+        figures[i] = fig
+        done += 1
+        if progress:
+            progress(done, len(tasks))
+
+    if ex.uses_dask:
+        _run_on_dask(tasks, ex, finished)
+    elif ex.jobs <= 1 or len(tasks) <= 1:
+        for i, task in enumerate(tasks):
+            finished(i, _fly_task(task))
+    else:
+        with ProcessPoolExecutor(max_workers=min(ex.jobs, len(tasks))) as pool:
+            futures = {pool.submit(_fly_task, task): i for i, task in enumerate(tasks)}
+            for fut in as_completed(futures):
+                finished(futures[fut], fut.result())
+    return [f for f in figures if f is not None]
+
+
+def _run_on_dask(
+    tasks: Sequence[FlightTask], ex: Executor, finished: Callable[[int, dict[str, Any]], None]
+) -> None:
+    import logging
+
+    from distributed import Client, LocalCluster
+    from distributed import as_completed as dask_as_completed
+
+    cluster = None
+    if ex.scheduler is not None:
+        try:
+            client = Client(ex.scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise SchedulerUnreachableError(
+                f"cannot reach dask scheduler {ex.scheduler}: {exc}"
+            ) from None
+    else:
+        cluster = LocalCluster(
+            n_workers=ex.jobs,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
+        client = Client(cluster)
+    try:
+        run = uuid.uuid4().hex[:8]
+        futures = {
+            client.submit(_fly_task, task, key=f"flight-{run}-{i}", retries=ex.retries): i
+            for i, task in enumerate(tasks)
+        }
+        for fut in dask_as_completed(futures):
+            finished(futures[fut], fut.result())
+            fut.release()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+class ProgressLine:
+    """``done/total flights, elapsed, ETA`` rewritten in place on a terminal (nothing elsewhere).
+
+    The ETA is the mean time per finished flight so far times the flights left.
+    """
+
+    def __init__(self, stream: TextIO, enabled: bool, what: str = "flights") -> None:
+        self.stream, self.enabled, self.what = stream, enabled, what
+        self.t0 = time.perf_counter()
+        self.shown = False
+
+    def __call__(self, done: int, total: int) -> None:
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.t0
+        eta = elapsed / done * (total - done) if done else math.nan
+        self.stream.write(
+            f"\r{done}/{total} {self.what}, {_duration(elapsed)} elapsed, ETA {_duration(eta)}  "
+        )
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\n")
+            self.stream.flush()
+            self.shown = False
+
+
+def _duration(s: float) -> str:
+    if not math.isfinite(s):
+        return "?"
+    s = round(s)
+    return f"{s // 60}:{s % 60:02d}" if s >= 60 else f"{s} s"
+
+
+def aggregate(per_seed: list[dict[str, Any]], seed: int = stats.BOOTSTRAP_SEED) -> dict[str, Any]:
+    """{reached_fraction, reached_interval, FIGURE: {mean, worst, interval}} over the seeds.
+
+    reached_interval: 95 % Wilson interval of the fraction; interval: 95 % bootstrap interval of
+    the mean (resampled with a generator seeded by ``seed``; None with one seed).
+    """
+    reached = [bool(f["reached"]) for f in per_seed]
     out: dict[str, Any] = {
-        "reached_fraction": float(np.mean([f["reached"] for f in per_seed])),
+        "reached_fraction": float(np.mean(reached)),
+        "reached_interval": stats.reached_interval(sum(reached), len(reached)),
     }
     for name in FIGURES:
         values = np.array([f[name] for f in per_seed], dtype=float)
-        out[name] = {"mean": float(np.mean(values)), "worst": float(np.max(values))}
+        out[name] = {
+            "mean": float(np.mean(values)),
+            "worst": float(np.max(values)),
+            "interval": stats.mean_interval(values, seed),
+        }
     return out
+
+
+def paired_tests(
+    per_seed: dict[str, dict[str, list[dict[str, Any]]]],
+    figures: Sequence[str] = PAIRED_FIGURES,
+) -> dict[str, dict[str, dict[str, Any]]]:
+    """Wilcoxon signed-rank test of every pair of controllers on the same seeds, per scenario.
+
+    ``{scenario: {"A vs B": {figure: PairedTest.as_dict()}}}``; median_difference is A - B.
+    """
+    controllers = list(per_seed)
+    out: dict[str, dict[str, dict[str, Any]]] = {}
+    scenarios = list(per_seed[controllers[0]]) if controllers else []
+    for sc in scenarios:
+        out[sc] = {}
+        for i, a in enumerate(controllers):
+            for b in controllers[i + 1 :]:
+                fa, fb = per_seed[a][sc], per_seed[b][sc]
+                if [f["seed"] for f in fa] != [f["seed"] for f in fb]:
+                    raise ValueError(f"{a} and {b} were not flown on the same seeds in {sc}")
+                out[sc][f"{a} vs {b}"] = {
+                    name: stats.paired_wilcoxon(
+                        [f[name] for f in fa], [f[name] for f in fb]
+                    ).as_dict()
+                    for name in figures
+                }
+    return out
+
+
+@dataclasses.dataclass
+class Comparison:
+    """What a sweep gives: results[controller][scenario] (``aggregate``), per_seed figures in
+    seed order (each with its ``seed``; no path), paired[scenario]["A vs B"][figure]
+    (``paired_tests``) and paths[controller][scenario] (first seed, (T, 3) NED m, if kept)."""
+
+    results: dict[str, dict[str, Any]]
+    per_seed: dict[str, dict[str, list[dict[str, Any]]]]
+    paired: dict[str, dict[str, dict[str, Any]]]
+    paths: dict[str, dict[str, list[Any]]]
 
 
 def run_comparison(
@@ -111,47 +334,37 @@ def run_comparison(
     controllers: list[str],
     scenarios: list[Scenario],
     seeds: list[int],
-    jobs: int = 1,
+    executor: Executor | int = 1,
     duration_s: float | None = None,
     keep_paths: bool = False,
-    progress: Any = None,
-) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, list[Any]]]]:
-    """Fly everything; (results[controller][scenario], paths[controller][scenario]).
-
-    Paths (first seed only) are kept when keep_paths. ``progress(done, total)`` is called as
-    flights finish.
-    """
+    progress: Progress | None = None,
+) -> Comparison:
+    """Fly every controller on every scenario and seed on the executor (an int: that many local
+    jobs on the default executor). Paths (first seed only) are kept when keep_paths."""
+    ex = executor if isinstance(executor, Executor) else Executor(jobs=executor)
     flights = [
         Flight(c, sc, seed, keep_paths and seed == seeds[0])
         for c in controllers
         for sc in scenarios
         for seed in seeds
     ]
-    tasks = [(cfg, f, duration_s) for f in flights]
-    figures: list[dict[str, Any]] = []
-    if jobs <= 1:
-        for i, task in enumerate(tasks):
-            figures.append(_fly_task(task))
-            if progress:
-                progress(i + 1, len(tasks))
-    else:
-        with ProcessPoolExecutor(max_workers=jobs) as pool:
-            for i, fig in enumerate(pool.map(_fly_task, tasks)):
-                figures.append(fig)
-                if progress:
-                    progress(i + 1, len(tasks))
+    figures = run_flights([(cfg, f, duration_s) for f in flights], ex, progress)
     results: dict[str, dict[str, Any]] = {}
+    per_seed: dict[str, dict[str, list[dict[str, Any]]]] = {}
     paths: dict[str, dict[str, list[Any]]] = {}
     for c in controllers:
-        results[c] = {}
+        results[c], per_seed[c] = {}, {}
         for sc in scenarios:
-            mine = [fig for f, fig in zip(flights, figures, strict=True)
+            mine = [(f, fig) for f, fig in zip(flights, figures, strict=True)
                     if f.controller == c and f.scenario.name == sc.name]  # fmt: skip
-            results[c][sc.name] = aggregate(mine)
-            kept = [fig["path_ned_m"] for fig in mine if "path_ned_m" in fig]
+            rows = [{"seed": f.seed, **{k: v for k, v in fig.items() if k != "path_ned_m"}}
+                    for f, fig in mine]  # fmt: skip
+            per_seed[c][sc.name] = rows
+            results[c][sc.name] = aggregate(rows)
+            kept = [fig["path_ned_m"] for _, fig in mine if "path_ned_m" in fig]
             if kept:
                 paths.setdefault(c, {})[sc.name] = kept[0]
-    return results, paths
+    return Comparison(results, per_seed, paired_tests(per_seed), paths)
 
 
 def format_table(results: dict[str, dict[str, Any]]) -> str:
@@ -172,6 +385,20 @@ def format_table(results: dict[str, dict[str, Any]]) -> str:
                 f"{r['max_thrust']['worst']:7.3f} {r['saturated_fraction']['mean']:6.3f} "
                 f"{r['input_total_variation']['mean']:7.2f} {r['controller_step_ms']['mean']:6.2f}"
             )
+    return "\n".join(lines)
+
+
+def format_paired(paired: dict[str, dict[str, dict[str, Any]]]) -> str:
+    """One line per scenario, controller pair and paired figure: median difference and p."""
+    lines = [f"paired Wilcoxon signed-rank (same seeds), * p < {stats.SIGNIFICANCE}:"]
+    for sc, pairs in paired.items():
+        for pair, by_fig in pairs.items():
+            cells = [
+                f"{name} {t['median_difference']:+.3g} p={t['p_value']:.3g}"
+                + ("*" if t["significant"] else "")
+                for name, t in by_fig.items()
+            ]
+            lines.append(f"  {sc:9s} {pair:20s} " + "  ".join(cells))
     return "\n".join(lines)
 
 

@@ -15,7 +15,17 @@ from typing import Any
 
 from offboard import plotting
 from offboard.cli.args import UsageError, config_from_args, positive_float, positive_int
-from offboard.compare import format_table, plot_paths, run_comparison
+from offboard.compare import (
+    DEFAULT_EXECUTOR,
+    EXECUTORS,
+    Executor,
+    ProgressLine,
+    SchedulerUnreachableError,
+    format_paired,
+    format_table,
+    plot_paths,
+    run_comparison,
+)
 from offboard.config import CONTROLLERS
 from offboard.sim.scenarios import SCENARIOS
 
@@ -44,13 +54,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--first-seed", type=int, default=0, metavar="S", help="default 0")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
     p.add_argument("--plot", metavar="DIR", help="write DIR/paths_<scenario>.png (matplotlib)")
-    p.add_argument(
-        "--jobs",
-        type=positive_int,
-        default=1,
-        metavar="J",
-        help="flights in parallel processes (default 1)",
-    )
+    add_executor_arguments(p)
     p.add_argument(
         "--duration",
         type=positive_float,
@@ -61,6 +65,44 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="configuration file")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
+
+
+def add_executor_arguments(p: argparse.ArgumentParser) -> None:
+    """--jobs, --executor, --scheduler, --retries: where the flights run (compare and tune)."""
+    p.add_argument(
+        "--jobs",
+        type=positive_int,
+        default=1,
+        metavar="J",
+        help="flights in J parallel processes on this machine (default 1)",
+    )
+    p.add_argument(
+        "--executor",
+        choices=EXECUTORS,
+        default=DEFAULT_EXECUTOR,
+        help=f"with --jobs J > 1: process pool or local dask cluster (default {DEFAULT_EXECUTOR})",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="tcp://HOST:8786",
+        help="send the flights to a running dask.distributed scheduler (overrides --jobs)",
+    )
+    p.add_argument(
+        "--retries",
+        type=int,
+        default=2,
+        metavar="R",
+        help="on dask, retry a flight that raised R times (default 2)",
+    )
+
+
+def executor_from_args(args: argparse.Namespace) -> Executor:
+    if args.retries < 0:
+        raise UsageError(f"--retries must be 0 or more, got {args.retries}")
+    scheduler = args.scheduler
+    if scheduler is not None and not scheduler.strip():
+        raise UsageError("--scheduler needs an address such as tcp://HOST:8786")
+    return Executor(jobs=args.jobs, scheduler=scheduler, kind=args.executor, retries=args.retries)
 
 
 def _names(text: str, known: dict[str, Any] | tuple[str, ...], what: str) -> list[str]:
@@ -85,23 +127,29 @@ def run(args: argparse.Namespace) -> int:
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
     if args.plot and plotting.pyplot() is None:
         sys.stderr.write(f"offboard compare: {plotting.MISSING}: no plots will be written\n")
+    executor = executor_from_args(args)
     t0 = time.perf_counter()
-
-    def progress(done: int, total: int) -> None:
-        if not args.quiet and sys.stderr.isatty():
-            sys.stderr.write(f"\r{done}/{total} flights")
-            sys.stderr.flush()
-
-    results, paths = run_comparison(
-        cfg, controllers, scenarios, seeds, args.jobs, args.duration, bool(args.plot), progress
-    )
+    progress = ProgressLine(sys.stderr, not args.quiet and sys.stderr.isatty())
+    try:
+        comparison = run_comparison(
+            cfg, controllers, scenarios, seeds, executor, args.duration, bool(args.plot), progress
+        )
+    except SchedulerUnreachableError as exc:
+        progress.close()
+        sys.stderr.write(f"offboard compare: error: {exc}\n")
+        return 1
+    progress.close()
+    results, paths = comparison.results, comparison.paths
     out = {
         "seeds": seeds,
         "results": results,
+        "paired_tests": comparison.paired,
+        "per_seed": comparison.per_seed,
         "scenarios": {sc.name: sc.description for sc in scenarios},
         "duration_s": {sc.name: args.duration or sc.duration_s for sc in scenarios},
         "particles": cfg.filter.particles,
         "horizon": cfg.planner.horizon,
+        "executor": executor.describe(),
         "wall_s": round(time.perf_counter() - t0, 1),
     }
     try:
@@ -112,11 +160,10 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"offboard compare: error: cannot write output: {exc}\n")
         return 1
     if not args.quiet:
-        if sys.stderr.isatty():
-            sys.stderr.write("\n")
         print(f"{len(seeds)} seeds ({seeds[0]}..{seeds[-1]}), M={cfg.filter.particles}, "
-              f"N_P={cfg.planner.horizon}, {out['wall_s']} s")  # fmt: skip
+              f"N_P={cfg.planner.horizon}, {out['wall_s']} s on {executor.describe()}")  # fmt: skip
         print(format_table(results))
+        print(format_paired(comparison.paired))
         for path in written:
             print(f"wrote {path}")
     return 0
