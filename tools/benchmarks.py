@@ -2,10 +2,14 @@
 ``offboard compare`` and ``offboard bench``: anyone can repeat it.
 
     pip install -e ".[plot]"          # matplotlib, for the figures (the tables need nothing)
-    python tools/benchmarks.py [--seeds 10] [--jobs 2] [--out docs]
+    python tools/benchmarks.py [--seeds 10] [--jobs 2] [--scheduler tcp://HOST:8786] [--out docs]
+    python tools/benchmarks.py --render-only      # rewrite benchmarks.md from benchmarks.json
 
-Takes about 25 minutes with 2 jobs on a 2-core machine: 10 seeds x 3 controllers x 5 scenarios,
+Takes about 20 minutes with 2 jobs on a 2-core machine: 10 seeds x 3 controllers x 5 scenarios,
 then 10 seeds x 4 ablations of the improved planner x 3 scenarios, then the step timings.
+Every mean carries its 95 % bootstrap interval, every reached fraction its Wilson interval, and
+the controllers are compared seed by seed (Wilcoxon signed-rank, ``offboard.stats``). The
+figures of ``tools/scaling.py`` (docs/scaling.json), when present, are shown too.
 """
 
 from __future__ import annotations
@@ -22,16 +26,16 @@ from typing import Any
 
 import numpy as np
 
-from offboard import plotting
+from offboard import plotting, stats
 from offboard.bench import time_controller_step
-from offboard.compare import FIGURES, plot_paths, run_comparison
+from offboard.compare import FIGURES, PAIRED_FIGURES, Executor, plot_paths, run_comparison
 from offboard.config import CONTROLLERS, Config, with_overrides
 from offboard.sim.scenarios import SCENARIOS
 from offboard.simulate import simulate
 
 FIG4_STEPS = (10, 100, 200)
 # Each change of the improved PF-MPC taken away alone (docs/controllers.md).
-ABLATIONS = {
+ABLATIONS: dict[str, dict[str, Any]] = {
     "without warm start": {"improved.warm_start": False},
     "without averaging (best sequence)": {"improved.averaging": False},
     "white input noise": {"improved.noise_smoothing": 0.0},
@@ -61,6 +65,7 @@ def fig4(cfg: Config, controller: str, path: Path, seed: int = 0) -> None:
     """The paper's Fig. 4: at k = 10, 100, 200 the vehicle's path so far with the particles'
     predicted trajectories, and the inputs so far with the particles' input sequences."""
     plt = plotting.pyplot()
+    assert plt is not None, "fig4 needs matplotlib"
     c = with_overrides(cfg, controller=controller)
     sc = SCENARIOS["paper"]
     r = simulate(c, sc.target_ned_m, seed=seed, duration_s=sc.duration_s, keep_plans=FIG4_STEPS)
@@ -112,19 +117,67 @@ def table(results: dict[str, dict[str, Any]], scenario: str) -> list[str]:
     lines = ["| controller | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
     for c, by_s in results.items():
         r = by_s[scenario]
-        cells = [f"{r['reached_fraction']:.0%}"]
+        cells = [f"{r['reached_fraction']:.0%}" + _interval_pct(r.get("reached_interval"))]
         for f in FIGURES:
-            cells.append(f"{_fmt(r[f]['mean'])} / {_fmt(r[f]['worst'])}")
+            cells.append(
+                f"{_fmt(r[f]['mean'])}{_interval(r[f].get('interval'))} / {_fmt(r[f]['worst'])}"
+            )
         lines.append(f"| {c} | " + " | ".join(cells) + " |")
     return lines
+
+
+def _interval(iv: list[float] | None) -> str:
+    return f" [{_fmt(iv[0])}, {_fmt(iv[1])}]" if iv else ""
+
+
+def _interval_pct(iv: list[float] | None) -> str:
+    return f" [{iv[0]:.0%}, {iv[1]:.0%}]" if iv else ""
+
+
+def paired_table(paired: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
+    """One row per scenario and controller pair: median difference A - B and p per figure."""
+    cols = [f"{LABELS[f]}: median A - B, p" for f in PAIRED_FIGURES]
+    lines = ["| scenario | A vs B | " + " | ".join(cols) + " |", "|---" * (len(cols) + 2) + "|"]
+    for sc, pairs in paired.items():
+        for pair, by_fig in pairs.items():
+            cells = []
+            for f in PAIRED_FIGURES:
+                t = by_fig[f]
+                mark = " **significant**" if t["significant"] else ""
+                if t["nonzero"] == 0:
+                    cells.append("equal on every seed")
+                else:
+                    cells.append(f"{t['median_difference']:+.3g}, p = {t['p_value']:.2g}{mark}")
+            lines.append(f"| `{sc}` | {pair} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def significant_lines(paired: dict[str, dict[str, dict[str, Any]]]) -> list[str]:
+    """The significant differences in words: which controller is lower, by how much."""
+    out = []
+    for sc, pairs in paired.items():
+        for pair, by_fig in pairs.items():
+            a, b = pair.split(" vs ")
+            for f, t in by_fig.items():
+                if t["significant"]:
+                    lower, higher = (a, b) if t["median_difference"] < 0 else (b, a)
+                    out.append(f"- `{sc}`: {lower} has the lower {LABELS[f]} than {higher} "
+                               f"(median difference {abs(t['median_difference']):.3g}, "
+                               f"p = {t['p_value']:.2g}).")  # fmt: skip
+    return out
 
 
 def _fmt(v: float) -> str:
     return f"{v:.3g}" if abs(v) < 100 else f"{v:.0f}"
 
 
-def losses(results: dict[str, dict[str, Any]], ours: str = "improved") -> list[str]:
-    """Every scenario and figure where another controller's mean beats ours by > 5 %."""
+def losses(
+    results: dict[str, dict[str, Any]],
+    ours: str = "improved",
+    paired: dict[str, dict[str, dict[str, Any]]] | None = None,
+) -> list[str]:
+    """Every scenario and figure where another controller's mean beats ours by > 5 % (with the
+    paired test's p-value where there is one)."""
     out = []
     for sc, r in results[ours].items():
         if r["reached_fraction"] < 1.0:
@@ -141,8 +194,20 @@ def losses(results: dict[str, dict[str, Any]], ours: str = "improved") -> list[s
                 mine, theirs = r[f]["mean"], o[f]["mean"]
                 if theirs < 0.95 * mine and mine - theirs > 1e-3:
                     out.append(f"- `{sc}`: {other} has the lower {LABELS[f]} "
-                               f"({_fmt(theirs)} vs {_fmt(mine)}).")  # fmt: skip
+                               f"({_fmt(theirs)} vs {_fmt(mine)})"
+                               f"{_p_note(paired, sc, ours, other, f)}.")  # fmt: skip
     return out
+
+
+def _p_note(paired: dict[str, dict[str, dict[str, Any]]] | None, sc: str, a: str, b: str,
+            figure: str) -> str:  # fmt: skip
+    pairs = (paired or {}).get(sc, {})
+    t = (pairs.get(f"{a} vs {b}") or pairs.get(f"{b} vs {a}") or {}).get(figure)
+    if t is None:
+        return ""
+    return f", p = {t['p_value']:.2g}" + (
+        ", significant" if t["significant"] else ", not significant"
+    )
 
 
 def goals(results: dict[str, dict[str, Any]]) -> list[str]:
@@ -171,65 +236,111 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=10)
     ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--scheduler", metavar="tcp://HOST:8786", help="fly on a dask cluster")
     ap.add_argument("--out", default="docs", help="directory of benchmarks.md (default docs)")
+    ap.add_argument("--render-only", action="store_true",
+                    help="fly nothing: rewrite benchmarks.md from benchmarks.json")  # fmt: skip
     args = ap.parse_args()
     out = Path(args.out)
     img = out / "img"
+    if args.render_only:
+        data = json.loads((out / "benchmarks.json").read_text(encoding="utf-8"))
+        figures = existing_figures(out, data["seeds"])
+    else:
+        data, figures = fly_all(args, img)
+        (out / "benchmarks.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    md = render(data, figures, load_scaling(out / "scaling.json"))
+    (out / "benchmarks.md").write_text(md, encoding="utf-8")
+    print(f"wrote {out / 'benchmarks.md'} ({data['compare_wall_s']:.0f} s of flights)")
+    return 0
+
+
+def fly_all(args: argparse.Namespace, img: Path) -> tuple[dict[str, Any], list[tuple[str, str]]]:
+    """Fly the comparison, the ablations and the step timings; (benchmarks.json, figures)."""
     img.mkdir(parents=True, exist_ok=True)
     cfg = Config()
     seeds = list(range(args.seeds))
     scenarios = list(SCENARIOS.values())
+    executor = Executor(jobs=args.jobs, scheduler=args.scheduler)
     t0 = time.perf_counter()
-    results, paths = run_comparison(cfg, list(CONTROLLERS), scenarios, seeds, args.jobs,
-                                    keep_paths=True)  # fmt: skip
+    comp = run_comparison(cfg, list(CONTROLLERS), scenarios, seeds, executor, keep_paths=True)
+    results = comp.results
     ablation = {"improved (all changes)": {n: results["improved"][n] for n in ABLATION_SCENARIOS}}
     for name, over in ABLATIONS.items():
-        res, _ = run_comparison(
+        res = run_comparison(
             with_overrides(cfg, **over),
             ["improved"],
             [SCENARIOS[n] for n in ABLATION_SCENARIOS],
             seeds,
-            args.jobs,
+            executor,
         )
-        ablation[name] = res["improved"]
+        ablation[name] = res.results["improved"]
     compare_s = time.perf_counter() - t0
     timings = bench(cfg)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip() or "unknown"  # fmt: skip
-    data = {"seeds": seeds, "results": results, "ablation": ablation,
-            "bench_controller_step_ms": timings,
-            "commit": commit, "compare_wall_s": round(compare_s, 1)}  # fmt: skip
-    (out / "benchmarks.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+    data = {"seeds": seeds, "results": results, "paired_tests": comp.paired,
+            "per_seed": comp.per_seed, "ablation": ablation,
+            "bench_controller_step_ms": timings, "executor": executor.describe(),
+            "commit": commit, "compare_wall_s": round(compare_s, 1),
+            "platform": platform_line()}  # fmt: skip
     figures = []
     if plotting.pyplot() is not None:
         for c in ("paper", "improved"):
             fig4(cfg, c, img / f"fig4_{c}.png")
             figures.append((f"Fig. 4 reproduction, {c} planner (seed 0)", f"img/fig4_{c}.png"))
-        for p in plot_paths(img, cfg, scenarios, paths, seeds[0]):
+        for p in plot_paths(img, cfg, scenarios, comp.paths, seeds[0]):
             figures.append((f"paths in `{p.stem[6:]}` (seed {seeds[0]})", f"img/{p.name}"))
-    md = render(results, ablation, timings, seeds, figures, commit, compare_s)
-    (out / "benchmarks.md").write_text(md, encoding="utf-8")
-    print(f"wrote {out / 'benchmarks.md'} ({compare_s:.0f} s of flights)")
-    return 0
+    return data, figures
 
 
-def render(results: dict[str, dict[str, Any]], ablation: dict[str, dict[str, Any]],
-           timings: dict[str, dict[str, Any]], seeds: list[int],
-           figures: list[tuple[str, str]], commit: str, compare_s: float) -> str:  # fmt: skip
+def existing_figures(out: Path, seeds: list[int]) -> list[tuple[str, str]]:
+    figures = []
+    for c in ("paper", "improved"):
+        if (out / "img" / f"fig4_{c}.png").exists():
+            figures.append((f"Fig. 4 reproduction, {c} planner (seed 0)", f"img/fig4_{c}.png"))
+    for name in SCENARIOS:
+        if (out / "img" / f"paths_{name}.png").exists():
+            figures.append((f"paths in `{name}` (seed {seeds[0]})", f"img/paths_{name}.png"))
+    return figures
+
+
+def platform_line() -> str:
+    return (f"{platform.platform()} ({os.cpu_count()} CPUs, Python {platform.python_version()}, "
+            f"numpy {np.__version__})")  # fmt: skip
+
+
+def load_scaling(path: Path) -> dict[str, Any] | None:
+    """tools/scaling.py's figures, or None when it has not been run."""
+    try:
+        return dict(json.loads(path.read_text(encoding="utf-8")))
+    except (OSError, ValueError):
+        return None
+
+
+def render(data: dict[str, Any], figures: list[tuple[str, str]],
+           scaling: dict[str, Any] | None = None) -> str:  # fmt: skip
+    results, ablation = data["results"], data["ablation"]
+    timings, seeds = data["bench_controller_step_ms"], data["seeds"]
+    commit, compare_s = data["commit"], data["compare_wall_s"]
+    paired = data.get("paired_tests", {})
     cfg = Config()
     lines = [
         "# Benchmarks: paper PF-MPC, improved PF-MPC and the cascaded PID",
         "",
         f"Generated by `python tools/benchmarks.py --seeds {len(seeds)}` at commit `{commit}` "
-        f"on {platform.platform()} ({os.cpu_count()} CPUs, Python {platform.python_version()}, "
-        f"numpy {np.__version__}); {compare_s:.0f} s of flights. Do not edit by hand: rerun it.",
+        f"on {data.get('platform') or platform_line()}; {compare_s:.0f} s of flights on "
+        f"{data.get('executor', 'a process pool')}. Do not edit by hand: rerun it.",
         "",
         f"Seeds {seeds[0]}..{seeds[-1]} ({len(seeds)}), the same for every controller (same "
         "truth, noise, gusts and lost samples per seed). M = "
         f"{cfg.filter.particles} particles, N_P = {cfg.planner.horizon}, dt = {cfg.dt_s} s. "
         "Reached: within 0.5 m of the target for at least 1 s; a seed that never reached counts "
-        "the scenario's duration as its time to target. Each cell is mean / worst (the largest "
-        "value) over the seeds. Path error is the distance of the true position from the "
+        "the scenario's duration as its time to target. Each cell is mean [95 % interval] / worst "
+        "(the largest value) over the seeds: the interval of a mean is a bootstrap (BCa, "
+        f"{stats.BOOTSTRAP_RESAMPLES} resamples, seeded) interval, that of reached a Wilson score "
+        "interval (with 10 seeds, 100 % reached still only bounds the true rate above 72 %). "
+        "Path error is the distance of the true position from the "
         "eq. 27 curve from start to target (it does not reward progress: a vehicle that stays "
         "on the curve near the start scores well); saturated: commands with the thrust or a "
         "rate at its limit (within 1 % of its range); input TV: sum of |change| of (thrust, p, q, "
@@ -245,6 +356,21 @@ def render(results: dict[str, dict[str, Any]], ablation: dict[str, dict[str, Any
             continue
         lines += [f"## `{sc.name}`: {sc.description} ({sc.duration_s:.0f} s)", ""]
         lines += table(results, sc.name)
+        lines.append("")
+    if paired:
+        lines += ["## Which differences are significant", "",
+                  "Every pair of controllers flown on the same seeds, per scenario: the median "
+                  "over the seeds of the difference A - B (negative: A is lower, i.e. better) and "
+                  "the two-sided p-value of the Wilcoxon signed-rank test (exact while no two "
+                  f"differences tie; with {len(seeds)} seeds its smallest possible value is "
+                  f"2/2^{len(seeds)} = {2 / 2 ** len(seeds):.2g}). **significant**: "
+                  f"p < {stats.SIGNIFICANCE}, uncorrected for the "
+                  f"{sum(len(v) * len(PAIRED_FIGURES) for v in paired.values())} tests "
+                  "(at that level about 1 in 20 tests of equal controllers would be called "
+                  "significant by chance).", ""]  # fmt: skip
+        lines += paired_table(paired)
+        lines += ["", "In words:", ""]
+        lines += significant_lines(paired) or ["- no difference is significant."]
         lines.append("")
     lines += ["## The issue's goals", "",
               "On `paper`, `wind` and `mismatch`, the improved PF-MPC should reach the target on "
@@ -276,10 +402,11 @@ def render(results: dict[str, dict[str, Any]], ablation: dict[str, dict[str, Any
     lines += ["", "## Where PF-MPC loses", "",
               "Every scenario and figure where another controller's mean is more than 5 % "
               "better than the improved PF-MPC's (computed from the table above):", ""]  # fmt: skip
-    lines += losses(results) or ["- nowhere."]
+    lines += losses(results, paired=paired) or ["- nowhere."]
     lines += ["", "See docs/controllers.md for what each controller does, why the paper's "
               "planner as written does not reach the target, and these losses in words.",
               ""]  # fmt: skip
+    lines += scaling_section(scaling)
     if figures:
         lines += ["## Figures", ""]
         for title, rel in figures:
@@ -287,6 +414,36 @@ def render(results: dict[str, dict[str, Any]], ablation: dict[str, dict[str, Any
     else:
         lines += ["(matplotlib was not installed: no figures.)", ""]
     return "\n".join(lines)
+
+
+def scaling_section(scaling: dict[str, Any] | None) -> list[str]:
+    """The figures of tools/scaling.py (docs/scaling.json): executors for a small sweep and the
+    throughput of 1 and 2 dask workers."""
+    lines = ["## Executors and scaling (`tools/scaling.py`)", ""]
+    if scaling is None:
+        return [*lines, "(not measured: run `python tools/scaling.py`.)", ""]
+    small = scaling.get("small")
+    if small:
+        lines += [f"Small sweep ({small['flights']} flights: {small['what']}), wall clock "
+                  "including starting the workers, every executor in one run of the script "
+                  f"(machine {scaling.get('machine', '')}):", "",
+                  "| executor | wall s |", "|---|---|"]  # fmt: skip
+        for name, wall in small["wall_s"].items():
+            lines.append(f"| {name} | {wall:.2f} |")
+        lines += ["", small["verdict"], ""]
+    big = scaling.get("throughput")
+    if big:
+        lines += [f"{big['flights']} flights ({big['what']}) on a dask LocalCluster on loopback "
+                  f"(one thread per worker), {scaling.get('platform', '')}:", "",
+                  "| workers | wall s | flights/s |", "|---|---|---|"]  # fmt: skip
+        for n, row in big["workers"].items():
+            lines.append(f"| {n} | {row['wall_s']:.1f} | {row['flights_per_s']:.2f} |")
+        lines += ["", f"Throughput ratio 2 workers / 1 worker: {big['ratio']:.2f}. This machine "
+                  f"has {scaling.get('cpus', '?')} cores, shared with other work while this ran, "
+                  "so 2 bounds the ratio; on a real cluster throughput grows with the workers "
+                  "until the scheduler's per-task overhead (a few ms) matters "
+                  "(docs/sweeps.md).", ""]  # fmt: skip
+    return lines
 
 
 if __name__ == "__main__":
