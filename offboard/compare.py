@@ -168,69 +168,92 @@ def run_flights(
     task do not depend on where or in which order it ran (``fly`` is a pure function of its
     arguments, apart from the wall-clock ``controller_step_ms``).
     """
-    ex = executor or Executor()
-    figures: list[dict[str, Any] | None] = [None] * len(tasks)
-    done = 0
+    with FlightRunner(executor or Executor()) as runner:
+        return runner.run(tasks, progress)
 
-    def finished(i: int, fig: dict[str, Any]) -> None:
-        nonlocal done
-        figures[i] = fig
-        done += 1
-        if progress:
-            progress(done, len(tasks))
 
-    if ex.uses_dask:
-        _run_on_dask(tasks, ex, finished)
-    elif ex.jobs <= 1 or len(tasks) <= 1:
-        for i, task in enumerate(tasks):
-            finished(i, _fly_task(task))
-    else:
-        with ProcessPoolExecutor(max_workers=min(ex.jobs, len(tasks))) as pool:
-            futures = {pool.submit(_fly_task, task): i for i, task in enumerate(tasks)}
-            for fut in as_completed(futures):
+class FlightRunner:
+    """An executor's workers kept for several batches of flights (``offboard tune`` flies one
+    batch per generation): ``with FlightRunner(ex) as r: r.run(tasks)``; closed on exit."""
+
+    def __init__(self, executor: Executor) -> None:
+        self.executor = executor
+        self._pool: ProcessPoolExecutor | None = None
+        self._client: Any = None
+        self._cluster: Any = None
+
+    def __enter__(self) -> FlightRunner:
+        ex = self.executor
+        if ex.uses_dask:
+            import logging
+
+            from distributed import Client, LocalCluster
+
+            if ex.scheduler is not None:
+                try:
+                    self._client = Client(ex.scheduler, timeout="10s")
+                except (OSError, TimeoutError) as exc:
+                    raise SchedulerUnreachableError(
+                        f"cannot reach dask scheduler {ex.scheduler}: {exc}"
+                    ) from None
+            else:
+                self._cluster = LocalCluster(
+                    n_workers=ex.jobs,
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
+                self._client = Client(self._cluster)
+        elif ex.jobs > 1:
+            self._pool = ProcessPoolExecutor(max_workers=ex.jobs)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(cancel_futures=True)
+        if self._client is not None:
+            self._client.close()
+        if self._cluster is not None:
+            self._cluster.close()
+        self._pool = self._client = self._cluster = None
+
+    def run(
+        self, tasks: Sequence[FlightTask], progress: Progress | None = None
+    ) -> list[dict[str, Any]]:
+        """Fly a batch; the figures in the order of tasks, progress called as each finishes."""
+        figures: list[dict[str, Any] | None] = [None] * len(tasks)
+        done = 0
+
+        def finished(i: int, fig: dict[str, Any]) -> None:
+            nonlocal done
+            figures[i] = fig
+            done += 1
+            if progress:
+                progress(done, len(tasks))
+
+        if self._client is not None:
+            from distributed import as_completed as dask_as_completed
+
+            batch = uuid.uuid4().hex[:8]
+            futures = {
+                self._client.submit(
+                    _fly_task, task, key=f"flight-{batch}-{i}", retries=self.executor.retries
+                ): i
+                for i, task in enumerate(tasks)
+            }
+            for fut in dask_as_completed(futures):
                 finished(futures[fut], fut.result())
-    return [f for f in figures if f is not None]
-
-
-def _run_on_dask(
-    tasks: Sequence[FlightTask], ex: Executor, finished: Callable[[int, dict[str, Any]], None]
-) -> None:
-    import logging
-
-    from distributed import Client, LocalCluster
-    from distributed import as_completed as dask_as_completed
-
-    cluster = None
-    if ex.scheduler is not None:
-        try:
-            client = Client(ex.scheduler, timeout="10s")
-        except (OSError, TimeoutError) as exc:
-            raise SchedulerUnreachableError(
-                f"cannot reach dask scheduler {ex.scheduler}: {exc}"
-            ) from None
-    else:
-        cluster = LocalCluster(
-            n_workers=ex.jobs,
-            threads_per_worker=1,
-            processes=True,
-            host="127.0.0.1",
-            dashboard_address=None,
-            silence_logs=logging.ERROR,
-        )
-        client = Client(cluster)
-    try:
-        run = uuid.uuid4().hex[:8]
-        futures = {
-            client.submit(_fly_task, task, key=f"flight-{run}-{i}", retries=ex.retries): i
-            for i, task in enumerate(tasks)
-        }
-        for fut in dask_as_completed(futures):
-            finished(futures[fut], fut.result())
-            fut.release()
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+                fut.release()
+        elif self._pool is not None:
+            pool_futures = {self._pool.submit(_fly_task, task): i for i, task in enumerate(tasks)}
+            for pf in as_completed(pool_futures):
+                finished(pool_futures[pf], pf.result())
+        else:
+            for i, task in enumerate(tasks):
+                finished(i, _fly_task(task))
+        return [f for f in figures if f is not None]
 
 
 class ProgressLine:

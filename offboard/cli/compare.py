@@ -118,10 +118,15 @@ def _names(text: str, known: dict[str, Any] | tuple[str, ...], what: str) -> lis
     return names
 
 
+def scenario_names(text: str) -> list[str]:
+    """The names of a --scenarios list, each known, none twice (UsageError otherwise)."""
+    return _names(text, SCENARIOS, "scenarios")
+
+
 def run(args: argparse.Namespace) -> int:
 
     controllers = _names(args.controllers, CONTROLLERS, "controllers")
-    scenarios = [SCENARIOS[n] for n in _names(args.scenarios, SCENARIOS, "scenarios")]
+    scenarios = [SCENARIOS[n] for n in scenario_names(args.scenarios)]
     args.controller = None
     cfg = config_from_args(args)
     seeds = list(range(args.first_seed, args.first_seed + args.seeds))
