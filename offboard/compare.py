@@ -108,6 +108,8 @@ FlightTask = tuple[Config, Flight, float | None]
 """The arguments of one call of ``fly``: everything a worker needs, picklable."""
 Progress = Callable[[int, int], None]
 """``progress(done, total)``, called as flights finish."""
+CONNECT_TIMEOUT_S = 10.0
+"""How long to wait for the scheduler of --scheduler before giving up."""
 EXECUTORS = ("pool", "dask")
 DEFAULT_EXECUTOR = "pool"
 """What ``--jobs J`` (J > 1) runs on without ``--scheduler``: a process pool, measured faster
@@ -130,6 +132,7 @@ class Executor:
     scheduler: str | None = None
     kind: str = DEFAULT_EXECUTOR
     retries: int = 2
+    connect_timeout_s: float | None = None  # None: CONNECT_TIMEOUT_S
 
     def __post_init__(self) -> None:
         if self.jobs < 1:
@@ -191,7 +194,8 @@ class FlightRunner:
 
             if ex.scheduler is not None:
                 try:
-                    self._client = Client(ex.scheduler, timeout="10s")
+                    timeout = ex.connect_timeout_s or CONNECT_TIMEOUT_S
+                    self._client = Client(ex.scheduler, timeout=f"{timeout}s")
                 except (OSError, TimeoutError) as exc:
                     raise SchedulerUnreachableError(
                         f"cannot reach dask scheduler {ex.scheduler}: {exc}"
