@@ -60,7 +60,9 @@ def test_aggregate_worst_is_the_largest_and_mean_the_mean() -> None:
     runs = [_figures(True, 8.0, 0.1), _figures(False, 20.0, 3.0), _figures(True, 11.0, 0.2)]
     agg = aggregate(runs)
     assert agg["reached_fraction"] == pytest.approx(2 / 3)
-    assert agg["time_to_target_s"] == {"mean": pytest.approx(13.0), "worst": 20.0}
+    t = agg["time_to_target_s"]
+    assert (t["mean"], t["worst"]) == (pytest.approx(13.0), 20.0)
+    assert t["interval"][0] <= 13.0 <= t["interval"][1]  # bootstrap interval of the mean
     assert agg["final_distance_m"]["worst"] == 3.0
     assert agg["final_distance_m"]["mean"] == pytest.approx(1.1)
 
@@ -181,7 +183,14 @@ def test_compare_json_contract_and_jobs_do_not_change_the_figures(tmp_path: Path
                 if n != "controller_step_ms":
                     assert fig[n] == d2["results"][c][s][n], (c, s, n)
             # 1 s flights never reach a target 20 m away: the duration counts
-            assert fig["time_to_target_s"] == {"mean": 1.0, "worst": 1.0}
+            t = fig["time_to_target_s"]
+            assert (t["mean"], t["worst"], t["interval"]) == (1.0, 1.0, [1.0, 1.0])
+            lo, hi = fig["reached_interval"]
+            assert lo == pytest.approx(0.0, abs=1e-12) and 0.6 < hi < 0.7  # Wilson, 0 of 2
+    # additive keys: every seed's figures and the paired tests
+    assert [r["seed"] for r in d1["per_seed"]["pid"]["wind"]] == [0, 1]
+    assert d1["paired_tests"]["wind"]["improved vs pid"]["rms_path_error_m"]["pairs"] == 2
+    assert d1["paired_tests"] == d2["paired_tests"]
 
 
 @pytest.mark.parametrize(

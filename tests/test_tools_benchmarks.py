@@ -53,3 +53,32 @@ def test_losses_list_every_figure_another_controller_wins() -> None:
     assert "- `wind`: pid reached more often (100% vs 90%)." in lost
     assert "- `paper`: pid has the lower input TV /s (4 vs 10)." in lost
     assert not any("RMS path error" in x for x in lost)  # improved's is the lowest
+
+
+def _paired(p_value: float, median: float) -> dict:
+    t = {"statistic": 0.0, "p_value": p_value, "pairs": 10, "nonzero": 10,
+         "median_difference": median, "significant": p_value < 0.05}  # fmt: skip
+    return {"wind": {"improved vs pid": {"time_to_target_s": t, "rms_path_error_m": t}}}
+
+
+def test_significant_differences_say_which_controller_is_lower() -> None:
+    bm = _load()
+    lines = bm.significant_lines(_paired(0.002, -5.9))
+    assert lines[0] == ("- `wind`: improved has the lower time to target s than pid "
+                        "(median difference 5.9, p = 0.002).")  # fmt: skip
+    assert bm.significant_lines(_paired(0.3, -5.9)) == []
+    rows = bm.paired_table(_paired(0.002, -5.9))
+    assert rows[2] == ("| `wind` | improved vs pid | -5.9, p = 0.002 **significant** "
+                       "| -5.9, p = 0.002 **significant** |")  # fmt: skip
+
+
+def test_losses_carry_the_paired_p_value() -> None:
+    bm = _load()
+    res = _results(1.0)
+    for s in res["pid"].values():
+        s["time_to_target_s"] = {"mean": 0.5, "worst": 0.5}
+    lost = bm.losses({"improved": {"wind": res["improved"]["wind"]},
+                      "pid": {"wind": res["pid"]["wind"]}}, paired=_paired(0.3, 0.5))  # fmt: skip
+    assert (
+        "- `wind`: pid has the lower time to target s (0.5 vs 1), p = 0.3, not significant." in lost
+    )
