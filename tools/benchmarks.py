@@ -440,9 +440,9 @@ def scaling_section(scaling: dict[str, Any] | None) -> list[str]:
             lines.append(f"| {n} | {row['wall_s']:.1f} | {row['flights_per_s']:.2f} |")
         lines += ["", f"Throughput ratio 2 workers / 1 worker: {big['ratio']:.2f}. This machine "
                   f"has {scaling.get('cpus', '?')} cores, shared with other work while this ran, "
-                  "so 2 bounds the ratio; on a real cluster throughput grows with the workers "
-                  "until the scheduler's per-task overhead (a few ms) matters "
-                  "(docs/sweeps.md).", ""]  # fmt: skip
+                  "so 2 bounds the ratio, and other people's jobs took part of the second core "
+                  "(a ratio below 2 measures that as much as dask); more hosts: docs/sweeps.md.",
+                  ""]  # fmt: skip
     return lines
 
 
