@@ -172,7 +172,27 @@ def test_fuzz_over_udp_leaves_the_vehicle_running(live: Server, data: list[bytes
     assert not a.armed and a.mode_name == "AUTO.LOITER" and a.counters.setpoints_valid == 0
 
 
+def _bad_datagrams(rng: np.random.Generator) -> list[bytes]:
+    """Garbage, packets with a flipped byte (bad CRC) and cut packets: 120 datagrams."""
+    out = [
+        bytes(rng.integers(0, 256, int(rng.integers(1, 200)), dtype=np.uint8)) for _ in range(40)
+    ]
+    for k in range(40):
+        base = bytearray(BASES[k % len(BASES)])
+        base[int(rng.integers(10, len(base) - 1))] ^= 0x5A
+        out.append(bytes(base))
+        out.append(bytes(BASES[k % len(BASES)][: int(rng.integers(3, 10))]))
+    return out
+
+
 def test_after_the_udp_fuzz_it_still_answers(live: Server) -> None:
+    # Its own fuzz first: with pytest-xdist this test may not share a process with the one above.
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        for d in _bad_datagrams(np.random.default_rng(11)):
+            sock.sendto(d, live.local_address)
+    finally:
+        sock.close()
     c = Client(live.local_address[1])
     assert c.command(mav.MAV_CMD_REQUEST_MESSAGE, 148) == mav.MAV_RESULT_ACCEPTED
     assert c.wait_heartbeat() is not None
