@@ -70,6 +70,29 @@ class ImprovedPfMpcPlanner:
         t_new = t_s + self.step_s * np.arange(n)
         return np.stack([np.interp(t_new, t_old, self.nominal[:, i]) for i in range(4)], axis=1)
 
+    def _sample_kernel(
+        self, nominal: np.ndarray, n: int, m: int
+    ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The sampled inputs (N_P, 4, M) and xi (N_P, 6, M) or None of ``plan``, drawn and
+        smoothed by the compiled kernel (bit-identical to the numpy lines, same draw order)."""
+        from offboard.model import kernel
+
+        inputs = np.empty((n, 4, m))
+        kernel.smooth_inputs_into(
+            self.rng,
+            self._std,
+            float(self.improved.noise_smoothing),
+            np.ascontiguousarray(nominal, dtype=float),
+            self._u_lo[:, 0].copy(),
+            self._u_hi[:, 0].copy(),
+            inputs,
+        )
+        xi = None
+        if self._use_xi:
+            xi = np.empty((n, 6, m))
+            kernel.normal_scaled_into(self.rng, self._xi_std, xi)
+        return inputs, xi
+
     def _rollout_kernel(
         self,
         xt: np.ndarray,
@@ -143,22 +166,25 @@ class ImprovedPfMpcPlanner:
         beta = self.improved.noise_smoothing
         nominal = self._shift_nominal(t_s)
         # Component-major inside the loop: states (12, M), perturbations and inputs (N_P, 4, M).
-        z = self.rng.standard_normal((n, 4, m))
-        z *= self._std[:, None]
-        eps = np.empty_like(z)
-        eps[0] = z[0]
-        c = math.sqrt(1.0 - beta * beta)
-        for j in range(1, n):
-            np.multiply(eps[j - 1], beta, out=eps[j])
-            eps[j] += c * z[j]
-        eps[:, :, 0] = 0.0  # slot 0 replays the nominal plan itself
-        inputs = nominal[:, :, None] + eps
-        np.maximum(inputs, self._u_lo, out=inputs)
-        np.minimum(inputs, self._u_hi, out=inputs)
-        xi = None
-        if self._use_xi:
-            xi = self.rng.standard_normal((n, 6, m))
-            xi *= self._xi_std[:, None]
+        if self._step.kernel_consts is not None:  # the same draws and sums, compiled
+            inputs, xi = self._sample_kernel(nominal, n, m)
+        else:
+            z = self.rng.standard_normal((n, 4, m))
+            z *= self._std[:, None]
+            eps = np.empty_like(z)
+            eps[0] = z[0]
+            c = math.sqrt(1.0 - beta * beta)
+            for j in range(1, n):
+                np.multiply(eps[j - 1], beta, out=eps[j])
+                eps[j] += c * z[j]
+            eps[:, :, 0] = 0.0  # slot 0 replays the nominal plan itself
+            inputs = nominal[:, :, None] + eps
+            np.maximum(inputs, self._u_lo, out=inputs)
+            np.minimum(inputs, self._u_hi, out=inputs)
+            xi = None
+            if self._use_xi:
+                xi = self.rng.standard_normal((n, 6, m))
+                xi *= self._xi_std[:, None]
         push = None
         if accel_ned_m_s2 is not None and np.any(accel_ned_m_s2):
             push = np.zeros((6, 1))

@@ -61,6 +61,8 @@ class PfMpcPlanner:
         self._u_std = input_std(vehicle, params)[:, None]
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float))[:, None]
         self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))
+        self._u_std_vec = np.ascontiguousarray(self._u_std[:, 0], dtype=float)
+        self._xi_std_vec = np.ascontiguousarray(self._xi_std[:, 0], dtype=float)
         lo, hi = vehicle.input_limits
         self._u_lo, self._u_hi = lo[:, None], hi[:, None]
         self._resample = resampler(params.resampling)
@@ -73,6 +75,19 @@ class PfMpcPlanner:
     def disturbance_observer(self) -> DisturbanceObserver | None:
         """None: the paper's planner knows no disturbance."""
         return None
+
+    def _draws_kernel(self, n: int, m: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """du (N_P, 4, M) and xi (N_P, 6, M) or None of ``plan``, drawn by numba's Generator on
+        self.rng: bit-identical to the numpy lines, in the same order."""
+        from offboard.model import kernel
+
+        du = np.empty((n, 4, m))
+        kernel.normal_scaled_into(self.rng, self._u_std_vec, du)
+        xi = None
+        if self._use_xi:
+            xi = np.empty((n, 6, m))
+            kernel.normal_scaled_into(self.rng, self._xi_std_vec, xi)
+        return du, xi
 
     def plan(
         self,
@@ -90,12 +105,15 @@ class PfMpcPlanner:
         threshold = p.resample_threshold * m
         # All randomness of the horizon drawn at once: input increments (eq. 21-22) and xi (eq. 23).
         # Arrays are component-major inside the loop: states (12, M), inputs (N_P, 4, M).
-        du = self.rng.standard_normal((n, 4, m))
-        du *= self._u_std
-        xi = None
-        if self._use_xi:
-            xi = self.rng.standard_normal((n, 6, m))
-            xi *= self._xi_std
+        if self._step.kernel_consts is not None:  # the same draws, by the compiled kernel
+            du, xi = self._draws_kernel(n, m)
+        else:
+            du = self.rng.standard_normal((n, 4, m))
+            du *= self._u_std
+            xi = None
+            if self._use_xi:
+                xi = self.rng.standard_normal((n, 6, m))
+                xi *= self._xi_std
         xt = np.ascontiguousarray(particles.T)
         lw = logw - np.max(logw)
         path_cost = PathCost(reference, p.lam, xt[:3], self.backend)

@@ -43,6 +43,7 @@ class ParticleFilter:
         self.m = particles or params.particles
         self._process_std = np.sqrt(np.asarray(params.process_var, dtype=float))
         self._has_process_noise = bool(np.any(self._process_std > 0))
+        self._ones = np.ones(dynamics.NX)
         self._resample = resampler(params.resampling)
         self.particles = np.zeros((self.m, dynamics.NX))
         self.logw = np.full(self.m, -math.log(self.m))
@@ -99,12 +100,27 @@ class ParticleFilter:
     def _process_noise(self, accel_ned_m_s2: np.ndarray | None = None) -> np.ndarray | None:
         noise = None
         if self._has_process_noise:
-            noise = self.rng.standard_normal((self.m, 6)) * self._process_std
+            noise = self._standard_normal((self.m, 6), self._process_std)
         if accel_ned_m_s2 is not None:
             if noise is None:
                 noise = np.zeros((self.m, 6))
             noise[:, :3] += accel_ned_m_s2
         return noise
+
+    def _standard_normal(
+        self, shape: tuple[int, ...], std: np.ndarray | None = None
+    ) -> np.ndarray:
+        """rng.standard_normal(shape) (* std) for shape (M, K), std (K,); on the numba backend
+        drawn by numba's Generator on self.rng (the same numbers, in the same order)."""
+        if self.backend != "numba":
+            z = self.rng.standard_normal(shape)
+            return z if std is None else z * std
+        from offboard.model import kernel
+
+        out = np.empty(shape)
+        scale = self._ones[: shape[1]] if std is None else std
+        kernel.normal_scaled_into(self.rng, scale, out.reshape(shape[0], shape[1], 1))
+        return out
 
     def log_likelihood(self, obs: Observation) -> np.ndarray:
         """log h(y | x^(m)) (M,) up to a constant: Gaussian in position, attitude, rates."""
@@ -169,7 +185,7 @@ class ParticleFilter:
             root = vecs * np.sqrt(np.maximum(vals, 0.0))
             a = math.sqrt(1.0 - h2)
             x = a * x + (1.0 - a) * mean
-            x += math.sqrt(h2) * (self.rng.standard_normal(x.shape) @ root.T)
+            x += math.sqrt(h2) * (self._standard_normal(x.shape) @ root.T)
         self.particles = x
         self.logw = np.full(self.m, -math.log(self.m))
         self.resample_count += 1

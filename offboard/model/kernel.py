@@ -19,8 +19,11 @@ Bit-identity with numpy is by construction, and checked by ``tests/test_core_ker
   Another BLAS or CPU may order them differently: ``offboard.flight.provenance`` records the
   BLAS core and SIMD features in run.json, and ``self_check`` compares kernel and reference.
 - np.maximum / np.minimum keep NaN and return the second operand on ties, as here.
-Randomness stays in numpy: every normal draw is made by the caller's Generator with the same
-calls in the same order as the numpy backend, and passed in (docs/paper.md).
+Randomness: the normal draws are made here by numba's Generator on the caller's own numpy
+Generator (the same bit generator state, advanced in place), in the same order as the numpy
+backend's ``rng.standard_normal`` calls: numba's port of numpy's ziggurat gives the same numbers
+bit for bit, about three times faster (``tests/test_core_kernel.py`` checks both the values and
+the state afterwards). Uniform draws (resampling) stay numpy's.
 
 Constants are packed in one float64 vector (``pack_consts``); component-major arrays: states
 (12, M), inputs (4, M), noise (6, M) or one column (6, 1) broadcast to all particles.
@@ -31,6 +34,7 @@ from __future__ import annotations
 import math
 
 import llvmlite.binding as _llb
+import numba
 import numpy as np
 import numpy._core._multiarray_umath as _npy_umath
 from llvmlite import ir as _ir
@@ -41,6 +45,9 @@ from numba.extending import intrinsic
 from offboard.model.rotations import PITCH_LIMIT_RAD
 
 _llb.load_library_permanently(_npy_umath.__file__)  # numpy's SVML symbols, for exp
+
+GENERATOR = numba.typeof(np.random.default_rng(0))
+"""numba's type of a numpy Generator (any bit generator), for the explicit signatures."""
 
 NOISE_NONE = 0
 NOISE_FULL = 1  # noise (6, M): one column per particle
@@ -288,6 +295,63 @@ def rollout_into(
         else:
             ss = (e0 * e0 + e1 * e1) + e2 * e2
         cost[j] += w * math.sqrt(ss)
+
+
+@njit(types.void(GENERATOR, types.float64[::1], types.float64[:, :, ::1]), **_OPTS)
+def normal_scaled_into(gen, std: np.ndarray, out: np.ndarray) -> None:
+    """out (A, K, B) = gen.standard_normal((A, K, B)) * std[:, None] for std (K,), drawn in C
+    order: what ``z = rng.standard_normal(shape); z *= std[:, None]`` gives, bit for bit."""
+    a, k, b = out.shape
+    for i in range(a):
+        for c in range(k):
+            s = std[c]
+            for j in range(b):
+                out[i, c, j] = gen.standard_normal() * s
+
+
+@njit(
+    types.void(
+        GENERATOR,
+        types.float64[::1],
+        types.float64,
+        types.float64[:, ::1],
+        types.float64[::1],
+        types.float64[::1],
+        types.float64[:, :, ::1],
+    ),
+    **_OPTS,
+)
+def smooth_inputs_into(
+    gen,
+    std: np.ndarray,
+    beta: float,
+    nominal: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    inputs: np.ndarray,
+) -> None:
+    """The improved planner's sampled inputs (N_P, 4, M): nominal (N_P, 4) plus AR(1)
+    perturbations eps_j = beta eps_{j-1} + sqrt(1 - beta^2) z_j, z = N(0, 1) * std (4,) drawn
+    (N_P, 4, M) in C order, slot 0 unperturbed, clipped to [lo, hi] (4,): the same operations,
+    in the same order, as ``ImprovedPfMpcPlanner.plan`` on numpy."""
+    n, k, m = inputs.shape
+    c = math.sqrt(1.0 - beta * beta)
+    for j in range(n):
+        for i in range(k):
+            s = std[i]
+            for p in range(m):
+                z = gen.standard_normal() * s
+                if j == 0:
+                    inputs[j, i, p] = z
+                else:
+                    inputs[j, i, p] = inputs[j - 1, i, p] * beta + c * z
+    for j in range(n):
+        for i in range(k):
+            inputs[j, i, 0] = 0.0
+            nom = nominal[j, i]
+            for p in range(m):
+                u = nom + inputs[j, i, p]
+                inputs[j, i, p] = _np_min(_np_max(u, lo[i]), hi[i])
 
 
 def pack_consts(c: object, sc: object, dt: float) -> np.ndarray:
