@@ -178,3 +178,49 @@ def test_backend_is_a_config_key_checked_by_name() -> None:
     assert config_from_dict({"backend": "numpy"}).backend == "numpy"
     with pytest.raises(ConfigError, match="backend"):
         config_from_dict({"backend": "fortran"})
+
+
+def test_kernel_normals_equal_numpys_and_leave_the_same_state() -> None:
+    from offboard.model import kernel
+
+    a, b = np.random.default_rng(21), np.random.default_rng(21)
+    std = np.array([1.0, 0.0, 2.5, -0.5])
+    # 2.4 M draws: the ziggurat's rejections and its tail (|z| > 3.65) occur many times.
+    ours = np.empty((600, 4, 1000))
+    kernel.normal_scaled_into(a, std, ours)
+    theirs = b.standard_normal((600, 4, 1000))
+    theirs *= std[:, None]
+    assert _same(ours, theirs) and np.abs(theirs).max() > 3.7
+    assert a.bit_generator.state == b.bit_generator.state
+    assert a.random() == b.random()
+
+
+@pytest.mark.parametrize("m", SIZES)
+def test_particle_filter_is_bit_identical(m: int) -> None:
+    from offboard.estimation.particle_filter import ParticleFilter
+    from offboard.interfaces import Observation
+
+    obs_rng = np.random.default_rng(30)
+    filters = [
+        ParticleFilter(V, CFG.filter, CFG.dt_s, np.random.default_rng(31), m, backend)
+        for backend in ("numpy", "numba")
+    ]
+    u = np.array([0.5, 0.1, -0.1, 0.0])
+    for k in range(12):
+        obs = Observation(
+            t_s=0.01 * k,
+            pos_ned_m=obs_rng.normal(0.0, 0.05, 3),
+            euler_rad=obs_rng.normal(0.0, 0.01, 3),
+            rates_frd_rad_s=obs_rng.normal(0.0, 0.01, 3),
+        )
+        for pf in filters:
+            if not pf.initialized:
+                pf.initialize(obs)
+            else:
+                pf.predict(u, 0.01, np.array([0.1, 0.0, -0.2]))
+                pf.update(obs)
+        a, b = filters
+        assert _same(a.particles, b.particles) and _same(a.logw, b.logw)
+        assert a.ess == b.ess and _same(a.estimate(), b.estimate())
+    assert filters[0].resample_count == filters[1].resample_count
+    assert m == 1 or filters[0].resample_count > 0  # one particle never resamples

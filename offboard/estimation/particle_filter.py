@@ -107,9 +107,7 @@ class ParticleFilter:
             noise[:, :3] += accel_ned_m_s2
         return noise
 
-    def _standard_normal(
-        self, shape: tuple[int, ...], std: np.ndarray | None = None
-    ) -> np.ndarray:
+    def _standard_normal(self, shape: tuple[int, ...], std: np.ndarray | None = None) -> np.ndarray:
         """rng.standard_normal(shape) (* std) for shape (M, K), std (K,); on the numba backend
         drawn by numba's Generator on self.rng (the same numbers, in the same order)."""
         if self.backend != "numba":
