@@ -224,3 +224,88 @@ def test_particle_filter_is_bit_identical(m: int) -> None:
         assert a.ess == b.ess and _same(a.estimate(), b.estimate())
     assert filters[0].resample_count == filters[1].resample_count
     assert m == 1 or filters[0].resample_count > 0  # one particle never resamples
+
+
+@pytest.mark.parametrize("m", (1, 2, 5, 20, 1003))
+@pytest.mark.parametrize("layout", ["C", "F"])
+def test_filter_weighing_is_bit_identical(m: int, layout: str) -> None:
+    """The compiled likelihood, log-weights and N_eff against numpy's, for both layouts of the
+    particles (numpy's (M, 3) @ (3,) sums differently for each), with and without attitude and
+    rates, non-finite particles and a cloud that has lost the vehicle."""
+    from offboard.estimation.particle_filter import ParticleFilter
+    from offboard.interfaces import Observation
+
+    rng = np.random.default_rng(40 + m)
+    pfs = [
+        ParticleFilter(V, CFG.filter, CFG.dt_s, np.random.default_rng(0), m, backend)
+        for backend in ("numpy", "numba")
+    ]
+    for trial in range(6):
+        x = _states(rng, m).T * 0.05
+        x[:, 6:9] += rng.choice([0.0, 6.0, -7.0], (m, 3))  # angles beyond +-pi wrap
+        if trial == 3 and m > 2:
+            x[0, 0] = np.nan
+            x[1, 4] = np.inf
+        x = np.ascontiguousarray(x) if layout == "C" else np.asfortranarray(x)
+        logw = rng.normal(0.0, 1.0, m)
+        if trial == 4:
+            logw[: max(1, m // 2)] = -np.inf
+        far = 100.0 if trial == 5 else 0.0
+        obs = Observation(
+            t_s=0.1,
+            pos_ned_m=rng.normal(far, 0.05, 3),
+            euler_rad=None if trial == 1 else rng.normal(0.0, 0.02, 3),
+            rates_frd_rad_s=None if trial == 2 else rng.normal(0.0, 0.02, 3),
+        )
+        got = []
+        for pf in pfs:
+            pf.particles, pf.logw = x, logw.copy()
+            got.append(pf._weigh_kernel(obs) if pf.backend == "numba" else pf._weigh(obs))
+        a, b = got
+        assert (a is None) == (b is None) and (trial != 5 or a is None)
+        if a is not None and b is not None:
+            assert _same(a[0], b[0]) and _same(a[1], b[1]) and a[2] == b[2]
+
+
+@pytest.mark.parametrize("scheme", ["systematic", "stratified", "multinomial"])
+@pytest.mark.parametrize("m", (1, 3, 20, 1000))
+def test_compiled_resampling_is_bit_identical(scheme: str, m: int) -> None:
+    from offboard.estimation import resampling, update_kernel
+
+    rng = np.random.default_rng(50 + m)
+    for trial in range(20):
+        w = rng.random(m) ** rng.uniform(1.0, 30.0)
+        w /= w.sum()
+        if trial % 5 == 0:  # a cdf that rounds past 1 before its last entry
+            w = np.full(m, 1.0 / 3.0) if m == 3 else w
+        a, b = np.random.default_rng(trial), np.random.default_rng(trial)
+        ref = resampling.resampler(scheme)(w, a)
+        idx = np.empty(m, dtype=np.int64)
+        update_kernel.resample_into(b, update_kernel.SCHEME_CODES[scheme], w, idx)
+        assert np.array_equal(ref, idx) and a.random() == b.random()
+
+
+def test_searchsorted_follows_numpys_steps_on_unsorted_cdfs() -> None:
+    from offboard.estimation.update_kernel import _searchsorted_right
+
+    rng = np.random.default_rng(60)
+    for _ in range(300):
+        cdf = rng.choice([0.1, 0.3, 0.5, 0.7, 1.0, np.nan], rng.integers(1, 9))
+        u = np.sort(rng.choice([0.0, 0.1, 0.3, 0.4, 0.7, 0.99, 1.0], rng.integers(1, 9)))
+        out = np.empty(u.size, dtype=np.int64)
+        _searchsorted_right(cdf, u, out)
+        assert np.array_equal(out, np.searchsorted(cdf, u, side="right"))
+
+
+@pytest.mark.parametrize("n", (0, 1, 7, 8, 9, 16, 17, 31, 32, 33, 128, 129, 257, 1000, 4001))
+def test_sum_dot_and_log_follow_numpy(n: int) -> None:
+    from offboard.model import kernel
+    from offboard.platform_info import pin_blas_threads
+
+    pin_blas_threads()  # OpenBLAS splits a long ddot over threads otherwise
+    rng = np.random.default_rng(70 + n)
+    a = rng.random(n) ** 7 * 10.0 ** rng.uniform(-3, 3, n)
+    out = np.empty(n)
+    kernel.log_into(np.maximum(a, 1e-300), out)
+    assert kernel.np_sum(a) == a.sum() and kernel.np_dot(a, a) == np.dot(a, a)
+    assert _same(out, np.log(np.maximum(a, 1e-300)))

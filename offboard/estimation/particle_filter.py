@@ -149,23 +149,73 @@ class ParticleFilter:
         particles are equally wrong); it is re-initialized at the measurement, keeping the
         estimated velocity, and counted in ``reinit_count``.
         """
+        weighed = self._weigh_kernel(obs) if self.backend == "numba" else self._weigh(obs)
+        if weighed is None:
+            vel = self.estimate()[dynamics.VEL]
+            self.reinit_count += 1
+            self.initialize(obs, vel if np.all(np.isfinite(vel)) else None)
+            return self.ess
+        self.logw, w, self.ess = weighed
+        self.t_s = obs.t_s
+        if self.ess < self.params.resample_threshold * self.m:
+            self._resample_regularized(w)
+        return self.ess
+
+    def _weigh(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """Eq. 18-20 on numpy: (new log-weights (M,), normalized weights (M,), N_eff), or None
+        when the cloud has lost the vehicle (see ``update``)."""
         chi2 = self._position_chi2(obs)
         lost = not np.isfinite(chi2).any() or np.nanmin(chi2) > self.params.reinit_sigma**2
         ll = self._log_likelihood(obs, chi2)
         logw = self.logw + ll
         if lost or not np.any(np.isfinite(logw)):
-            vel = self.estimate()[dynamics.VEL]
-            self.reinit_count += 1
-            self.initialize(obs, vel if np.all(np.isfinite(vel)) else None)
-            return self.ess
+            return None
         logw[~np.isfinite(logw)] = -np.inf
         w = normalized_weights(logw)
-        self.logw = np.log(np.maximum(w, 1e-300))
-        self.ess = ess(w)
-        self.t_s = obs.t_s
-        if self.ess < self.params.resample_threshold * self.m:
-            self._resample_regularized(w)
-        return self.ess
+        return np.log(np.maximum(w, 1e-300)), w, ess(w)
+
+    def _weigh_kernel(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """``_weigh`` in one compiled call (offboard.estimation.update_kernel), bit-identical:
+        numpy's sums follow the particles' memory layout, which the kernel is told."""
+        x = self.particles
+        if not (x.flags.c_contiguous or x.flags.f_contiguous):
+            return self._weigh(obs)
+        from offboard.estimation import update_kernel
+
+        p = self.params
+        has = np.array([obs.euler_rad is not None, obs.rates_frd_rad_s is not None], np.int64)
+        y = np.zeros(9)
+        y[:3] = obs.pos_ned_m
+        if obs.euler_rad is not None:
+            y[3:6] = obs.euler_rad
+        if obs.rates_frd_rad_s is not None:
+            y[6:9] = obs.rates_frd_rad_s
+        inv_var = 1.0 / np.concatenate([p.position_var, p.attitude_var, p.rate_var])
+        logw = np.empty(self.m)
+        w = np.empty(self.m)
+        n_eff = update_kernel.weigh_into(
+            np.ascontiguousarray(x.T),
+            bool(x.flags.f_contiguous and not x.flags.c_contiguous),
+            np.ascontiguousarray(self.logw, dtype=float),
+            y,
+            inv_var,
+            has,
+            float(p.reinit_sigma**2),
+            logw,
+            w,
+        )
+        return None if n_eff < 0.0 else (logw, w, float(n_eff))
+
+    def _ancestors(self, w: np.ndarray) -> np.ndarray:
+        """Resampling indices (M,) of normalized weights w by the configured scheme."""
+        if self.backend != "numba":
+            return self._resample(w, self.rng)
+        from offboard.estimation import update_kernel
+
+        idx = np.empty(w.shape[0], dtype=np.int64)
+        scheme = update_kernel.SCHEME_CODES[self.params.resampling]
+        update_kernel.resample_into(self.rng, scheme, np.ascontiguousarray(w), idx)
+        return idx
 
     def _resample_regularized(self, w: np.ndarray) -> None:
         """Resample, then move copies apart with the Liu-West kernel: shrink towards the weighted
@@ -175,7 +225,7 @@ class ParticleFilter:
         mean = w @ x
         d = x - mean
         cov = (d * w[:, None]).T @ d
-        idx = self._resample(w, self.rng)
+        idx = self._ancestors(w)
         x = x[idx]
         h2 = self.params.regularization**2
         if h2 > 0.0:

@@ -82,25 +82,32 @@ def _fma(typingctx, a, b, c):
     return sig, codegen
 
 
-@intrinsic
-def _svml_exp8(typingctx, buf):
-    """In place exp of buf[0:8] by numpy's ``__svml_exp8_ha`` (the lanes are independent)."""
-    sig = types.void(buf)
+def _svml8(symbol: str):
+    """An intrinsic applying numpy's SVML ``symbol`` (8 float64 lanes) in place to buf[0:8]."""
 
-    def codegen(context, builder, signature, args):
-        ary = context.make_array(signature.args[0])(context, builder, args[0])
-        vt = _ir.VectorType(_ir.DoubleType(), 8)
-        fn = cgutils.get_or_insert_function(
-            builder.module, _ir.FunctionType(vt, [vt]), "__svml_exp8_ha"
-        )
-        ptr = builder.bitcast(ary.data, vt.as_pointer())
-        builder.store(builder.call(fn, [builder.load(ptr, align=8)]), ptr, align=8)
-        return context.get_dummy_value()
+    @intrinsic
+    def svml8(typingctx, buf):
+        sig = types.void(buf)
 
-    return sig, codegen
+        def codegen(context, builder, signature, args):
+            ary = context.make_array(signature.args[0])(context, builder, args[0])
+            vt = _ir.VectorType(_ir.DoubleType(), 8)
+            fn = cgutils.get_or_insert_function(builder.module, _ir.FunctionType(vt, [vt]), symbol)
+            ptr = builder.bitcast(ary.data, vt.as_pointer())
+            builder.store(builder.call(fn, [builder.load(ptr, align=8)]), ptr, align=8)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return svml8
+
+
+_svml_exp8 = _svml8("__svml_exp8_ha")  # numpy's float64 exp on AVX-512
+_svml_log8 = _svml8("__svml_log8_ha")  # numpy's float64 log on AVX-512
 
 
 _OPTS = {"fastmath": False, "cache": True, "nogil": True, "error_model": "numpy"}
+_INLINE_OPTS = {k: v for k, v in _OPTS.items() if k != "cache"}
 
 
 @njit("void(float64[::1], float64[::1])", **_OPTS)
@@ -117,19 +124,151 @@ def exp_into(x: np.ndarray, out: np.ndarray) -> None:
             out[s + i] = buf[i]
 
 
-@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+@njit("void(float64[::1], float64[::1])", **_OPTS)
+def log_into(x: np.ndarray, out: np.ndarray) -> None:
+    """out = np.log(x), bit for bit, for x, out (n,) (x and out may be the same array)."""
+    buf = np.ones(8)
+    n = x.size
+    for s in range(0, n, 8):
+        k = min(8, n - s)
+        for i in range(8):
+            buf[i] = x[s + i] if i < k else 1.0
+        _svml_log8(buf)
+        for i in range(k):
+            out[s + i] = buf[i]
+
+
+@njit(inline="always", **_INLINE_OPTS)
+def _pairwise_leaf(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's DOUBLE_pairwise_sum of a[lo:lo + n] for n <= 128: 8 lanes, then the rest."""
+    if n < 8:
+        res = 0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    end = n - (n % 8)
+    while i < end:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit("float64(float64[::1])", **_OPTS)
+def np_sum(a: np.ndarray) -> float:
+    """a.sum() of a contiguous (n,), bit for bit: numpy's pairwise sum (halves rounded down to
+    a multiple of 8 above 128 elements), added onto 0. The recursion runs on explicit stacks."""
+    seg_lo = np.empty(64, dtype=np.int64)
+    seg_n = np.empty(64, dtype=np.int64)
+    stage = np.empty(64, dtype=np.int64)
+    vals = np.empty(64)
+    top = 0
+    nv = 0
+    seg_lo[0], seg_n[0], stage[0] = 0, a.size, 0
+    while top >= 0:
+        lo, n = seg_lo[top], seg_n[top]
+        if n <= 128:
+            vals[nv] = _pairwise_leaf(a, lo, n)
+            nv += 1
+            top -= 1
+            continue
+        n2 = n // 2
+        n2 -= n2 % 8
+        if stage[top] == 0:
+            stage[top] = 1
+            top += 1
+            seg_lo[top], seg_n[top], stage[top] = lo, n2, 0
+        elif stage[top] == 1:
+            stage[top] = 2
+            top += 1
+            seg_lo[top], seg_n[top], stage[top] = lo + n2, n - n2, 0
+        else:
+            vals[nv - 2] = vals[nv - 2] + vals[nv - 1]
+            nv -= 1
+            top -= 1
+    return 0.0 + vals[0]
+
+
+@njit("float64(float64[::1], float64[::1])", **_OPTS)
+def np_dot(x: np.ndarray, y: np.ndarray) -> float:
+    """np.dot(x, y) of two contiguous (n,) as one-thread OpenBLAS SkylakeX ddot computes it:
+    ddot.c's n & -16 leading terms in ddot_microk_skylakex-2.c (four 8-lane FMA accumulators
+    over blocks of 32, folded to four 4-lane ones, those over blocks of 16, added in order,
+    halves, then hadd), the rest a running FMA; numpy adds the result onto 0. (OpenBLAS splits
+    n > 10000 over threads when it has more than one; controllers pin it to one.)"""
+    n = x.size
+    n1 = n & -16
+    dot = 0.0
+    i = 0
+    if n1:
+        wide = np.zeros(32)
+        n32 = n1 & -32
+        while i < n32:
+            for lane in range(32):
+                wide[lane] = _fma(x[i + lane], y[i + lane], wide[lane])
+            i += 32
+        acc = np.empty(16)
+        for q in range(4):
+            for lane in range(4):
+                acc[4 * q + lane] = wide[8 * q + lane] + wide[8 * q + 4 + lane]
+        while i < n1:
+            for lane in range(16):
+                acc[lane] = _fma(x[i + lane], y[i + lane], acc[lane])
+            i += 16
+        v0 = ((acc[0] + acc[4]) + acc[8]) + acc[12]
+        v1 = ((acc[1] + acc[5]) + acc[9]) + acc[13]
+        v2 = ((acc[2] + acc[6]) + acc[10]) + acc[14]
+        v3 = ((acc[3] + acc[7]) + acc[11]) + acc[15]
+        dot = (v0 + v2) + (v1 + v3)
+    while i < n:
+        dot = _fma(y[i], x[i], dot)
+        i += 1
+    return 0.0 + dot
+
+
+GEMV_T, GEMV_N, GEMV_CHAIN = 0, 1, 2
+"""How numpy's (M, 3) @ (3,) sums one row, by the matrix's layout: C order is OpenBLAS's
+dgemv_t tail; F order is dgemv_n, whose 4-row blocks differ from its last M % 4 rows; M = 1
+(and those last rows) a plain FMA chain from 0."""
+
+
+@njit(inline="always", **_INLINE_OPTS)
+def dot3(a0: float, a1: float, a2: float, x: np.ndarray, o: int, mode: int) -> float:
+    """One row [a0, a1, a2] of numpy's (M, 3) @ x[o:o + 3], summed as ``mode`` (GEMV_*) says:
+    GCC-contracted FMAs added onto numpy's zeroed output."""
+    if mode == GEMV_T:
+        return 0.0 + _fma(a2, x[o + 2], _fma(a0, x[o], a1 * x[o + 1]))
+    if mode == GEMV_N:
+        return (0.0 + _fma(a0, x[o], a1 * x[o + 1])) + a2 * x[o + 2]
+    return 0.0 + _fma(a2, x[o + 2], _fma(a1, x[o + 1], _fma(a0, x[o], 0.0)))
+
+
+@njit(inline="always", **_INLINE_OPTS)
 def _np_max(a: float, b: float) -> float:
     """np.maximum(a, b): NaN propagates, ties return b."""
     return a if (a > b or a != a) else b
 
 
-@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+@njit(inline="always", **_INLINE_OPTS)
 def _np_min(a: float, b: float) -> float:
     """np.minimum(a, b): NaN propagates, ties return b."""
     return a if (a < b or a != a) else b
 
 
-@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+@njit(inline="always", **_INLINE_OPTS)
 def _dot4(K: np.ndarray, o: int, b0: float, b1: float, b2: float, b3: float, m1: bool) -> float:
     """Row o of a (4, 4) matrix in K times a column: OpenBLAS's gemm order, gemv's when M = 1."""
     if m1:

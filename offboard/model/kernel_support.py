@@ -1,11 +1,12 @@
 """Whether the compiled kernel is bit-identical to the numpy reference on this machine.
 
-The kernel (``offboard.model.kernel``) reproduces numpy's results by calling numpy's own
-AVX-512 exp (Intel SVML's ``__svml_exp8_ha``) and by writing out the summation order of
-OpenBLAS 0.3.31's SkylakeX kernels. On another CPU or BLAS it would either not run (no
-AVX-512: the exp would be an illegal instruction) or not match, so "numba" falls back to the
-numpy reference there: the same numbers, only slower. This module decides, without importing
-numba or the kernel.
+The kernels (``offboard.model.kernel``, ``offboard.estimation.update_kernel``) reproduce
+numpy's results by calling numpy's own AVX-512 exp and log (Intel SVML's ``__svml_exp8_ha``,
+``__svml_log8_ha``) and by writing out the summation order of OpenBLAS 0.3.31's SkylakeX
+kernels (gemm, gemv, ddot) and of numpy's pairwise sum. On another CPU or BLAS it would
+either not run (no AVX-512: the exp would be an illegal instruction) or not match, so "numba"
+falls back to the numpy reference there: the same numbers, only slower. This module decides,
+without importing numba or the kernel.
 """
 
 from __future__ import annotations
@@ -30,8 +31,10 @@ def unsupported_reason() -> str | None:
     try:
         import numpy._core._multiarray_umath as umath
 
-        if not hasattr(ctypes.CDLL(umath.__file__), "__svml_exp8_ha"):
-            return "this numpy build does not export SVML's __svml_exp8_ha"
+        lib = ctypes.CDLL(umath.__file__)
+        for symbol in ("__svml_exp8_ha", "__svml_log8_ha"):
+            if not hasattr(lib, symbol):
+                return f"this numpy build does not export SVML's {symbol}"
     except (ImportError, OSError) as exc:
         return f"numpy's SVML exp cannot be loaded ({exc})"
     core = blas_core()

@@ -1,0 +1,191 @@
+# mypy: disable-error-code="call-overload, call-arg, var-annotated, misc, no-untyped-def"
+"""The particle filter's update (eq. 18-20) and the resampling schemes, compiled (numba),
+bit-identical to ``ParticleFilter.update`` and ``offboard.estimation.resampling`` on numpy.
+
+Same rules as ``offboard.model.kernel`` (explicit signatures on C-contiguous float64 arrays,
+compiled or loaded from numba's cache at import, fastmath off), and the same numpy-order
+building blocks from it: the three-column products of the likelihood are numpy's (M, 3) @ (3,)
+(OpenBLAS's dgemv_t tail, ``kernel.dot3``), exp and log numpy's SVML, the sum numpy's pairwise
+sum and N_eff's dot OpenBLAS's ddot. Uniform and exponential draws are numba's Generator on
+the filter's own numpy Generator: the same numbers, in the same order, as numpy's.
+
+Observation vector ``obs`` (9,): position NED m, Euler angles rad, body rates rad/s; ``inv_var``
+(9,): 1 / the matching variances; ``has`` (2,) int64: whether the angles, the rates are measured.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit, types
+
+from offboard.model import kernel
+from offboard.model.kernel import _OPTS, GEMV_CHAIN, GEMV_N, GEMV_T, GENERATOR, _np_max, dot3
+
+SYSTEMATIC, STRATIFIED, MULTINOMIAL = 0, 1, 2
+SCHEME_CODES = {"systematic": SYSTEMATIC, "stratified": STRATIFIED, "multinomial": MULTINOMIAL}
+
+_TWO_PI = 2.0 * np.pi
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _wrap(a: float) -> float:
+    """rotations.wrap_angle of one angle: (a + pi) % (2 pi) - pi, numpy's float remainder."""
+    x = a + np.pi
+    mod = np.fmod(x, _TWO_PI)
+    if mod != 0.0:
+        if mod < 0.0:  # the divisor is positive: a negative fmod moves up by it
+            mod += _TWO_PI
+    else:
+        mod = 0.0  # copysign(0, divisor)
+    return mod - np.pi
+
+
+@njit(
+    types.float64(
+        types.float64[:, ::1],
+        types.boolean,
+        types.float64[::1],
+        types.float64[::1],
+        types.float64[::1],
+        types.int64[::1],
+        types.float64,
+        types.float64[::1],
+        types.float64[::1],
+    ),
+    **_OPTS,
+)
+def weigh_into(
+    xt: np.ndarray,
+    f_order: bool,
+    logw: np.ndarray,
+    obs: np.ndarray,
+    inv_var: np.ndarray,
+    has: np.ndarray,
+    reinit_chi2: float,
+    new_logw: np.ndarray,
+    w: np.ndarray,
+) -> float:
+    """Eq. 18-20 for particles xt (12, M) (component-major: particles.T) with log-weights
+    logw (M,): new_logw (M,) and the normalized weights w (M,); returns N_eff, or -1.0 when the
+    cloud has lost the vehicle (no finite position chi^2, the closest beyond reinit_chi2, or no
+    finite log-weight), in which case the outputs are meaningless and the caller re-initializes.
+    f_order: whether the filter's particles (M, 12) are F-ordered, which orders numpy's sums."""
+    m = xt.shape[1]
+    m4 = m & -4
+    any_finite = False
+    lo = np.inf
+    for j in range(m):
+        if m == 1 or (f_order and j >= m4):
+            mode = GEMV_CHAIN
+        else:
+            mode = GEMV_N if f_order else GEMV_T
+        r0 = xt[0, j] - obs[0]
+        r1 = xt[1, j] - obs[1]
+        r2 = xt[2, j] - obs[2]
+        chi2 = dot3(r0 * r0, r1 * r1, r2 * r2, inv_var, 0, mode)
+        if math.isfinite(chi2):
+            any_finite = True
+        if chi2 < lo:  # np.nanmin: NaNs left out
+            lo = chi2
+        ll = -0.5 * chi2
+        if has[0]:
+            a0 = _wrap(xt[6, j] - obs[3])
+            a1 = _wrap(xt[7, j] - obs[4])
+            a2 = _wrap(xt[8, j] - obs[5])
+            ll -= dot3(0.5 * (a0 * a0), 0.5 * (a1 * a1), 0.5 * (a2 * a2), inv_var, 3, mode)
+        if has[1]:
+            b0 = xt[9, j] - obs[6]
+            b1 = xt[10, j] - obs[7]
+            b2 = xt[11, j] - obs[8]
+            ll -= dot3(0.5 * (b0 * b0), 0.5 * (b1 * b1), 0.5 * (b2 * b2), inv_var, 6, mode)
+        new_logw[j] = logw[j] + ll
+    if not any_finite or lo > reinit_chi2:
+        return -1.0
+    top = -np.inf
+    finite = False
+    for j in range(m):
+        v = new_logw[j]
+        if not math.isfinite(v):
+            new_logw[j] = -np.inf
+        else:
+            finite = True
+            if v > top:
+                top = v
+    if not finite:
+        return -1.0
+    for j in range(m):
+        w[j] = new_logw[j] - top
+    kernel.exp_into(w, w)
+    total = kernel.np_sum(w)
+    for j in range(m):
+        w[j] = w[j] / total
+    for j in range(m):
+        new_logw[j] = _np_max(w[j], 1e-300)
+    kernel.log_into(new_logw, new_logw)
+    return 1.0 / kernel.np_dot(w, w)
+
+
+@njit(**{k: v for k, v in _OPTS.items() if k != "cache"})
+def _less(a: float, b: float) -> bool:
+    """numpy's sort order for float64: NaN last."""
+    return a < b or (b != b and a == a)
+
+
+@njit(**{k: v for k, v in _OPTS.items() if k != "cache"})
+def _searchsorted_right(cdf: np.ndarray, u: np.ndarray, out: np.ndarray) -> None:
+    """np.searchsorted(cdf, u, side="right") into out, numpy's binary search step for step
+    (its bounds carried over from the previous key), so even an unsorted cdf gives numpy's."""
+    n = cdf.size
+    lo = 0
+    hi = n
+    last = u[0] if u.size else 0.0
+    for i in range(u.size):
+        key = u[i]
+        if not _less(key, last):  # last <= key: keep the lower bound
+            hi = n
+        else:
+            lo = 0
+            hi = hi + 1 if hi < n else n
+        last = key
+        while lo < hi:
+            mid = lo + ((hi - lo) >> 1)
+            if _less(key, cdf[mid]):
+                hi = mid
+            else:
+                lo = mid + 1
+        out[i] = lo
+
+
+@njit(types.void(GENERATOR, types.int64, types.float64[::1], types.int64[::1]), **_OPTS)
+def resample_into(gen, scheme: int, w: np.ndarray, out: np.ndarray) -> None:
+    """Ancestor indices (M,) of normalized weights w (M,) by resampling.SCHEMES[scheme], with
+    the same draws from gen as the numpy scheme makes."""
+    m = w.shape[0]
+    u = np.empty(m)
+    if scheme == SYSTEMATIC:
+        r = gen.random()
+        for i in range(m):
+            u[i] = (r + float(i)) / m
+    elif scheme == STRATIFIED:
+        for i in range(m):
+            u[i] = gen.random()
+        for i in range(m):
+            u[i] = (u[i] + float(i)) / m
+    else:
+        e = np.empty(m + 1)
+        for i in range(m + 1):
+            e[i] = gen.standard_exponential()
+        total = kernel.np_sum(e)
+        acc = 0.0
+        for i in range(m):
+            acc = e[i] if i == 0 else acc + e[i]
+            u[i] = acc / total
+    cdf = np.empty(m)
+    acc = 0.0
+    for i in range(m):
+        acc = w[i] if i == 0 else acc + w[i]
+        cdf[i] = acc
+    cdf[m - 1] = 1.0
+    _searchsorted_right(cdf, u, out)
