@@ -309,3 +309,30 @@ def test_sum_dot_and_log_follow_numpy(n: int) -> None:
     kernel.log_into(np.maximum(a, 1e-300), out)
     assert kernel.np_sum(a) == a.sum() and kernel.np_dot(a, a) == np.dot(a, a)
     assert _same(out, np.log(np.maximum(a, 1e-300)))
+
+
+@pytest.mark.parametrize("m", (2, 20, 1000))
+@pytest.mark.parametrize("scheme", ["stratified", "multinomial"])
+@pytest.mark.parametrize("process_noise", [False, True])
+def test_compiled_paper_loop_is_bit_identical(m: int, scheme: str, process_noise: bool) -> None:
+    """The paper planner's horizon loop in one compiled call: resampling schemes, with and
+    without xi, twice in a row (the Generator's state carries over)."""
+    cfg = with_overrides(
+        CFG, **{"planner.resampling": scheme, "planner.process_noise": process_noise}
+    )
+    x, logw = _belief(m, 13)
+    ref = Reference.for_planner(np.zeros(3), TARGET, cfg.planner)
+    plans = []
+    for backend in ("numpy", "numba"):
+        pl = PfMpcPlanner(
+            V, cfg.planner, cfg.dt_s, cfg.filter.process_var, np.random.default_rng(8), backend
+        )
+        pl.plan(x, logw, np.array([0.5, 0.0, 0.0, 0.0]), ref)
+        plans.append(pl.plan(x, logw, np.array([0.45, 0.1, 0.0, -0.1]), ref))
+    a, b = plans
+    assert a.resamples == b.resamples and a.best == b.best
+    assert m == 2 or a.resamples > 0
+    assert _same(a.cost, b.cost) and _same(a.u, b.u) and _same(a.inputs, b.inputs)
+    assert all(_same(sa, sb) for sa, sb in zip(a.states, b.states, strict=True))
+    for ia, ib in zip(a.ancestors, b.ancestors, strict=True):
+        assert (ia is None) == (ib is None) and (ia is None or np.array_equal(ia, ib))

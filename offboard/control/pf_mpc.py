@@ -89,6 +89,57 @@ class PfMpcPlanner:
             kernel.normal_scaled_into(self.rng, self._xi_std_vec, xi)
         return du, xi
 
+    def _plan_kernel(
+        self,
+        particles: np.ndarray,
+        xt: np.ndarray,
+        u_prev: np.ndarray,
+        du: np.ndarray,
+        xi: np.ndarray | None,
+        lw: np.ndarray,
+        reference: Reference,
+    ) -> Plan:
+        """The horizon loop of ``plan`` in one compiled call (bit-identical, same draws)."""
+        from offboard.control import pf_mpc_kernel
+        from offboard.estimation.update_kernel import SCHEME_CODES
+        from offboard.model import kernel
+
+        p = self.params
+        n, _, m = du.shape
+        inputs = np.empty((n, 4, m))
+        buf = np.empty((n + 1, dynamics.NX, m))
+        anc = np.zeros((n, m), dtype=np.int64)
+        resampled = np.zeros(n, dtype=np.int64)
+        cost = np.empty(m)
+        assert self._step.kernel_consts is not None
+        resamples = pf_mpc_kernel.paper_plan_into(
+            self.rng,
+            xt,
+            np.ascontiguousarray(u_prev, dtype=float),
+            du,
+            kernel.EMPTY_NOISE3 if xi is None else xi,
+            kernel.NOISE_NONE if xi is None else kernel.NOISE_FULL,
+            self._step.kernel_consts,
+            kernel.pack_reference(
+                reference.start_ned_m, reference.target_ned_m, reference.ts_m, reference.direction
+            ),
+            float(p.lam),
+            1.0 / (2.0 * p.sigma_d2),
+            float(p.resample_threshold * m),
+            SCHEME_CODES[p.resampling],
+            self._u_lo[:, 0].copy(),
+            self._u_hi[:, 0].copy(),
+            np.ascontiguousarray(lw, dtype=float),
+            inputs,
+            buf,
+            anc,
+            resampled,
+            cost,
+        )
+        ancestors: list[np.ndarray | None] = [anc[j] if resampled[j] else None for j in range(n)]
+        states = [particles] + [b.T for b in buf[1:]]
+        return self._finish_plan(inputs, cost, states, ancestors, resamples)
+
     def plan(
         self,
         particles: np.ndarray,
@@ -116,6 +167,8 @@ class PfMpcPlanner:
                 xi *= self._xi_std
         xt = np.ascontiguousarray(particles.T)
         lw = logw - np.max(logw)
+        if self._step.kernel_consts is not None:
+            return self._plan_kernel(particles, xt, u_prev, du, xi, lw, reference)
         path_cost = PathCost(reference, p.lam, xt[:3], self.backend)
         u_last = np.broadcast_to(np.asarray(u_prev, dtype=float)[:, None], (4, m))
         inputs = np.empty((n, 4, m))
@@ -145,6 +198,19 @@ class PfMpcPlanner:
                 u_last = u
                 ancestors.append(None)
         cost = path_cost.finish(xt)
+        return self._finish_plan(inputs, cost, states, ancestors, resamples)
+
+    def _finish_plan(
+        self,
+        inputs: np.ndarray,
+        cost: np.ndarray,
+        states: list[np.ndarray],
+        ancestors: list[np.ndarray | None],
+        resamples: int,
+    ) -> Plan:
+        """The Plan of the best final path: its ancestry's inputs (N_P, 4) from inputs
+        (N_P, 4, M)."""
+        n = inputs.shape[0]
         best = int(np.argmin(cost))
         inputs_m = inputs.transpose(0, 2, 1)  # (N_P, M, 4) view
         slots = path_slots(ancestors, np.array([best]))[:, 0]
