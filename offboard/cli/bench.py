@@ -72,17 +72,23 @@ def run(args: argparse.Namespace) -> int:
                 # The numpy reference, timed in the same run: the figure is the ratio.
                 ref = time_controller_step(with_overrides(cfg, backend="numpy"), m, reps)
                 fig["numpy_p50"] = ref["p50"]
+                fig["numpy_cpu_p50"] = ref["cpu_p50"]
                 fig["speedup_vs_numpy"] = (
                     ref["p50"] / fig["p50"] if ref["p50"] and fig["p50"] else None
+                )
+                fig["cpu_speedup_vs_numpy"] = (
+                    ref["cpu_p50"] / fig["cpu_p50"] if ref["cpu_p50"] and fig["cpu_p50"] else None
                 )
             by_controller[name][str(m)] = fig
             ratio = (
                 f"  numpy {fig['numpy_p50']:7.2f} ms  x{fig['speedup_vs_numpy']:.1f}"
+                f"  (cpu {fig['numpy_cpu_p50']:7.2f} ms  x{fig['cpu_speedup_vs_numpy']:.1f})"
                 if "numpy_p50" in fig
                 else ""
             )
             print(f"{name:9s} M={m:5d} N_P={args.horizon} [{backend}]: p50 {fig['p50']:7.2f} ms  "
-                  f"p99 {fig['p99']:7.2f} ms  ({reps} steps){ratio}", flush=True)  # fmt: skip
+                  f"p99 {fig['p99']:7.2f} ms  cpu {fig['cpu_p50']:7.2f} ms  ({reps} steps){ratio}",
+                  flush=True)  # fmt: skip
     default = base.controller if base.controller in by_controller else controllers[0]
     out = {
         "controller_step_ms": by_controller[default],
