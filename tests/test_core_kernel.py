@@ -143,10 +143,27 @@ def test_paper_simulate_commands_hash_identically() -> None:
 
 
 def test_kernel_never_compiles_after_import() -> None:
+    from offboard.control import pf_mpc_kernel
+    from offboard.estimation import update_kernel
     from offboard.model import kernel
 
     _command_hash("improved", "numba", 0.3)
-    for fn in (kernel.step_into, kernel.distance_into, kernel.rollout_into, kernel.exp_into):
+    _command_hash("paper", "numba", 0.3)
+    compiled = (
+        kernel.step_into,
+        kernel.distance_into,
+        kernel.rollout_into,
+        kernel.exp_into,
+        kernel.log_into,
+        kernel.np_sum,
+        kernel.np_dot,
+        kernel.normal_scaled_into,
+        kernel.smooth_inputs_into,
+        update_kernel.weigh_into,
+        update_kernel.resample_into,
+        pf_mpc_kernel.paper_plan_into,
+    )
+    for fn in compiled:
         assert len(fn.signatures) == 1, fn
     # Another layout is refused, not compiled.
     xf = np.asfortranarray(np.zeros((12, 3)))
