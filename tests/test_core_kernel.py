@@ -353,3 +353,22 @@ def test_compiled_paper_loop_is_bit_identical(m: int, scheme: str, process_noise
     assert all(_same(sa, sb) for sa, sb in zip(a.states, b.states, strict=True))
     for ia, ib in zip(a.ancestors, b.ancestors, strict=True):
         assert (ia is None) == (ib is None) and (ia is None or np.array_equal(ia, ib))
+
+
+@pytest.mark.parametrize("controller", ["paper", "improved"])
+def test_building_the_controller_loads_every_compiled_module(controller: str) -> None:
+    """The compiled code is loaded (or compiled) when the controller is built, before any
+    arming: never at the first update or plan in flight."""
+    code = (
+        "import sys, numpy as np\n"
+        "import offboard.controller as c\n"
+        "from offboard.config import Config, with_overrides\n"
+        f"cfg = with_overrides(Config(), controller={controller!r})\n"
+        "ctrl = c.make_controller(cfg, np.zeros(3), 0)\n"
+        "mods = ['offboard.model.kernel', 'offboard.estimation.update_kernel']\n"
+        f"mods += ['offboard.control.pf_mpc_kernel'] if {controller!r} == 'paper' else []\n"
+        "print(ctrl.backend, all(m in sys.modules for m in mods))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["numba", "True"]

@@ -58,6 +58,9 @@ class PfMpcPlanner:
         self.rng = rng
         self.backend = backend
         self._step = dynamics.Stepper(vehicle, dt_s, backend)
+        if self._step.kernel_consts is not None:
+            # The compiled horizon loop is loaded now, when the controller is built, not in flight.
+            from offboard.control import pf_mpc_kernel  # noqa: F401
         self._u_std = input_std(vehicle, params)[:, None]
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float))[:, None]
         self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))

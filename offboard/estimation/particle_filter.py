@@ -45,6 +45,10 @@ class ParticleFilter:
         self._has_process_noise = bool(np.any(self._process_std > 0))
         self._ones = np.ones(dynamics.NX)
         self._resample = resampler(params.resampling)
+        if backend == "numba":
+            # Compiled (or loaded from numba's cache) now, when the controller is built, never
+            # at the first update in flight.
+            from offboard.estimation import update_kernel  # noqa: F401
         self.particles = np.zeros((self.m, dynamics.NX))
         self.logw = np.full(self.m, -math.log(self.m))
         self.t_s: float | None = None
