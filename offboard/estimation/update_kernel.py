@@ -9,6 +9,9 @@ building blocks from it: the three-column products of the likelihood are numpy's
 sum and N_eff's dot OpenBLAS's ddot. Uniform and exponential draws are numba's Generator on
 the filter's own numpy Generator: the same numbers, in the same order, as numpy's.
 
+numba's cache is keyed on this file alone: after editing ``offboard/model/kernel.py``, clear
+``__pycache__`` (or touch this file) so the cached functions are rebuilt with it.
+
 Observation vector ``obs`` (9,): position NED m, Euler angles rad, body rates rad/s; ``inv_var``
 (9,): 1 / the matching variances; ``has`` (2,) int64: whether the angles, the rates are measured.
 """
