@@ -143,10 +143,27 @@ def test_paper_simulate_commands_hash_identically() -> None:
 
 
 def test_kernel_never_compiles_after_import() -> None:
+    from offboard.control import pf_mpc_kernel
+    from offboard.estimation import update_kernel
     from offboard.model import kernel
 
     _command_hash("improved", "numba", 0.3)
-    for fn in (kernel.step_into, kernel.distance_into, kernel.rollout_into, kernel.exp_into):
+    _command_hash("paper", "numba", 0.3)
+    compiled = (
+        kernel.step_into,
+        kernel.distance_into,
+        kernel.rollout_into,
+        kernel.exp_into,
+        kernel.log_into,
+        kernel.np_sum,
+        kernel.np_dot,
+        kernel.normal_scaled_into,
+        kernel.smooth_inputs_into,
+        update_kernel.weigh_into,
+        update_kernel.resample_into,
+        pf_mpc_kernel.paper_plan_into,
+    )
+    for fn in compiled:
         assert len(fn.signatures) == 1, fn
     # Another layout is refused, not compiled.
     xf = np.asfortranarray(np.zeros((12, 3)))
@@ -178,3 +195,180 @@ def test_backend_is_a_config_key_checked_by_name() -> None:
     assert config_from_dict({"backend": "numpy"}).backend == "numpy"
     with pytest.raises(ConfigError, match="backend"):
         config_from_dict({"backend": "fortran"})
+
+
+def test_kernel_normals_equal_numpys_and_leave_the_same_state() -> None:
+    from offboard.model import kernel
+
+    a, b = np.random.default_rng(21), np.random.default_rng(21)
+    std = np.array([1.0, 0.0, 2.5, -0.5])
+    # 2.4 M draws: the ziggurat's rejections and its tail (|z| > 3.65) occur many times.
+    ours = np.empty((600, 4, 1000))
+    kernel.normal_scaled_into(a, std, ours)
+    theirs = b.standard_normal((600, 4, 1000))
+    theirs *= std[:, None]
+    assert _same(ours, theirs) and np.abs(theirs).max() > 3.7
+    assert a.bit_generator.state == b.bit_generator.state
+    assert a.random() == b.random()
+
+
+@pytest.mark.parametrize("m", SIZES)
+def test_particle_filter_is_bit_identical(m: int) -> None:
+    from offboard.estimation.particle_filter import ParticleFilter
+    from offboard.interfaces import Observation
+
+    obs_rng = np.random.default_rng(30)
+    filters = [
+        ParticleFilter(V, CFG.filter, CFG.dt_s, np.random.default_rng(31), m, backend)
+        for backend in ("numpy", "numba")
+    ]
+    u = np.array([0.5, 0.1, -0.1, 0.0])
+    for k in range(12):
+        obs = Observation(
+            t_s=0.01 * k,
+            pos_ned_m=obs_rng.normal(0.0, 0.05, 3),
+            euler_rad=obs_rng.normal(0.0, 0.01, 3),
+            rates_frd_rad_s=obs_rng.normal(0.0, 0.01, 3),
+        )
+        for pf in filters:
+            if not pf.initialized:
+                pf.initialize(obs)
+            else:
+                pf.predict(u, 0.01, np.array([0.1, 0.0, -0.2]))
+                pf.update(obs)
+        a, b = filters
+        assert _same(a.particles, b.particles) and _same(a.logw, b.logw)
+        assert a.ess == b.ess and _same(a.estimate(), b.estimate())
+    assert filters[0].resample_count == filters[1].resample_count
+    assert m == 1 or filters[0].resample_count > 0  # one particle never resamples
+
+
+@pytest.mark.parametrize("m", (1, 2, 5, 20, 1003))
+@pytest.mark.parametrize("layout", ["C", "F"])
+def test_filter_weighing_is_bit_identical(m: int, layout: str) -> None:
+    """The compiled likelihood, log-weights and N_eff against numpy's, for both layouts of the
+    particles (numpy's (M, 3) @ (3,) sums differently for each), with and without attitude and
+    rates, non-finite particles and a cloud that has lost the vehicle."""
+    from offboard.estimation.particle_filter import ParticleFilter
+    from offboard.interfaces import Observation
+
+    rng = np.random.default_rng(40 + m)
+    pfs = [
+        ParticleFilter(V, CFG.filter, CFG.dt_s, np.random.default_rng(0), m, backend)
+        for backend in ("numpy", "numba")
+    ]
+    for trial in range(6):
+        x = _states(rng, m).T * 0.05
+        x[:, 6:9] += rng.choice([0.0, 6.0, -7.0], (m, 3))  # angles beyond +-pi wrap
+        if trial == 3 and m > 2:
+            x[0, 0] = np.nan
+            x[1, 4] = np.inf
+        x = np.ascontiguousarray(x) if layout == "C" else np.asfortranarray(x)
+        logw = rng.normal(0.0, 1.0, m)
+        if trial == 4:
+            logw[: max(1, m // 2)] = -np.inf
+        far = 100.0 if trial == 5 else 0.0
+        obs = Observation(
+            t_s=0.1,
+            pos_ned_m=rng.normal(far, 0.05, 3),
+            euler_rad=None if trial == 1 else rng.normal(0.0, 0.02, 3),
+            rates_frd_rad_s=None if trial == 2 else rng.normal(0.0, 0.02, 3),
+        )
+        got = []
+        for pf in pfs:
+            pf.particles, pf.logw = x, logw.copy()
+            got.append(pf._weigh_kernel(obs) if pf.backend == "numba" else pf._weigh(obs))
+        a, b = got
+        assert (a is None) == (b is None) and (trial != 5 or a is None)
+        if a is not None and b is not None:
+            assert _same(a[0], b[0]) and _same(a[1], b[1]) and a[2] == b[2]
+
+
+@pytest.mark.parametrize("scheme", ["systematic", "stratified", "multinomial"])
+@pytest.mark.parametrize("m", (1, 3, 20, 1000))
+def test_compiled_resampling_is_bit_identical(scheme: str, m: int) -> None:
+    from offboard.estimation import resampling, update_kernel
+
+    rng = np.random.default_rng(50 + m)
+    for trial in range(20):
+        w = rng.random(m) ** rng.uniform(1.0, 30.0)
+        w /= w.sum()
+        if trial % 5 == 0:  # a cdf that rounds past 1 before its last entry
+            w = np.full(m, 1.0 / 3.0) if m == 3 else w
+        a, b = np.random.default_rng(trial), np.random.default_rng(trial)
+        ref = resampling.resampler(scheme)(w, a)
+        idx = np.empty(m, dtype=np.int64)
+        update_kernel.resample_into(b, update_kernel.SCHEME_CODES[scheme], w, idx)
+        assert np.array_equal(ref, idx) and a.random() == b.random()
+
+
+def test_searchsorted_follows_numpys_steps_on_unsorted_cdfs() -> None:
+    from offboard.estimation.update_kernel import _searchsorted_right
+
+    rng = np.random.default_rng(60)
+    for _ in range(300):
+        cdf = rng.choice([0.1, 0.3, 0.5, 0.7, 1.0, np.nan], rng.integers(1, 9))
+        u = np.sort(rng.choice([0.0, 0.1, 0.3, 0.4, 0.7, 0.99, 1.0], rng.integers(1, 9)))
+        out = np.empty(u.size, dtype=np.int64)
+        _searchsorted_right(cdf, u, out)
+        assert np.array_equal(out, np.searchsorted(cdf, u, side="right"))
+
+
+@pytest.mark.parametrize("n", (0, 1, 7, 8, 9, 16, 17, 31, 32, 33, 128, 129, 257, 1000, 4001))
+def test_sum_dot_and_log_follow_numpy(n: int) -> None:
+    from offboard.model import kernel
+    from offboard.platform_info import pin_blas_threads
+
+    pin_blas_threads()  # OpenBLAS splits a long ddot over threads otherwise
+    rng = np.random.default_rng(70 + n)
+    a = rng.random(n) ** 7 * 10.0 ** rng.uniform(-3, 3, n)
+    out = np.empty(n)
+    kernel.log_into(np.maximum(a, 1e-300), out)
+    assert kernel.np_sum(a) == a.sum() and kernel.np_dot(a, a) == np.dot(a, a)
+    assert _same(out, np.log(np.maximum(a, 1e-300)))
+
+
+@pytest.mark.parametrize("m", (2, 20, 1000))
+@pytest.mark.parametrize("scheme", ["stratified", "multinomial"])
+@pytest.mark.parametrize("process_noise", [False, True])
+def test_compiled_paper_loop_is_bit_identical(m: int, scheme: str, process_noise: bool) -> None:
+    """The paper planner's horizon loop in one compiled call: resampling schemes, with and
+    without xi, twice in a row (the Generator's state carries over)."""
+    cfg = with_overrides(
+        CFG, **{"planner.resampling": scheme, "planner.process_noise": process_noise}
+    )
+    x, logw = _belief(m, 13)
+    ref = Reference.for_planner(np.zeros(3), TARGET, cfg.planner)
+    plans = []
+    for backend in ("numpy", "numba"):
+        pl = PfMpcPlanner(
+            V, cfg.planner, cfg.dt_s, cfg.filter.process_var, np.random.default_rng(8), backend
+        )
+        pl.plan(x, logw, np.array([0.5, 0.0, 0.0, 0.0]), ref)
+        plans.append(pl.plan(x, logw, np.array([0.45, 0.1, 0.0, -0.1]), ref))
+    a, b = plans
+    assert a.resamples == b.resamples and a.best == b.best
+    assert m == 2 or a.resamples > 0
+    assert _same(a.cost, b.cost) and _same(a.u, b.u) and _same(a.inputs, b.inputs)
+    assert all(_same(sa, sb) for sa, sb in zip(a.states, b.states, strict=True))
+    for ia, ib in zip(a.ancestors, b.ancestors, strict=True):
+        assert (ia is None) == (ib is None) and (ia is None or np.array_equal(ia, ib))
+
+
+@pytest.mark.parametrize("controller", ["paper", "improved"])
+def test_building_the_controller_loads_every_compiled_module(controller: str) -> None:
+    """The compiled code is loaded (or compiled) when the controller is built, before any
+    arming: never at the first update or plan in flight."""
+    code = (
+        "import sys, numpy as np\n"
+        "import offboard.controller as c\n"
+        "from offboard.config import Config, with_overrides\n"
+        f"cfg = with_overrides(Config(), controller={controller!r})\n"
+        "ctrl = c.make_controller(cfg, np.zeros(3), 0)\n"
+        "mods = ['offboard.model.kernel', 'offboard.estimation.update_kernel']\n"
+        f"mods += ['offboard.control.pf_mpc_kernel'] if {controller!r} == 'paper' else []\n"
+        "print(ctrl.backend, all(m in sys.modules for m in mods))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["numba", "True"]

@@ -43,7 +43,12 @@ class ParticleFilter:
         self.m = particles or params.particles
         self._process_std = np.sqrt(np.asarray(params.process_var, dtype=float))
         self._has_process_noise = bool(np.any(self._process_std > 0))
+        self._ones = np.ones(dynamics.NX)
         self._resample = resampler(params.resampling)
+        if backend == "numba":
+            # Compiled (or loaded from numba's cache) now, when the controller is built, never
+            # at the first update in flight.
+            from offboard.estimation import update_kernel  # noqa: F401
         self.particles = np.zeros((self.m, dynamics.NX))
         self.logw = np.full(self.m, -math.log(self.m))
         self.t_s: float | None = None
@@ -99,12 +104,25 @@ class ParticleFilter:
     def _process_noise(self, accel_ned_m_s2: np.ndarray | None = None) -> np.ndarray | None:
         noise = None
         if self._has_process_noise:
-            noise = self.rng.standard_normal((self.m, 6)) * self._process_std
+            noise = self._standard_normal((self.m, 6), self._process_std)
         if accel_ned_m_s2 is not None:
             if noise is None:
                 noise = np.zeros((self.m, 6))
             noise[:, :3] += accel_ned_m_s2
         return noise
+
+    def _standard_normal(self, shape: tuple[int, ...], std: np.ndarray | None = None) -> np.ndarray:
+        """rng.standard_normal(shape) (* std) for shape (M, K), std (K,); on the numba backend
+        drawn by numba's Generator on self.rng (the same numbers, in the same order)."""
+        if self.backend != "numba":
+            z = self.rng.standard_normal(shape)
+            return z if std is None else z * std
+        from offboard.model import kernel
+
+        out = np.empty(shape)
+        scale = self._ones[: shape[1]] if std is None else std
+        kernel.normal_scaled_into(self.rng, scale, out.reshape(shape[0], shape[1], 1))
+        return out
 
     def log_likelihood(self, obs: Observation) -> np.ndarray:
         """log h(y | x^(m)) (M,) up to a constant: Gaussian in position, attitude, rates."""
@@ -135,23 +153,73 @@ class ParticleFilter:
         particles are equally wrong); it is re-initialized at the measurement, keeping the
         estimated velocity, and counted in ``reinit_count``.
         """
+        weighed = self._weigh_kernel(obs) if self.backend == "numba" else self._weigh(obs)
+        if weighed is None:
+            vel = self.estimate()[dynamics.VEL]
+            self.reinit_count += 1
+            self.initialize(obs, vel if np.all(np.isfinite(vel)) else None)
+            return self.ess
+        self.logw, w, self.ess = weighed
+        self.t_s = obs.t_s
+        if self.ess < self.params.resample_threshold * self.m:
+            self._resample_regularized(w)
+        return self.ess
+
+    def _weigh(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """Eq. 18-20 on numpy: (new log-weights (M,), normalized weights (M,), N_eff), or None
+        when the cloud has lost the vehicle (see ``update``)."""
         chi2 = self._position_chi2(obs)
         lost = not np.isfinite(chi2).any() or np.nanmin(chi2) > self.params.reinit_sigma**2
         ll = self._log_likelihood(obs, chi2)
         logw = self.logw + ll
         if lost or not np.any(np.isfinite(logw)):
-            vel = self.estimate()[dynamics.VEL]
-            self.reinit_count += 1
-            self.initialize(obs, vel if np.all(np.isfinite(vel)) else None)
-            return self.ess
+            return None
         logw[~np.isfinite(logw)] = -np.inf
         w = normalized_weights(logw)
-        self.logw = np.log(np.maximum(w, 1e-300))
-        self.ess = ess(w)
-        self.t_s = obs.t_s
-        if self.ess < self.params.resample_threshold * self.m:
-            self._resample_regularized(w)
-        return self.ess
+        return np.log(np.maximum(w, 1e-300)), w, ess(w)
+
+    def _weigh_kernel(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, float] | None:
+        """``_weigh`` in one compiled call (offboard.estimation.update_kernel), bit-identical:
+        numpy's sums follow the particles' memory layout, which the kernel is told."""
+        x = self.particles
+        if not (x.flags.c_contiguous or x.flags.f_contiguous):
+            return self._weigh(obs)
+        from offboard.estimation import update_kernel
+
+        p = self.params
+        has = np.array([obs.euler_rad is not None, obs.rates_frd_rad_s is not None], np.int64)
+        y = np.zeros(9)
+        y[:3] = obs.pos_ned_m
+        if obs.euler_rad is not None:
+            y[3:6] = obs.euler_rad
+        if obs.rates_frd_rad_s is not None:
+            y[6:9] = obs.rates_frd_rad_s
+        inv_var = 1.0 / np.concatenate([p.position_var, p.attitude_var, p.rate_var])
+        logw = np.empty(self.m)
+        w = np.empty(self.m)
+        n_eff = update_kernel.weigh_into(
+            np.ascontiguousarray(x.T),
+            bool(x.flags.f_contiguous and not x.flags.c_contiguous),
+            np.ascontiguousarray(self.logw, dtype=float),
+            y,
+            inv_var,
+            has,
+            float(p.reinit_sigma**2),
+            logw,
+            w,
+        )
+        return None if n_eff < 0.0 else (logw, w, float(n_eff))
+
+    def _ancestors(self, w: np.ndarray) -> np.ndarray:
+        """Resampling indices (M,) of normalized weights w by the configured scheme."""
+        if self.backend != "numba":
+            return self._resample(w, self.rng)
+        from offboard.estimation import update_kernel
+
+        idx = np.empty(w.shape[0], dtype=np.int64)
+        scheme = update_kernel.SCHEME_CODES[self.params.resampling]
+        update_kernel.resample_into(self.rng, scheme, np.ascontiguousarray(w), idx)
+        return idx
 
     def _resample_regularized(self, w: np.ndarray) -> None:
         """Resample, then move copies apart with the Liu-West kernel: shrink towards the weighted
@@ -161,7 +229,7 @@ class ParticleFilter:
         mean = w @ x
         d = x - mean
         cov = (d * w[:, None]).T @ d
-        idx = self._resample(w, self.rng)
+        idx = self._ancestors(w)
         x = x[idx]
         h2 = self.params.regularization**2
         if h2 > 0.0:
@@ -169,7 +237,7 @@ class ParticleFilter:
             root = vecs * np.sqrt(np.maximum(vals, 0.0))
             a = math.sqrt(1.0 - h2)
             x = a * x + (1.0 - a) * mean
-            x += math.sqrt(h2) * (self.rng.standard_normal(x.shape) @ root.T)
+            x += math.sqrt(h2) * (self._standard_normal(x.shape) @ root.T)
         self.particles = x
         self.logw = np.full(self.m, -math.log(self.m))
         self.resample_count += 1
