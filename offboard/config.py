@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from offboard.model.params import VehicleParams
+from offboard.model.params import VehicleParams, thrust_coeff_for_hover
 
 Vec3 = tuple[float, float, float]
 Vec6 = tuple[float, float, float, float, float, float]
@@ -136,6 +136,17 @@ class PidParams:
 
 
 @dataclass(frozen=True)
+class LinkParams:
+    """What ``offboard fly`` asks of the autopilot's link (docs/flying.md)."""
+
+    # LOCAL_POSITION_NED and ATTITUDE rate asked with SET_MESSAGE_INTERVAL, Hz (0: 1 / dt_s).
+    telemetry_rate_hz: float = 0.0
+    # Warn when the autopilot's hover parameter (MPC_THR_HOVER, MOT_THST_HOVER) differs from
+    # vehicle.hover_thrust by more than this (normalized thrust).
+    hover_warn_delta: float = 0.05
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything the controller and the headless simulation need."""
 
@@ -147,9 +158,20 @@ class Config:
     planner: PlannerParams = field(default_factory=PlannerParams)
     improved: ImprovedParams = field(default_factory=ImprovedParams)
     pid: PidParams = field(default_factory=PidParams)
+    link: LinkParams = field(default_factory=LinkParams)
 
     def __post_init__(self) -> None:
         _check_positive("dt_s", self.dt_s)
+        rate = self.link.telemetry_rate_hz
+        if not (math.isfinite(rate) and rate >= 0):
+            raise ConfigError(
+                f"link.telemetry_rate_hz must be a non-negative number (0: 1 / dt_s), got {rate}"
+            )
+        if not (math.isfinite(self.link.hover_warn_delta) and self.link.hover_warn_delta >= 0):
+            raise ConfigError(
+                "link.hover_warn_delta must be a non-negative number, "
+                f"got {self.link.hover_warn_delta}"
+            )
         if self.controller not in CONTROLLERS:
             raise ConfigError(
                 f"controller must be one of {', '.join(CONTROLLERS)}, got {self.controller!r}"
@@ -252,8 +274,8 @@ def _check_positive(name: str, value: float, allow_inf: bool = False) -> None:
         raise ConfigError(f"{name} must be a positive number, got {value}")
 
 
-def load_config(path: str | Path) -> Config:
-    """Read a TOML file into a Config; raises ConfigError with a one-line reason."""
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """A TOML file as nested dicts; raises ConfigError with a one-line reason."""
     p = Path(path)
     try:
         data = tomllib.loads(p.read_text(encoding="utf-8"))
@@ -263,12 +285,53 @@ def load_config(path: str | Path) -> Config:
         raise ConfigError(f"cannot read config file {p}: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
-    return config_from_dict(data)
+    return data
+
+
+def load_config(path: str | Path, base: Config | None = None) -> Config:
+    """Read a TOML file into a Config over ``base`` (default: the paper's); raises ConfigError
+    with a one-line reason."""
+    return config_from_dict(read_toml(path), base)
 
 
 def config_from_dict(data: dict[str, Any], base: Config | None = None) -> Config:
-    """Build a Config from nested dicts (as TOML gives), over ``base`` (default: the paper's)."""
-    return _build(Config, data, base or Config(), "")
+    """Build a Config from nested dicts (as TOML gives), over ``base`` (default: the paper's).
+
+    ``[vehicle] hover_thrust`` (normalized 0..1) is an input, not a field: it sets
+    ``vehicle.thrust_coeff_n_s2`` = m g / (4 hover s_max^2) from the mass, gravity and maximum
+    rotor speed of the same table (or of ``base``); giving both keys is an error.
+    """
+    base = base or Config()
+    vehicle = data.get("vehicle") if isinstance(data, dict) else None
+    if isinstance(vehicle, dict) and "hover_thrust" in vehicle:
+        data = {**data, "vehicle": _hover_to_thrust_coeff(vehicle, base.vehicle)}
+    return _build(Config, data, base, "")
+
+
+def gives_hover_thrust(data: dict[str, Any]) -> bool:
+    """Whether a TOML table sets the model's thrust scale ([vehicle] hover_thrust or
+    thrust_coeff_n_s2)."""
+    vehicle = data.get("vehicle")
+    return isinstance(vehicle, dict) and bool({"hover_thrust", "thrust_coeff_n_s2"} & set(vehicle))
+
+
+def _hover_to_thrust_coeff(vehicle: dict[str, Any], base: VehicleParams) -> dict[str, Any]:
+    if "thrust_coeff_n_s2" in vehicle:
+        raise ConfigError(
+            "give vehicle.hover_thrust or vehicle.thrust_coeff_n_s2, not both "
+            "(hover_thrust determines the thrust constant)"
+        )
+    out = dict(vehicle)
+    hover = _coerce("vehicle.hover_thrust", float, out.pop("hover_thrust"))
+    known = {"mass_kg", "gravity_m_s2", "max_rotor_speed_rad_s"}
+    vals = {k: _coerce(f"vehicle.{k}", float, out.get(k, getattr(base, k))) for k in known}
+    try:
+        out["thrust_coeff_n_s2"] = thrust_coeff_for_hover(
+            vals["mass_kg"], vals["gravity_m_s2"], vals["max_rotor_speed_rad_s"], hover
+        )
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+    return out
 
 
 def config_to_dict(cfg: Any) -> dict[str, Any]:

@@ -64,6 +64,8 @@ class FlyOptions:
     verbosity: int = 1  # 0 quiet, 1 normal, 2 verbose
     controller_factory: Callable[[Config, np.ndarray, int], CommandSource] | None = None
     progress_period_s: float = 1.0  # vehicle seconds between progress lines
+    # --profile/--config set the hover thrust; if not, the autopilot's hover parameter is used.
+    thrust_scale_given: bool = True
 
 
 @dataclass
@@ -77,6 +79,14 @@ class FlightRecord:
     latency_ms: list[float] = field(default_factory=list)
     nan_commands: int = 0
     skipped: int = 0  # samples not answered because a newer one had arrived already
+    sample_t_s: list[float] = field(default_factory=list)  # every sample while in control
+
+
+def sample_rate_hz(t_s: list[float]) -> float | None:
+    """Samples per second of vehicle time over t_s (s, increasing); None below 2 samples."""
+    if len(t_s) < 2 or t_s[-1] <= t_s[0]:
+        return None
+    return (len(t_s) - 1) / (t_s[-1] - t_s[0])
 
 
 @dataclass
@@ -185,6 +195,9 @@ def summarize(
         "commands_sent": session.counters.setpoints,
         "loop_latency_ms": percentiles_ms(np.asarray(rec.latency_ms)),
         "deadline_misses": deadline_misses(rec.t_s, period_s),
+        "telemetry_rate_asked_hz": 1.0 / period_s,
+        "telemetry_rate_hz": _rounded(sample_rate_hz(rec.sample_t_s)),
+        "attitude_rate_hz": _rounded(session.telemetry.attitude_rate_hz),
         "failsafe": failsafe_text(session.failsafe),
         "flown_s": float(rec.t_s[-1] - t0) if n and t0 is not None else 0.0,
         "exit_code": exit_code(session.outcome),
@@ -209,6 +222,10 @@ def summarize(
         cfg=opts.cfg,
         extra=link,
     ).to_json()
+
+
+def _rounded(x: float | None, digits: int = 2) -> float | None:
+    return None if x is None else round(float(x), digits)
 
 
 class _Interrupts:
@@ -240,7 +257,7 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     """Fly one flight; returns the exit code, the summary and where the logs are."""
     out = out or Output(opts.verbosity)
     cfg = opts.cfg
-    rate_hz = opts.control_rate_hz or 1.0 / cfg.dt_s
+    rate_hz = opts.control_rate_hz or cfg.link.telemetry_rate_hz or 1.0 / cfg.dt_s
     period_s = 1.0 / rate_hz
     factory = opts.controller_factory
     if factory is None:
@@ -365,6 +382,8 @@ def _loop(
                 break
             obs = session.receive(msg, mono())
             if obs is not None:
+                if session.controlling:
+                    rec.sample_t_s.append(obs.t_s)
                 if newest is not None and session.controlling:
                     rec.skipped += 1
                 # Whether a sample is controlled is decided as it arrives (a HEARTBEAT later in

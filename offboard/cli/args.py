@@ -10,9 +10,18 @@ import argparse
 import math
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, NoReturn
 
-from offboard.config import Config, ConfigError, load_config, with_overrides
+from offboard.config import (
+    Config,
+    ConfigError,
+    config_from_dict,
+    gives_hover_thrust,
+    read_toml,
+    with_overrides,
+)
+from offboard.profiles import profile_path, shipped_profiles
 
 Vec3 = tuple[float, float, float]
 
@@ -85,10 +94,60 @@ non_negative_float = number("a non-negative number", 0.0)
 probability = number("a probability in [0, 1]", 0.0, 1.0)
 
 
-def config_from_args(args: argparse.Namespace) -> Config:
-    """The Config of --config plus --particles / --horizon / --controller overrides."""
+PROFILE_HELP = (
+    "vehicle profile: a shipped name ({names}) or a FILE.toml of the --config schema; "
+    "--config, when also given, is applied over it (its keys win)"
+)
+
+
+def add_profile_argument(p: argparse.ArgumentParser) -> None:
+    """--profile NAME|FILE.toml, for every command that builds a Config."""
+    p.add_argument(
+        "--profile",
+        metavar="NAME|FILE.toml",
+        help=PROFILE_HELP.format(names=", ".join(shipped_profiles())),
+    )
+
+
+def resolve_profile(name_or_path: str) -> Path:
+    """The TOML file of --profile; UsageError naming the shipped profiles otherwise."""
+    path = profile_path(name_or_path)
+    if path is None:
+        raise UsageError(
+            f"--profile {name_or_path}: neither a shipped profile "
+            f"({', '.join(shipped_profiles())}) nor a file"
+        )
+    return path
+
+
+def config_tables(args: argparse.Namespace) -> list[dict[str, Any]]:
+    """The TOML tables of --profile then --config (later ones win), as read."""
+    tables: list[dict[str, Any]] = []
+    profile = getattr(args, "profile", None)
     try:
-        cfg = load_config(args.config) if args.config else Config()
+        if profile:
+            tables.append(read_toml(resolve_profile(profile)))
+        if getattr(args, "config", None):
+            tables.append(read_toml(args.config))
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    return tables
+
+
+def thrust_scale_given(args: argparse.Namespace) -> bool:
+    """Whether --profile or --config sets the model's thrust scale (hover_thrust or
+    thrust_coeff_n_s2): if not, fly takes the autopilot's hover parameter as the prior."""
+    return any(gives_hover_thrust(t) for t in config_tables(args))
+
+
+def config_from_args(args: argparse.Namespace) -> Config:
+    """The Config of --profile, then --config over it, plus --particles / --horizon /
+    --controller overrides."""
+    tables = config_tables(args)
+    try:
+        cfg = Config()
+        for table in tables:
+            cfg = config_from_dict(table, cfg)
         overrides: dict[str, Any] = {}
         if getattr(args, "particles", None) is not None:
             overrides["filter.particles"] = args.particles

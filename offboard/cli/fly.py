@@ -9,7 +9,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from offboard.cli.args import UsageError, config_from_args, parse_vec3, positive_float, positive_int
+from offboard.cli.args import (
+    UsageError,
+    add_profile_argument,
+    config_from_args,
+    parse_vec3,
+    positive_float,
+    positive_int,
+    thrust_scale_given,
+)
 from offboard.config import CONTROLLERS, PAPER_TARGET_NED_M
 from offboard.fly import DEFAULT_URL, FlyOptions, fly
 from offboard.link.connection import LinkError, normalize_url, signing_key
@@ -22,6 +30,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
+    add_profile_argument(p)
     p.add_argument(
         "--controller",
         choices=CONTROLLERS,
@@ -114,6 +123,7 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
         connect_timeout_s=getattr(args, "connect_timeout", 10.0),
         control_rate_hz=args.control_rate,
         system_id=sysid,
+        thrust_scale_given=thrust_scale_given(args),
         verbosity=0 if args.quiet else (2 if args.verbose else 1),
     )
 

@@ -15,7 +15,13 @@ from typing import Any
 
 import numpy as np
 
-from offboard.cli.args import UsageError, parse_vec3, positive_int
+from offboard.cli.args import (
+    UsageError,
+    add_profile_argument,
+    parse_vec3,
+    positive_int,
+    resolve_profile,
+)
 from offboard.config import CONTROLLERS
 from offboard.flight.provenance import RunRecord, RunRecordError, find_run_json, run_json_applies
 from offboard.link import convert
@@ -57,6 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="FILE.toml",
         help="controller configuration (default: the flight's, else the defaults)",
     )
+    add_profile_argument(p)
     p.add_argument(
         "--seed", type=int, metavar="INT", help="controller seed (default: the flight's, else 0)"
     )
@@ -143,6 +150,10 @@ def _write_json(path: str, report: dict[str, Any]) -> None:
 
 def run(args: argparse.Namespace) -> int:
 
+    if getattr(args, "profile", None):
+        if args.config:
+            raise UsageError("give --profile or --config to replay, not both")
+        args.config = str(resolve_profile(args.profile))
     if args.system is not None and not 1 <= args.system <= 255:
         raise UsageError(f"--system must be within 1..255, got {args.system}")
     if args.seed is not None and args.seed < 0:

@@ -11,7 +11,13 @@ import json
 import sys
 from pathlib import Path
 
-from offboard.cli.args import config_from_args, parse_vec3, positive_float, positive_int
+from offboard.cli.args import (
+    add_profile_argument,
+    config_from_args,
+    parse_vec3,
+    positive_float,
+    positive_int,
+)
 from offboard.config import CONTROLLERS, PAPER_TARGET_NED_M
 from offboard.simulate import simulate, write_csv
 
@@ -43,6 +49,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="configuration file")
+    add_profile_argument(p)
     p.add_argument(
         "--controller",
         choices=CONTROLLERS,

@@ -85,6 +85,16 @@ class TelemetryAssembler:
         self.skipped_samples = 0  # duplicates or older than the last
         self.bad_samples = 0  # non-finite position: not a sample
         self.last_statustext: str | None = None
+        self.attitudes = 0  # ATTITUDE messages from the vehicle
+        self._attitude_span_ms: tuple[int, int] | None = None  # first, last time_boot_ms
+
+    @property
+    def attitude_rate_hz(self) -> float | None:
+        """ATTITUDE messages per second of vehicle time (time_boot_ms), None below 2."""
+        span = self._attitude_span_ms
+        if span is None or self.attitudes < 2 or span[1] <= span[0]:
+            return None
+        return (self.attitudes - 1) / ((span[1] - span[0]) * 1e-3)
 
     @property
     def control_active(self) -> bool:
@@ -109,6 +119,10 @@ class TelemetryAssembler:
             return None
         if kind == "ATTITUDE":
             self.attitude = msg
+            self.attitudes += 1
+            t_ms = int(msg.time_boot_ms)
+            span = self._attitude_span_ms
+            self._attitude_span_ms = (t_ms, t_ms) if span is None else (span[0], t_ms)
         elif kind == "LOCAL_POSITION_NED":
             last = self.last_position
             if last is not None and msg.time_boot_ms <= last.time_boot_ms:

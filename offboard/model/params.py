@@ -97,3 +97,15 @@ class VehicleParams:
     def inertia(self) -> np.ndarray:
         """Diagonal of J (eq. 5), shape (3,), kg m^2."""
         return np.asarray(self.inertia_kg_m2, dtype=float)
+
+
+def thrust_coeff_for_hover(
+    mass_kg: float, gravity_m_s2: float, max_rotor_speed_rad_s: float, hover_thrust: float
+) -> float:
+    """The thrust constant b (N per (rad/s)^2) that makes normalized thrust ``hover_thrust``
+    (0..1) balance ``mass_kg`` under ``gravity_m_s2`` with four rotors at most
+    ``max_rotor_speed_rad_s``: b = m g / (4 hover s_max^2). The inverse of
+    ``VehicleParams.hover_thrust``; raises ValueError naming ``vehicle.hover_thrust``."""
+    if not (np.isfinite(hover_thrust) and 0.0 < hover_thrust < 1.0):
+        raise ValueError(f"vehicle.hover_thrust must be within (0, 1), got {hover_thrust!r}")
+    return mass_kg * gravity_m_s2 / (4.0 * hover_thrust * max_rotor_speed_rad_s**2)
