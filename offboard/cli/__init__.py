@@ -1,4 +1,4 @@
-"""The ``offboard`` command: fly | demo | simulate | replay | bench | compare.
+"""The ``offboard`` command: fly | demo | simulate | replay | bench | compare | identify.
 
 Each subcommand lives in its own module of this package exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; this module only dispatches. Usage errors are one line on stderr, exit 2.
@@ -28,6 +28,7 @@ COMMANDS: dict[str, str] = {
     "demo": "fly the paper's scenario against the bundled stub vehicle",
     "replay": "run the controller over a recorded tlog (or only scan it)",
     "compare": "fly every controller on every scenario and seed; tabulate",
+    "identify": "fit hover thrust, rate time constants, drag, latency to a flight; a profile",
 }
 
 
