@@ -9,6 +9,7 @@ time comes from the telemetry (time_boot_ms), so replaying ``DIR/offboard.tlog``
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import signal
 import sys
@@ -20,7 +21,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from offboard.config import PAPER_TARGET_NED_M, Config, to_toml
+from offboard.config import PAPER_TARGET_NED_M, Config, config_to_dict, to_toml, with_overrides
 from offboard.flight.outcome import (
     EXIT_INTERRUPTED,
     Level,
@@ -35,7 +36,7 @@ from offboard.flight.summary import summarize_flight
 from offboard.interfaces import CommandSource, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError
-from offboard.link.events import ControllerFailed, Event
+from offboard.link.events import ControllerFailed, Event, HoverParam
 from offboard.link.session import Session, SessionSettings
 from offboard.link.tlog import TlogWriter
 from offboard.metrics import percentiles_ms
@@ -80,6 +81,9 @@ class FlightRecord:
     nan_commands: int = 0
     skipped: int = 0  # samples not answered because a newer one had arrived already
     sample_t_s: list[float] = field(default_factory=list)  # every sample while in control
+    # The controller's disturbance estimate, down component m/s^2 (NED), per controlled sample.
+    disturbance_down_m_s2: list[float] = field(default_factory=list)
+    tilt_cos: list[float] = field(default_factory=list)  # cos(roll) cos(pitch) per sample
 
 
 def sample_rate_hz(t_s: list[float]) -> float | None:
@@ -189,6 +193,9 @@ def summarize(
 ) -> dict[str, Any]:
     """The --json summary (keys as ``offboard simulate`` plus the live-link ones)."""
     n = len(rec.t_s)
+    hover_est, hover_from = hover_thrust_estimate(
+        rec, opts.cfg.vehicle.hover_thrust, opts.cfg.vehicle.gravity_m_s2
+    )
     t0 = session.offboard_t_s if session.offboard_t_s is not None else (rec.t_s[0] if n else None)
     v = session.vehicle
     link = {
@@ -198,6 +205,10 @@ def summarize(
         "telemetry_rate_asked_hz": 1.0 / period_s,
         "telemetry_rate_hz": _rounded(sample_rate_hz(rec.sample_t_s)),
         "attitude_rate_hz": _rounded(session.telemetry.attitude_rate_hz),
+        "hover_thrust_model": _rounded(opts.cfg.vehicle.hover_thrust, 4),
+        "hover_thrust_vehicle_param": session.vehicle_hover_thrust,
+        "hover_thrust_estimate": _rounded(hover_est, 4),
+        "hover_thrust_estimate_from": hover_from,
         "failsafe": failsafe_text(session.failsafe),
         "flown_s": float(rec.t_s[-1] - t0) if n and t0 is not None else 0.0,
         "exit_code": exit_code(session.outcome),
@@ -222,6 +233,35 @@ def summarize(
         cfg=opts.cfg,
         extra=link,
     ).to_json()
+
+
+HOVER_ESTIMATE_TAIL_S = 5.0  # the in-flight hover estimate averages the last seconds
+
+
+def hover_thrust_estimate(
+    rec: FlightRecord, model_hover: float, gravity_m_s2: float
+) -> tuple[float | None, str | None]:
+    """The hover thrust the flight shows, normalized 0..1, and how it was estimated.
+
+    With a disturbance observer (the improved controller): the model's hover thrust times
+    (1 + d_down / g), d_down its estimated unmodelled downward acceleration, m/s^2, averaged over
+    the last HOVER_ESTIMATE_TAIL_S of the flight. Without one: the mean of thrust * cos(roll)
+    cos(pitch) over the same stretch (the vertical thrust that, on average, held altitude).
+    """
+    if not rec.t_s:
+        return None, None
+    t = np.asarray(rec.t_s)
+    tail = t >= t[-1] - HOVER_ESTIMATE_TAIL_S
+    d = np.asarray(rec.disturbance_down_m_s2, dtype=float)
+    if d.size == t.size and np.any(d[tail] != 0.0) and np.all(np.isfinite(d[tail])):
+        return float(model_hover * (1.0 + np.mean(d[tail]) / gravity_m_s2)), "disturbance observer"
+    c = np.asarray(rec.tilt_cos, dtype=float)
+    if c.size == t.size:
+        vertical = np.asarray(rec.thrust, dtype=float)[tail] * c[tail]
+        ok = np.isfinite(vertical)
+        if ok.any():
+            return float(np.mean(vertical[ok])), "mean vertical thrust"
+    return None, None
 
 
 def _rounded(x: float | None, digits: int = 2) -> float | None:
@@ -291,6 +331,39 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
         banner=provenance.banner(),
     )
     rec = FlightRecord()
+
+    def on_events(events: list[Event]) -> CommandSource | None:
+        """The vehicle's hover parameter: logged; the prior when no profile gave one (a new
+        controller, before any controlled sample); a warning when far from the profile's."""
+        nonlocal cfg
+        for ev in events:
+            if not isinstance(ev, HoverParam):
+                continue
+            record["vehicle_hover_param"] = {"name": ev.name, "value": ev.value}
+            if not opts.thrust_scale_given and not rec.t_s:
+                cfg = with_overrides(cfg, **{"vehicle.hover_thrust": ev.value})
+                opts.cfg = cfg
+                record["config"] = config_to_dict(cfg)
+                record["hover_thrust_from"] = ev.name
+                session.hover_thrust = cfg.vehicle.hover_thrust
+                with contextlib.suppress(OSError):
+                    write_json(log_dir / RUN_JSON, record)
+                    (log_dir / "config.toml").write_text(to_toml(cfg), encoding="utf-8")
+                out.line(
+                    f"hover thrust {cfg.vehicle.hover_thrust:.3f} from the vehicle's {ev.name} "
+                    "(no --profile/--config gave one)"
+                )
+                return factory(cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed)
+            delta = abs(ev.value - cfg.vehicle.hover_thrust)
+            if delta > cfg.link.hover_warn_delta:
+                out.warning(
+                    f"the vehicle's {ev.name} = {ev.value:.3f} differs from the profile's "
+                    f"hover_thrust {cfg.vehicle.hover_thrust:.3f} by {delta:.3f} "
+                    f"(> {cfg.link.hover_warn_delta:g}); flying the profile's (the summary "
+                    "reports the hover thrust the flight shows)"
+                )
+        return None
+
     try:
         conn = Connection(opts.url, key=opts.key, tlog=tlog)
     except LinkError as exc:
@@ -301,7 +374,9 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     reason: str | None = None  # instead of the session's
     try:
         with _Interrupts() as interrupts:
-            _loop(conn, session, controller, opts, out, rec, interrupts, max_rate, period_s)
+            _loop(
+                conn, session, controller, opts, out, rec, interrupts, max_rate, period_s, on_events
+            )
         finished = exit_code(session.outcome)
         code = finished if finished is not None else EXIT_IO
     except KeyboardInterrupt:
@@ -354,6 +429,7 @@ def _loop(
     interrupts: _Interrupts,
     max_rate: Any,
     period_s: float,
+    on_events: Callable[[list[Event]], CommandSource | None] | None = None,
 ) -> None:
     """Receive, control, send, until the session is finished.
 
@@ -405,6 +481,10 @@ def _loop(
         if controlled:
             rec.latency_ms.append((perf() - arrived) * 1e3)
         _print_events(out, output.events)
+        if on_events is not None and output.events:
+            replaced = on_events(output.events)
+            if replaced is not None:
+                controller = replaced
         if newest is not None and controlled:
             if next_progress is None:
                 next_progress = newest.t_s
@@ -436,6 +516,10 @@ def _control(
     rec.pos_ned_m.append(obs.pos_ned_m)
     rec.thrust.append(step.command.thrust)
     rec.step_ms.append(step.step_ms)
+    dist = getattr(controller, "disturbance_estimate", None)
+    rec.disturbance_down_m_s2.append(float(np.asarray(dist)[2]) if dist is not None else 0.0)
+    e = obs.euler_rad
+    rec.tilt_cos.append(float(np.cos(e[0]) * np.cos(e[1])) if e is not None else float("nan"))
     if step.nonfinite:
         rec.nan_commands += 1
 

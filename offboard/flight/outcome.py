@@ -20,6 +20,7 @@ from offboard.link.events import (
     Failsafe,
     Finished,
     GuidOptions,
+    HoverParam,
     IntervalNotAccepted,
     Outcome,
     PhaseChanged,
@@ -266,6 +267,8 @@ def render(event: Event) -> Line | None:
             "demand (0.5 = hold altitude) unless GUID_OPTIONS bit 3 (value 8) is set; this "
             "controller sends real normalized thrust, so set GUID_OPTIONS=8 first",
         )
+    if isinstance(event, HoverParam):
+        return Line(Level.PHASE, f"the vehicle's {event.name} = {event.value:.3f}")
     if isinstance(event, GuidOptions):
         value = event.value
         if value & convert.ARDUPILOT_GUID_OPTIONS_REAL_THRUST:

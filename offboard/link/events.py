@@ -169,6 +169,30 @@ class GuidOptions:
 
 
 @dataclass(frozen=True)
+class HoverParam:
+    """The autopilot's own hover thrust estimate as read back (PX4 MPC_THR_HOVER, ArduPilot
+    MOT_THST_HOVER), normalized 0..1: a prior, not the truth (ArduCopter's stays 0.39 in
+    GUIDED_NOGPS while 0.37 holds)."""
+
+    name: str
+    value: float
+
+
+@dataclass(frozen=True)
+class WaitingPrearm:
+    """ArduPilot: its pre-arm checks have not passed yet (SYS_STATUS health bit); we keep the
+    setpoint stream and wait before switching mode. waited_s: wall seconds so far."""
+
+    waited_s: float
+    vehicle_said: str | None = None
+
+
+@dataclass(frozen=True)
+class PrearmPassed:
+    waited_s: float
+
+
+@dataclass(frozen=True)
 class TelemetryLate:
     age_s: float
 
@@ -204,6 +228,9 @@ Event = (
     | IntervalNotAccepted
     | ThrustIsClimbRate
     | GuidOptions
+    | HoverParam
+    | WaitingPrearm
+    | PrearmPassed
     | TelemetryLate
     | TelemetryBack
     | VehicleText

@@ -28,6 +28,7 @@ from offboard.link.events import (
     Failsafe,
     Finished,
     GuidOptions,
+    HoverParam,
     IntervalNotAccepted,
     Outcome,
     PhaseChanged,
@@ -63,6 +64,10 @@ _COPTER_HOLDS_BY_ITSELF = (
 )
 
 
+# The autopilot's own hover thrust (normalized 0..1), read once as a prior.
+HOVER_PARAMS = {convert.PX4: "MPC_THR_HOVER", convert.ARDUPILOT: "MOT_THST_HOVER"}
+
+
 def __getattr__(name: str) -> int:
     """``EXIT_*``: aliases of ``offboard.flight.outcome``'s, which owns the exit codes."""
     if name in _EXIT_NAMES:
@@ -93,6 +98,7 @@ class SessionSettings:
     stop_timeout_s: float = 5.0  # after a failsafe, for the hold/land request to be answered
     bad_signature_fail_s: float = 3.0  # only wrongly signed packets for this long: refuse
     land: bool = False  # end (and fail safe) by landing and disarming instead of holding
+    read_hover_param: bool = True  # ask for MPC_THR_HOVER / MOT_THST_HOVER (a prior)
 
 
 @dataclass
@@ -161,6 +167,7 @@ class Session:
         self._last_command: Command | None = None
         self._interrupted = False
         self._landing_disarm_sent = False
+        self.vehicle_hover_thrust: float | None = None  # the autopilot's hover parameter
 
     # --- properties -------------------------------------------------------------------------
 
@@ -224,6 +231,11 @@ class Session:
             self._event(VehicleText(convert.text_of(msg.text)))
         elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) == "GUID_OPTIONS":
             self._event(GuidOptions(int(msg.param_value)))
+        elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) in HOVER_PARAMS.values():
+            value = float(msg.param_value)
+            if self.vehicle_hover_thrust is None and 0.0 < value < 1.0:
+                self.vehicle_hover_thrust = value
+                self._event(HoverParam(convert.text_of(msg.param_id), value))
         return obs
 
     def _bad_data(self, msg: Any, now: float) -> None:
@@ -613,6 +625,11 @@ class Session:
             self._event(ThrustIsClimbRate())
             self._outbox.append(
                 convert.param_request_read(v.system_id, v.component_id, "GUID_OPTIONS")
+            )
+        hover_param = HOVER_PARAMS.get(v.kind or "")
+        if self.s.read_hover_param and hover_param is not None:
+            self._outbox.append(
+                convert.param_request_read(v.system_id, v.component_id, hover_param)
             )
         if self.banner:
             self._outbox.append(convert.statustext(self.banner))
