@@ -24,6 +24,7 @@ from offboard.link.events import (
     IntervalNotAccepted,
     Outcome,
     PhaseChanged,
+    PrearmPassed,
     Refused,
     Retrying,
     Step,
@@ -32,6 +33,7 @@ from offboard.link.events import (
     TelemetryLate,
     ThrustIsClimbRate,
     VehicleText,
+    WaitingPrearm,
     Why,
 )
 from offboard.link.phases import Phase, Trigger
@@ -143,6 +145,17 @@ def refusal_text(r: Refused) -> str:
             f"the vehicle is already armed in {r.mode}: another program may be flying "
             "it; refusing to take over (switch it to a hold mode first)"
         )
+    if w == Why.PREARM:
+        said = f"; the vehicle last said: '{r.vehicle_said}'" if r.vehicle_said else ""
+        if r.label == "position":
+            return (
+                f"ArduPilot's pre-arm checks passed but no LOCAL_POSITION_NED came within "
+                f"{r.limit_s:g} s: its EKF needs an origin (GPS, or set one)" + said
+            )
+        return (
+            f"ArduPilot's pre-arm checks did not pass within {r.limit_s:g} s (SYS_STATUS "
+            "pre-arm bit)" + said
+        )
     if w == Why.NO_POSITION:
         return (
             f"no LOCAL_POSITION_NED from the vehicle in "
@@ -209,6 +222,10 @@ def _phase_line(e: PhaseChanged) -> str | None:
     new = e.new
     if v is None:
         return None
+    if new == Phase.STREAMING and e.trigger == Trigger.PREARM_OK:
+        return None  # PrearmPassed says it
+    if new == Phase.PREARM:
+        return "waiting for ArduPilot's pre-arm checks and its local position (streaming hover)"
     if new == Phase.STREAMING:
         arm = "armed" if v.armed else "disarmed"
         return f"connected: {v.autopilot_name} system {v.system_id}, mode {v.mode}, {arm}"
@@ -266,6 +283,19 @@ def render(event: Event) -> Line | None:
             "ArduPilot: in GUIDED_NOGPS the thrust of SET_ATTITUDE_TARGET is a climb-rate "
             "demand (0.5 = hold altitude) unless GUID_OPTIONS bit 3 (value 8) is set; this "
             "controller sends real normalized thrust, so set GUID_OPTIONS=8 first",
+        )
+    if isinstance(event, WaitingPrearm):
+        missing = []
+        if not event.prearm_ok:
+            missing.append("pre-arm checks (SYS_STATUS)")
+        if not event.position:
+            missing.append("LOCAL_POSITION_NED (EKF origin)")
+        said = f"; it says: '{event.vehicle_said}'" if event.vehicle_said else ""
+        what = " and ".join(missing) or "fresh telemetry"
+        return Line(Level.PHASE, f"still waiting for {what}: {event.waited_s:.0f} s{said}")
+    if isinstance(event, PrearmPassed):
+        return Line(
+            Level.PHASE, f"pre-arm checks passed and position flowing after {event.waited_s:.0f} s"
         )
     if isinstance(event, HoverParam):
         return Line(Level.PHASE, f"the vehicle's {event.name} = {event.value:.3f}")

@@ -53,6 +53,7 @@ class Why(StrEnum):
     LEFT_OFFBOARD = "left offboard"
     STAYED = "stayed"
     NOT_LANDED = "not landed"
+    PREARM = "pre-arm checks"  # ArduPilot's never passed (or no position came) in time
 
 
 class Cause(StrEnum):
@@ -185,6 +186,8 @@ class WaitingPrearm:
 
     waited_s: float
     vehicle_said: str | None = None
+    prearm_ok: bool = False  # the SYS_STATUS pre-arm bit is set
+    position: bool = False  # a LOCAL_POSITION_NED has come
 
 
 @dataclass(frozen=True)

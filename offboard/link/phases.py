@@ -18,6 +18,7 @@ from enum import StrEnum
 class Phase(StrEnum):
     CONNECTING = "connecting"
     STREAMING = "streaming"
+    PREARM = "pre-arm"  # ArduPilot: streaming, waiting for its pre-arm checks and a position
     OFFBOARD = "offboard"
     ARMING = "arming"
     ACTIVE = "active"
@@ -50,6 +51,8 @@ class Trigger(StrEnum):
     DEADLINE = "deadline passed"
     ALREADY_SAFE = "vehicle already holding, landing or disarmed"
     STOP = "stop asked"
+    WAIT_PREARM = "pre-arm checks pending"
+    PREARM_OK = "pre-arm checks passed and position flowing"
 
 
 _REFUSED = frozenset({Phase.FAILED})
@@ -71,6 +74,11 @@ TRANSITIONS: dict[tuple[Phase, Trigger], frozenset[Phase]] = {
     (Phase.STREAMING, Trigger.TELEMETRY_STALE): _REFUSED,
     (Phase.STREAMING, Trigger.READY): _to(Phase.OFFBOARD),
     (Phase.STREAMING, Trigger.STOP): _to(Phase.LEAVING, Phase.DONE),
+    (Phase.STREAMING, Trigger.WAIT_PREARM): _to(Phase.PREARM),
+    (Phase.PREARM, Trigger.PREARM_OK): _to(Phase.STREAMING),
+    (Phase.PREARM, Trigger.DEADLINE): _REFUSED,
+    (Phase.PREARM, Trigger.NO_ANSWER): _REFUSED,  # a message interval, the vehicle signs
+    (Phase.PREARM, Trigger.STOP): _to(Phase.DONE),
     (Phase.OFFBOARD, Trigger.SHOWS_OFFBOARD): _to(Phase.ARMING),
     (Phase.OFFBOARD, Trigger.ACK_REFUSED): _REFUSED,
     (Phase.OFFBOARD, Trigger.NO_ANSWER): _REFUSED,
@@ -167,6 +175,7 @@ DEADLINES: dict[Phase, tuple[Deadline, ...]] = {
         Deadline("telemetry_timeout_s", Since.PHASE_START_NO_SAMPLE, Trigger.DEADLINE),
         Deadline("telemetry_timeout_s", Since.LAST_SAMPLE, Trigger.TELEMETRY_STALE),
     ),
+    Phase.PREARM: (Deadline("prearm_timeout_s", Since.PHASE_START, Trigger.DEADLINE),),
     Phase.OFFBOARD: (_CONFIRM, _STALE_ABORT),
     Phase.ARMING: (_CONFIRM, _STALE_ABORT),
     Phase.ACTIVE: (_STALE_ABORT,),

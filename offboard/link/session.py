@@ -32,6 +32,7 @@ from offboard.link.events import (
     IntervalNotAccepted,
     Outcome,
     PhaseChanged,
+    PrearmPassed,
     Refused,
     Retrying,
     Step,
@@ -41,6 +42,7 @@ from offboard.link.events import (
     ThrustIsClimbRate,
     VehicleText,
     VehicleView,
+    WaitingPrearm,
     Why,
 )
 from offboard.link.phases import DEADLINES, TERMINAL, Deadline, Phase, Since, Trigger, next_phase
@@ -63,6 +65,8 @@ _COPTER_HOLDS_BY_ITSELF = (
     CopterMode.SMART_RTL,
 )
 
+
+SYS_STATUS_PREARM_CHECK = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK: the pre-arm checks pass
 
 # The autopilot's own hover thrust (normalized 0..1), read once as a prior.
 HOVER_PARAMS = {convert.PX4: "MPC_THR_HOVER", convert.ARDUPILOT: "MOT_THST_HOVER"}
@@ -99,6 +103,11 @@ class SessionSettings:
     bad_signature_fail_s: float = 3.0  # only wrongly signed packets for this long: refuse
     land: bool = False  # end (and fail safe) by landing and disarming instead of holding
     read_hover_param: bool = True  # ask for MPC_THR_HOVER / MOT_THST_HOVER (a prior)
+    # ArduPilot: wait (streaming hover setpoints) for the SYS_STATUS pre-arm bit and the first
+    # LOCAL_POSITION_NED (its EKF origin) before the mode switch; say so every prearm_report_s.
+    wait_prearm: bool = True
+    prearm_timeout_s: float = 120.0
+    prearm_report_s: float = 5.0
 
 
 @dataclass
@@ -168,6 +177,8 @@ class Session:
         self._interrupted = False
         self._landing_disarm_sent = False
         self.vehicle_hover_thrust: float | None = None  # the autopilot's hover parameter
+        self.prearm_ok: bool | None = None  # SYS_STATUS pre-arm health bit; None: not seen
+        self._prearm_reported = 0.0
 
     # --- properties -------------------------------------------------------------------------
 
@@ -193,6 +204,7 @@ class Session:
         """Whether setpoints are to go out now (each sample answered, keep-alive running)."""
         return self._phase in (
             Phase.STREAMING,
+            Phase.PREARM,
             Phase.OFFBOARD,
             Phase.ARMING,
             Phase.ACTIVE,
@@ -229,6 +241,10 @@ class Session:
             self._heartbeat(now)
         elif kind == "STATUSTEXT":
             self._event(VehicleText(convert.text_of(msg.text)))
+        elif kind == "SYS_STATUS":
+            bit = SYS_STATUS_PREARM_CHECK
+            if msg.onboard_control_sensors_present & bit:
+                self.prearm_ok = bool(msg.onboard_control_sensors_health & bit)
         elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) == "GUID_OPTIONS":
             self._event(GuidOptions(int(msg.param_value)))
         elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) in HOVER_PARAMS.values():
@@ -545,6 +561,8 @@ class Session:
             self._check_landed(now)
             if self.finished:
                 return
+        if self._phase == Phase.PREARM:
+            self._prearm_poll(now)
         for deadline in DEADLINES[self._phase]:
             since = self._since(deadline.since)
             if since is not None and deadline.passed(since, getattr(self.s, deadline.setting), now):
@@ -571,7 +589,17 @@ class Session:
             Phase.LEAVING: Step.LEAVE,
             Phase.LANDING: Step.LAND,
         }.get(ph, Step.FAILSAFE_EXIT)
-        if ph == Phase.CONNECTING:
+        if ph == Phase.PREARM:
+            refusal = Refused(
+                Why.PREARM,
+                Step.STREAM,
+                ph,
+                limit_s=limit,
+                label="position" if self.prearm_ok else "pre-arm",  # what was still missing
+                vehicle_said=self.telemetry.last_statustext,
+            )
+            self._refuse(now, trigger, refusal)
+        elif ph == Phase.CONNECTING:
             if self._first_bad_signature_at is not None:
                 self._refuse(now, trigger, self._signature_refusal())
             else:
@@ -634,15 +662,44 @@ class Session:
         if self.banner:
             self._outbox.append(convert.statustext(self.banner))
         rate = self.s.control_rate_hz
-        for msg_id, name, hz in (
+        intervals = [
             (ids.MSG_LOCAL_POSITION_NED, "LOCAL_POSITION_NED", rate),
             (ids.MSG_ATTITUDE, "ATTITUDE", rate),
             (ids.MSG_HEARTBEAT, "HEARTBEAT", self.s.heartbeat_rate_hz),
-        ):
+        ]
+        prearm = self.s.wait_prearm and v.kind == convert.ARDUPILOT
+        if prearm:
+            intervals.append((ids.MSG_SYS_STATUS, "SYS_STATUS", 2.0))
+        for msg_id, name, hz in intervals:
             self._requests.add(
                 Step.MESSAGE_INTERVAL, convert.set_message_interval(msg_id, hz, name)
             )
         self._event(Streaming(self.hover_thrust))
+        if prearm:
+            self._prearm_reported = now
+            self._go(Trigger.WAIT_PREARM, Phase.PREARM, now, VehicleView.of(v))
+
+    def _prearm_poll(self, now: float) -> None:
+        """PREARM: on to STREAMING (its clock restarts) once the pre-arm bit is set and fresh
+        position telemetry flows (a vehicle whose SYS_STATUS has no pre-arm bit: position only);
+        meanwhile say what is awaited every prearm_report_s."""
+        waited = now - self._phase_since
+        fresh = self.telemetry_age_s(now) <= self.s.stale_hover_s
+        # A vehicle that reports no pre-arm bit in SYS_STATUS (None) waits for position only.
+        if self.prearm_ok is not False and fresh:
+            self._go(Trigger.PREARM_OK, Phase.STREAMING, now, self._view())
+            self._event(PrearmPassed(waited))
+            return
+        if now - self._prearm_reported >= self.s.prearm_report_s:
+            self._prearm_reported = now
+            self._event(
+                WaitingPrearm(
+                    waited,
+                    self.telemetry.last_statustext,
+                    prearm_ok=bool(self.prearm_ok),
+                    position=self._last_sample_at is not None,
+                )
+            )
 
     def _request_offboard(self, now: float) -> None:
         v = self.vehicle
