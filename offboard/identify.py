@@ -32,8 +32,15 @@ import numpy as np
 from offboard.config import Config, config_to_dict, to_toml
 from offboard.interfaces import Command, CommandSource, Observation
 
-PARAMS = ("hover_thrust", "tau_roll_s", "tau_pitch_s", "tau_yaw_s", "drag_h_1_s", "drag_v_1_s",
-          "latency_s")  # fmt: skip
+PARAMS = (
+    "hover_thrust",
+    "tau_roll_s",
+    "tau_pitch_s",
+    "tau_yaw_s",
+    "drag_h_1_s",
+    "drag_v_1_s",
+    "latency_s",
+)
 UNITS = ("", "s", "s", "s", "1/s", "1/s", "s")
 LOWER = np.array([0.05, 0.005, 0.005, 0.005, 0.0, 0.0, 0.0])
 UPPER = np.array([0.95, 1.0, 1.0, 2.0, 10.0, 10.0, 0.3])
@@ -62,6 +69,7 @@ class FlightData:
     cmd_thrust: np.ndarray
     cmd_rates_frd_rad_s: np.ndarray
     source: str
+    pos_ned_m: np.ndarray | None = None  # (T, 3) m, to leave out the time on the ground
 
 
 @dataclass(frozen=True)
@@ -107,8 +115,9 @@ def flight_data(path: str | Path, system_id: int | None = None) -> FlightData:
     targets: list[tuple[int, float, np.ndarray]] = []
 
     messages = list(iter_messages(path))
-    samples, asm = pair_samples(messages, (convert.OWN_SYSTEM_ID, convert.OWN_COMPONENT_ID),
-                                system_id)  # fmt: skip
+    samples, asm = pair_samples(
+        messages, (convert.OWN_SYSTEM_ID, convert.OWN_COMPONENT_ID), system_id
+    )
     ours = [s for s in samples if s.controlled and s.obs.euler_rad is not None]
     if len(ours) >= 50:
         obs = [s.obs for s in ours]
@@ -160,6 +169,7 @@ def _data(obs: list[Observation], thrust: np.ndarray, rates: np.ndarray, source:
         cmd_thrust=np.asarray(thrust, dtype=float),
         cmd_rates_frd_rad_s=np.asarray(rates, dtype=float).reshape(-1, 3),
         source=source,
+        pos_ned_m=vec("pos_ned_m"),
     )
 
 
@@ -199,6 +209,23 @@ def _windows(t_s: np.ndarray, window_s: float, ok: np.ndarray) -> _Windows:
     return _Windows(np.asarray(starts), n)
 
 
+LIFTOFF_CLIMB_M = 0.3
+
+
+def _airborne(d: FlightData) -> np.ndarray:
+    """(T,) False before the vehicle first moves LIFTOFF_CLIMB_M away from its first altitude:
+    a flight that starts on the ground has thrust that accelerates nothing until it lifts off."""
+    n = d.t_s.size
+    pos = d.pos_ned_m
+    if pos is None:
+        return np.ones(n, dtype=bool)
+    moved = np.abs(pos[:, 2] - pos[0, 2]) > LIFTOFF_CLIMB_M
+    out = np.ones(n, dtype=bool)
+    if moved.any():
+        out[: int(np.argmax(moved))] = False
+    return out
+
+
 class _Model:
     """Residuals of the windowed simulation for a parameter vector (PARAMS order)."""
 
@@ -208,6 +235,7 @@ class _Model:
         ok = np.all(np.isfinite(d.rates_frd_rad_s), axis=1) & np.all(
             np.isfinite(d.vel_ned_m_s), axis=1
         )
+        ok &= _airborne(d)
         self.win = _windows(d.t_s, window_s, ok)
         idx = self.win.start[:, None] + np.arange(self.win.n)[None, :]  # (W, n)
         self.idx = idx

@@ -10,7 +10,6 @@ and ``skip_reason()`` gives the one-line reason a test is skipped with.
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import os
 import signal
 import socket
@@ -61,16 +60,17 @@ def free_port(kind: int = socket.SOCK_DGRAM) -> int:
 
 
 def _px4_instance_free(n: int) -> bool:
-    lock = Path(f"/tmp/px4_lock-{n}")
-    if not lock.exists():
+    """No PX4 server answers on instance n's socket (a stale socket file is not a server)."""
+    sock_path = f"/tmp/px4-sock-{n}"
+    if not Path(sock_path).exists():
         return True
-    try:
-        with lock.open("a") as f:
-            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            fcntl.flock(f, fcntl.LOCK_UN)
-        return True
-    except OSError:
-        return False
+    with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as s:
+        s.settimeout(1.0)
+        try:
+            s.connect(sock_path)
+        except OSError:
+            return True
+    return False
 
 
 class _Sitl:

@@ -91,7 +91,14 @@ def test_cli_bad_log_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[s
 
 def test_too_short_is_refused() -> None:
     d = _synthetic(3, 0.0)
-    short = FlightData(d.t_s[:20], d.rates_frd_rad_s[:20], d.vel_ned_m_s[:20], d.euler_rad[:20],
-                       d.cmd_thrust[:20], d.cmd_rates_frd_rad_s[:20], "ours")  # fmt: skip
+    short = FlightData(
+        d.t_s[:20],
+        d.rates_frd_rad_s[:20],
+        d.vel_ned_m_s[:20],
+        d.euler_rad[:20],
+        d.cmd_thrust[:20],
+        d.cmd_rates_frd_rad_s[:20],
+        "ours",
+    )
     with pytest.raises(IdentifyError, match="at least 50"):
         identify(short)
