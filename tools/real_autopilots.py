@@ -1,0 +1,304 @@
+"""Benchmark on real autopilot SITLs: ``offboard fly`` on PX4 SIH and ArduCopter SITL.
+
+    python tools/real_autopilots.py [--runs 3] [--autopilots px4,arducopter]
+        [--controllers improved,pid] [--out docs/real_autopilots.md] [--work DIR]
+
+Boots each SITL once (tests/sitl.py: own process group, free ports, killed by PID), then per
+controller, target and run: a pid leg back to the start point (0, 0, -3) that is not measured,
+then the measured flight ``offboard fly --profile P --controller C --target T --duration D``
+with D = 15 s for 5,0,-3 and 25 s for 20,0,-5 (the issue's limits). It writes the "Real
+autopilots" section into --out: per run time to target, final distance, saturated fraction
+(commands at a thrust or rate limit), loop latency, deadline misses against the autopilot's own
+telemetry rate, achieved telemetry rate; the path plots beside it; and the profile ``offboard
+identify`` fits to the first measured flight of each autopilot against the hand-written one.
+
+Real time on a machine shared with others: the figures carry that noise (the section says so).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as _dt
+import json
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "tests"))
+
+import sitl  # noqa: E402  (tests/sitl.py: the SITL launchers)
+
+from offboard.cli import main as offboard_main  # noqa: E402
+
+PROFILES = {"px4": "px4-sih-quadx", "arducopter": "arducopter-sitl"}
+TARGETS = {"5,0,-3": 15.0, "20,0,-5": 25.0}  # target -> duration (the limit to reach), s
+START = "0,0,-3"
+
+
+def fly(
+    url: str,
+    profile: str,
+    controller: str,
+    target: str,
+    duration_s: float,
+    log: Path,
+    quiet: bool = True,
+) -> dict[str, Any]:
+    """One ``offboard fly``; its summary (exit_code inside)."""
+    argv = [
+        "fly",
+        "--connect",
+        url,
+        "--profile",
+        profile,
+        "--controller",
+        controller,
+        "--target",
+        target,
+        "--duration",
+        f"{duration_s:g}",
+        "--connect-timeout",
+        "30",
+        "--log",
+        str(log),
+    ]
+    if quiet:
+        argv.append("--quiet")
+    code = offboard_main(argv)
+    run = json.loads((log / "run.json").read_text())
+    s = dict(run.get("summary") or {})
+    s["exit_code"] = code
+    s.update(flight_figures(log, run))
+    return s
+
+
+def flight_figures(log: Path, run: dict[str, Any]) -> dict[str, Any]:
+    """Saturated fraction and the path, from the tlog's controlled samples."""
+    from offboard.config import config_from_dict
+    from offboard.link.tlog import read_flight
+
+    cfg = config_from_dict(run["config"])
+    lim = np.asarray(cfg.vehicle.max_rate_rad_s)
+    S = [s for s in read_flight(log / "offboard.tlog") if s.controlled and s.recorded is not None]
+    if not S:
+        return {"saturated_fraction": None, "path": []}
+    th = np.array([s.recorded.thrust for s in S])
+    rates = np.array([s.recorded.rates_frd_rad_s for s in S])
+    sat = (th <= 1e-3) | (th >= 1 - 1e-3) | np.any(np.abs(rates) >= lim * (1 - 1e-6), axis=1)
+    t0 = S[0].obs.t_s
+    path = [[round(s.obs.t_s - t0, 3), *(round(float(x), 3) for x in s.obs.pos_ned_m)] for s in S]
+    return {"saturated_fraction": float(np.mean(sat)), "path": path}
+
+
+def boot(kind: str, work: Path, speed: float | None) -> sitl._Sitl:
+    if kind == "px4":
+        v: sitl._Sitl = sitl.Px4Sih(work, speed_factor=speed)
+    else:
+        v = sitl.ArduCopterSitl(work, params={"GUID_OPTIONS": 8}, tcp=True)
+    v.wait_ready()  # type: ignore[attr-defined]
+    return v
+
+
+def run_autopilot(kind: str, args: argparse.Namespace, work: Path) -> dict[str, Any]:
+    profile = PROFILES[kind]
+    vehicle = boot(kind, work / kind / "sitl", args.px4_speed if kind == "px4" else None)
+    results: list[dict[str, Any]] = []
+    ident: dict[str, Any] | None = None
+    try:
+        # The first leg takes off (and on ArduCopter waits for its pre-arm checks).
+        fly(vehicle.url, profile, "pid", START, 15.0, work / kind / "takeoff")
+        for controller in args.controllers:
+            for target, limit_s in TARGETS.items():
+                for i in range(args.runs):
+                    back = work / kind / f"back-{controller}-{target}-{i}"
+                    fly(vehicle.url, profile, "pid", START, 12.0, back)
+                    log = work / kind / f"{controller}-{target.replace(',', '_')}-{i}"
+                    t = time.monotonic()
+                    s = fly(vehicle.url, profile, controller, target, limit_s, log)
+                    s.update(
+                        controller=controller,
+                        target=target,
+                        run=i,
+                        log=str(log),
+                        wall_s=round(time.monotonic() - t, 1),
+                        limit_s=limit_s,
+                    )
+                    results.append(s)
+                    print(f"{kind} {controller} {target} run {i}: " + line(s), flush=True)
+                    if ident is None:
+                        ident = identify(log, profile)
+    finally:
+        vehicle.stop()
+    return {"kind": kind, "profile": profile, "runs": results, "identify": ident}
+
+
+def identify(log: Path, profile: str) -> dict[str, Any]:
+    from offboard.cli.args import config_from_args
+    from offboard.identify import compare_rows
+    from offboard.identify import flight_data as fd
+    from offboard.identify import identify as fit_flight
+
+    fit = fit_flight(fd(log / "offboard.tlog"))
+    cfg = config_from_args(
+        argparse.Namespace(
+            profile=profile, config=None, particles=None, horizon=None, controller=None
+        )
+    )
+    rows = [
+        {"name": n, "profile": a, "identified": b, "std": s}
+        for n, a, b, s in compare_rows(fit, cfg)
+    ]
+    return {"flight": str(log), "rows": rows, "rms": fit.residual_rms, "samples": fit.samples}
+
+
+def line(s: dict[str, Any]) -> str:
+    tt = s.get("time_to_target_s")
+    lat = (s.get("loop_latency_ms") or {}).get("p99")
+    return (
+        f"reached {s.get('reached')} in {tt if tt is None else round(tt, 2)} s, "
+        f"final {fmt(s.get('final_distance_m'))} m, sat {fmt(s.get('saturated_fraction'), 3)}, "
+        f"loop p99 {fmt(lat)} ms, misses {s.get('deadline_misses')}, "
+        f"telemetry {fmt(s.get('telemetry_rate_hz'), 1)} Hz, exit {s.get('exit_code')}"
+    )
+
+
+def fmt(x: Any, digits: int = 2) -> str:
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "-"
+    return f"{x:.{digits}f}"
+
+
+def plot(result: dict[str, Any], out_dir: Path) -> list[Path]:
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return []
+    pngs = []
+    for target in TARGETS:
+        fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+        tgt = [float(x) for x in target.split(",")]
+        for s in result["runs"]:
+            if s["target"] != target or not s.get("path"):
+                continue
+            p = np.array(s["path"])
+            style = "-" if s["controller"] == "improved" else "--"
+            d = np.linalg.norm(p[:, 1:] - np.array(tgt), axis=1)
+            ax1.plot(p[:, 0], -p[:, 3], style, lw=0.8, label=f"{s['controller']} #{s['run']}")
+            ax2.plot(p[:, 0], d, style, lw=0.8)
+        ax1.axhline(-tgt[2], color="k", lw=0.5)
+        ax1.set_ylabel("altitude (-D), m")
+        ax1.legend(fontsize=7, ncol=3)
+        ax2.axhline(0.5, color="k", lw=0.5)
+        ax2.set_ylabel("distance to target, m")
+        ax2.set_xlabel("time since offboard, s")
+        ax1.set_title(f"{result['kind']} ({result['profile']}): to {target}")
+        fig.tight_layout()
+        png = out_dir / f"real_{result['kind']}_{target.replace(',', '_').replace('-', 'm')}.png"
+        fig.savefig(png, dpi=80)
+        plt.close(fig)
+        pngs.append(png)
+    return pngs
+
+
+def markdown(results: list[dict[str, Any]], out: Path, pngs: list[Path], note: str) -> str:
+    lines = [
+        "# Real autopilots",
+        "",
+        f"Generated by `python tools/real_autopilots.py` on {note}. Each run starts from a "
+        "hover at 0,0,-3 (an unmeasured pid leg); reached = within 0.5 m for 1 s within the "
+        "limit (15 s for 5,0,-3, 25 s for 20,0,-5). Saturated = commands at a thrust or rate "
+        "limit. Deadline misses count control periods of the autopilot's telemetry rate "
+        "(the profile's `link.telemetry_rate_hz`) without a command. Real time on a machine "
+        "shared with other people's tests: latency and misses carry that load.",
+        "",
+    ]
+    for r in results:
+        lines += [
+            f"## {r['kind']} (`--profile {r['profile']}`)",
+            "",
+            "| controller | target | run | reached | time to target s | final distance m "
+            "| saturated | loop p99 ms | deadline misses | telemetry Hz | non-finite |",
+            "|---|---|---|---|---|---|---|---|---|---|---|",
+        ]
+        for s in r["runs"]:
+            lat = (s.get("loop_latency_ms") or {}).get("p99")
+            lines.append(
+                f"| {s['controller']} | {s['target']} | {s['run']} | {s.get('reached')} | "
+                f"{fmt(s.get('time_to_target_s'))} | {fmt(s.get('final_distance_m'))} | "
+                f"{fmt(s.get('saturated_fraction'), 3)} | {fmt(lat)} | "
+                f"{s.get('deadline_misses')} | {fmt(s.get('telemetry_rate_hz'), 1)} | "
+                f"{s.get('nan_commands')} |"
+            )
+        lines.append("")
+        for c in sorted({s["controller"] for s in r["runs"]}):
+            for t in TARGETS:
+                runs = [s for s in r["runs"] if s["controller"] == c and s["target"] == t]
+                ok = sum(
+                    1
+                    for s in runs
+                    if s.get("reached") and (s.get("time_to_target_s") or 1e9) <= TARGETS[t]
+                )
+                lines.append(f"- {c} to {t}: reached on {ok} of {len(runs)} runs")
+        lines.append("")
+        for png in pngs:
+            if f"real_{r['kind']}_" in png.name:
+                lines.append(f"![{png.stem}]({png.relative_to(out.parent)})")
+        lines.append("")
+        ident = r.get("identify")
+        if ident:
+            lines += [
+                f"Identified from `{Path(ident['flight']).name}` ({ident['samples']} "
+                "samples) against the hand-written profile:",
+                "",
+                "| parameter | profile | identified | std |",
+                "|---|---|---|---|",
+            ]
+            for row in ident["rows"]:
+                lines.append(
+                    f"| {row['name']} | {fmt(row['profile'], 4)} | {fmt(row['identified'], 4)} "
+                    f"| {fmt(row['std'], 4)} |"
+                )
+            rms = ", ".join(f"{k} {v:.3f}" for k, v in ident["rms"].items())
+            lines += ["", f"Residual RMS (rad/s, m/s): {rms}", ""]
+    return "\n".join(lines) + "\n"
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    p.add_argument("--runs", type=int, default=3)
+    p.add_argument("--autopilots", default="px4,arducopter")
+    p.add_argument("--controllers", default="improved,pid")
+    p.add_argument("--out", default=str(REPO / "docs" / "real_autopilots.md"))
+    p.add_argument("--work", default=None, help="work folder (default runs/real-<UTC>)")
+    p.add_argument("--px4-speed", type=float, default=None, help="PX4_SIM_SPEED_FACTOR")
+    args = p.parse_args()
+    args.controllers = args.controllers.split(",")
+    kinds = args.autopilots.split(",")
+    for k in kinds:
+        why = sitl.skip_reason(k)
+        if why:
+            print(f"real_autopilots: {why}", file=sys.stderr)
+            return 2
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%d-%H%M%S")
+    work = Path(args.work) if args.work else REPO / "runs" / f"real-{stamp}"
+    work.mkdir(parents=True, exist_ok=True)
+    results = [run_autopilot(k, args, work) for k in kinds]
+    out = Path(args.out)
+    (work / "results.json").write_text(json.dumps(results, indent=1, default=str) + "\n")
+    pngs = [png for r in results for png in plot(r, out.parent)]
+    note = f"{stamp} UTC, {args.runs} runs per controller and target"
+    out.write_text(markdown(results, out, pngs, note), encoding="utf-8")
+    print(f"wrote {out} and {len(pngs)} plots; raw results in {work / 'results.json'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
