@@ -9,6 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+import numpy as np
+
 from offboard.cli.args import (
     UsageError,
     add_profile_argument,
@@ -18,8 +20,9 @@ from offboard.cli.args import (
     positive_int,
     thrust_scale_given,
 )
-from offboard.config import CONTROLLERS, PAPER_TARGET_NED_M
+from offboard.config import CONTROLLERS, PAPER_TARGET_NED_M, Config, with_overrides
 from offboard.fly import DEFAULT_URL, FlyOptions, fly
+from offboard.interfaces import CommandSource
 from offboard.link.connection import LinkError, normalize_url, signing_key
 
 
@@ -84,6 +87,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="ID",
         help="fly this autopilot system id (default: the first autopilot heard)",
     )
+    p.add_argument(
+        "--identify",
+        action="store_true",
+        help="excitation flight for offboard identify: the pid controller holds the target "
+        "while doublets on thrust and each body rate in turn are added (its commands are not "
+        "those of a replay)",
+    )
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key, 32 raw bytes")
     p.add_argument(
         "--signing-passphrase",
@@ -110,7 +120,14 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
         raise UsageError(f"--system-id must be within 1..255, got {sysid}")
     if args.seed < 0:
         raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
+    factory = None
+    if getattr(args, "identify", False):
+        if cfg.controller != "pid" and getattr(args, "controller", None) not in (None, "pid"):
+            raise UsageError("--identify flies the pid controller; leave out --controller")
+        cfg = with_overrides(cfg, controller="pid")
+        factory = _excitation_factory
     return FlyOptions(
+        controller_factory=factory,
         cfg=cfg,
         url=url,
         target_ned_m=getattr(args, "target", PAPER_TARGET_NED_M),
@@ -126,6 +143,13 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
         thrust_scale_given=thrust_scale_given(args),
         verbosity=0 if args.quiet else (2 if args.verbose else 1),
     )
+
+
+def _excitation_factory(cfg: Config, target: np.ndarray, seed: int) -> CommandSource:
+    from offboard.controller import make_controller
+    from offboard.identify import Excitation
+
+    return Excitation(make_controller(cfg, target, seed), cfg.vehicle.max_rate_rad_s)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -108,6 +108,7 @@ class SessionSettings:
     wait_prearm: bool = True
     prearm_timeout_s: float = 120.0
     prearm_report_s: float = 5.0
+    prearm_grace_s: float = 1.0  # for a first SYS_STATUS (ArduPilot sends >= 1 Hz from boot)
 
 
 @dataclass
@@ -685,8 +686,10 @@ class Session:
         meanwhile say what is awaited every prearm_report_s."""
         waited = now - self._phase_since
         fresh = self.telemetry_age_s(now) <= self.s.stale_hover_s
-        # A vehicle that reports no pre-arm bit in SYS_STATUS (None) waits for position only.
-        if self.prearm_ok is not False and fresh:
+        # A vehicle that reports no pre-arm bit in SYS_STATUS (None after prearm_grace_s)
+        # waits for position only.
+        known = self.prearm_ok is not None or waited >= self.s.prearm_grace_s
+        if known and self.prearm_ok is not False and fresh:
             self._go(Trigger.PREARM_OK, Phase.STREAMING, now, self._view())
             self._event(PrearmPassed(waited))
             return
