@@ -87,8 +87,9 @@ def flight_figures(log: Path, run: dict[str, Any]) -> dict[str, Any]:
     S = [s for s in read_flight(log / "offboard.tlog") if s.controlled and s.recorded is not None]
     if not S:
         return {"saturated_fraction": None, "path": []}
-    th = np.array([s.recorded.thrust for s in S])
-    rates = np.array([s.recorded.rates_frd_rad_s for s in S])
+    cmds = [s.recorded for s in S if s.recorded is not None]
+    th = np.array([c.thrust for c in cmds])
+    rates = np.array([c.rates_frd_rad_s for c in cmds])
     sat = (th <= 1e-3) | (th >= 1 - 1e-3) | np.any(np.abs(rates) >= lim * (1 - 1e-6), axis=1)
     t0 = S[0].obs.t_s
     path = [[round(s.obs.t_s - t0, 3), *(round(float(x), 3) for x in s.obs.pos_ned_m)] for s in S]
