@@ -106,3 +106,32 @@ def test_thrust_coeff_for_hover_inverts_hover_thrust() -> None:
         max_rotor_speed_rad_s=900.0,
     )
     assert math.isclose(v.hover_thrust, 0.42, rel_tol=1e-12)
+
+
+def test_paper_profile_replays_a_recorded_flight_command_for_command(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    import json
+    from pathlib import Path
+
+    tlog = Path(__file__).parent / "fixtures" / "pre_refactor" / "pid" / "offboard.tlog"
+    out = tmp_path / "r.json"
+    argv = [
+        "replay",
+        str(tlog),
+        "--profile",
+        "paper",
+        "--controller",
+        "pid",
+        "--out",
+        str(tmp_path / "o"),
+        "--json",
+        str(out),
+        "--quiet",
+    ]
+    assert main(argv) == 0
+    r = json.loads(out.read_text())
+    assert r["commands_compared"] == 599 and r["commands_matched"] == 599
+
+
+def test_replay_refuses_profile_and_config_together(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["replay", "x.tlog", "--profile", "paper", "--config", "c.toml"]) == 2
+    assert "not both" in capsys.readouterr().err
