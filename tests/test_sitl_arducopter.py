@@ -2,8 +2,9 @@
 (``tcp:127.0.0.1:PORT``, as ``run.sh`` listens): one boot for the module, several checks per boot
 (a boot costs about 40 s until its pre-arm checks pass and LOCAL_POSITION_NED flows).
 
-GUID_OPTIONS = 8 (thrust is thrust) comes from an extra defaults file read after the shared
-copter.parm. Order matters and is the file's: a flight (pid, from the ground to 0,0,-3) that
+GUID_OPTIONS = 8 (thrust is thrust) and ATC_ANGLE_BOOST = 0 (ArduPilot does not divide our
+thrust by cos(roll) cos(pitch) a second time) come from an extra defaults file read after the
+shared copter.parm. Order matters and is the file's: a flight (pid, from the ground to 0,0,-3) that
 waits for the pre-arm checks, its replay, identify on it, a Ctrl-C in the middle of a flight,
 and ArduCopter's own guided timeout when our process dies. Nothing asserts on speed.
 """
@@ -40,7 +41,7 @@ PROFILE = "arducopter-sitl"
 @pytest.fixture(scope="module")
 def copter(tmp_path_factory: pytest.TempPathFactory) -> Iterator[sitl.ArduCopterSitl]:
     work = tmp_path_factory.mktemp("arducopter")
-    vehicle = sitl.ArduCopterSitl(work, params={"GUID_OPTIONS": 8}, tcp=True)
+    vehicle = sitl.ArduCopterSitl(work, params={"GUID_OPTIONS": 8, "ATC_ANGLE_BOOST": 0}, tcp=True)
     try:
         vehicle.wait_ready()
         yield vehicle

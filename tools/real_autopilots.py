@@ -100,7 +100,7 @@ def boot(kind: str, work: Path, speed: float | None) -> sitl._Sitl:
     if kind == "px4":
         v: sitl._Sitl = sitl.Px4Sih(work, speed_factor=speed)
     else:
-        v = sitl.ArduCopterSitl(work, params={"GUID_OPTIONS": 8}, tcp=True)
+        v = sitl.ArduCopterSitl(work, params={"GUID_OPTIONS": 8, "ATC_ANGLE_BOOST": 0}, tcp=True)
     v.wait_ready()  # type: ignore[attr-defined]
     return v
 
@@ -280,6 +280,11 @@ def main() -> int:
     p.add_argument("--out", default=str(REPO / "docs" / "real_autopilots.md"))
     p.add_argument("--work", default=None, help="work folder (default runs/real-<UTC>)")
     p.add_argument("--px4-speed", type=float, default=None, help="PX4_SIM_SPEED_FACTOR")
+    p.add_argument(
+        "--reuse",
+        metavar="RESULTS.json",
+        help="keep the results of the autopilots not flown now from an earlier run's results.json",
+    )
     args = p.parse_args()
     args.controllers = args.controllers.split(",")
     kinds = args.autopilots.split(",")
@@ -292,6 +297,9 @@ def main() -> int:
     work = Path(args.work) if args.work else REPO / "runs" / f"real-{stamp}"
     work.mkdir(parents=True, exist_ok=True)
     results = [run_autopilot(k, args, work) for k in kinds]
+    if args.reuse:
+        earlier = json.loads(Path(args.reuse).read_text())
+        results = [r for r in earlier if r["kind"] not in kinds] + results
     out = Path(args.out)
     (work / "results.json").write_text(json.dumps(results, indent=1, default=str) + "\n")
     pngs = [png for r in results for png in plot(r, out.parent)]

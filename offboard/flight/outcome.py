@@ -13,6 +13,7 @@ from typing import Any
 
 from offboard.link import convert
 from offboard.link.events import (
+    AngleBoost,
     Cause,
     ControllerFailed,
     Event,
@@ -296,6 +297,15 @@ def render(event: Event) -> Line | None:
     if isinstance(event, PrearmPassed):
         return Line(
             Level.PHASE, f"pre-arm checks passed and position flowing after {event.waited_s:.0f} s"
+        )
+    if isinstance(event, AngleBoost):
+        if not event.value:
+            return Line(Level.INFO, "ATC_ANGLE_BOOST = 0: our thrust is flown as sent")
+        return Line(
+            Level.WARNING,
+            f"ATC_ANGLE_BOOST = {event.value}: ArduPilot divides our thrust by cos(roll) "
+            "cos(pitch) when tilted, which this controller already does; set ATC_ANGLE_BOOST = 0 "
+            "(docs/flying.md) or the altitude swings in every manoeuvre",
         )
     if isinstance(event, HoverParam):
         return Line(Level.PHASE, f"the vehicle's {event.name} = {event.value:.3f}")

@@ -170,6 +170,14 @@ class GuidOptions:
 
 
 @dataclass(frozen=True)
+class AngleBoost:
+    """ArduPilot's ATC_ANGLE_BOOST as read back: when enabled, its attitude controller divides
+    the thrust we send by cos(roll) cos(pitch), a second tilt compensation on top of ours."""
+
+    value: int
+
+
+@dataclass(frozen=True)
 class HoverParam:
     """The autopilot's own hover thrust estimate as read back (PX4 MPC_THR_HOVER, ArduPilot
     MOT_THST_HOVER), normalized 0..1: a prior, not the truth (ArduCopter's stays 0.39 in
@@ -232,6 +240,7 @@ Event = (
     | ThrustIsClimbRate
     | GuidOptions
     | HoverParam
+    | AngleBoost
     | WaitingPrearm
     | PrearmPassed
     | TelemetryLate

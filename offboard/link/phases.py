@@ -78,7 +78,7 @@ TRANSITIONS: dict[tuple[Phase, Trigger], frozenset[Phase]] = {
     (Phase.PREARM, Trigger.PREARM_OK): _to(Phase.STREAMING),
     (Phase.PREARM, Trigger.DEADLINE): _REFUSED,
     (Phase.PREARM, Trigger.NO_ANSWER): _REFUSED,  # a message interval, the vehicle signs
-    (Phase.PREARM, Trigger.STOP): _to(Phase.DONE),
+    (Phase.PREARM, Trigger.STOP): _to(Phase.LEAVING, Phase.DONE),
     (Phase.OFFBOARD, Trigger.SHOWS_OFFBOARD): _to(Phase.ARMING),
     (Phase.OFFBOARD, Trigger.ACK_REFUSED): _REFUSED,
     (Phase.OFFBOARD, Trigger.NO_ANSWER): _REFUSED,

@@ -21,6 +21,7 @@ import numpy as np
 from offboard.interfaces import Command, Observation
 from offboard.link import convert
 from offboard.link.events import (
+    AngleBoost,
     Cause,
     ControllerFailed,
     Event,
@@ -66,6 +67,7 @@ _COPTER_HOLDS_BY_ITSELF = (
 )
 
 
+ANGLE_BOOST_PARAM = "ATC_ANGLE_BOOST"  # ArduPilot: 1 = it boosts our thrust when tilted
 SYS_STATUS_PREARM_CHECK = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK: the pre-arm checks pass
 
 # The autopilot's own hover thrust (normalized 0..1), read once as a prior.
@@ -248,6 +250,8 @@ class Session:
                 self.prearm_ok = bool(msg.onboard_control_sensors_health & bit)
         elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) == "GUID_OPTIONS":
             self._event(GuidOptions(int(msg.param_value)))
+        elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) == ANGLE_BOOST_PARAM:
+            self._event(AngleBoost(int(msg.param_value)))
         elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) in HOVER_PARAMS.values():
             value = float(msg.param_value)
             if self.vehicle_hover_thrust is None and 0.0 < value < 1.0:
@@ -659,6 +663,10 @@ class Session:
         if self.s.read_hover_param and hover_param is not None:
             self._outbox.append(
                 convert.param_request_read(v.system_id, v.component_id, hover_param)
+            )
+        if v.kind == convert.ARDUPILOT:
+            self._outbox.append(
+                convert.param_request_read(v.system_id, v.component_id, ANGLE_BOOST_PARAM)
             )
         if self.banner:
             self._outbox.append(convert.statustext(self.banner))
