@@ -343,7 +343,9 @@ def identify(
 
 def profile_config(base: Config, fit: Fit) -> Config:
     """``base`` with the fitted vehicle: hover thrust (via the thrust constant), the rate-loop
-    time constant (the mean of roll and pitch: the model has one) and the drag K = k m."""
+    time constant and the drag K = k m. The model has one time constant and no latency, so its
+    first-order loop carries both: the mean of roll and pitch plus the latency (on real
+    autopilots this flew better than the time constant alone, docs/controllers.md)."""
     from offboard.model.params import thrust_coeff_for_hover
 
     v = base.vehicle
@@ -354,7 +356,7 @@ def profile_config(base: Config, fit: Fit) -> Config:
         thrust_coeff_n_s2=thrust_coeff_for_hover(
             m, v.gravity_m_s2, v.max_rotor_speed_rad_s, val["hover_thrust"]
         ),
-        rate_time_constant_s=0.5 * (val["tau_roll_s"] + val["tau_pitch_s"]),
+        rate_time_constant_s=0.5 * (val["tau_roll_s"] + val["tau_pitch_s"]) + val["latency_s"],
         drag_n_s_m=(val["drag_h_1_s"] * m, val["drag_h_1_s"] * m, val["drag_v_1_s"] * m),
     )
     return dataclasses.replace(base, vehicle=vehicle)
@@ -369,7 +371,10 @@ def profile_toml(cfg: Config, fit: Fit, origin: str) -> str:
         lines.append(f"#   {k} = {fit.values[k]:.4g} +- {fit.std[k]:.2g} {u}".rstrip())
     rms = ", ".join(f"{c} {fit.residual_rms[c]:.3g}" for c in CHANNELS)
     lines.append(f"# residual RMS: {rms}")
-    lines.append("# The latency is not part of the controller model; it is reported only.")
+    lines.append(
+        "# rate_time_constant_s = mean(tau_roll_s, tau_pitch_s) + latency_s: the model has no "
+        "latency"
+    )
     body = to_toml(cfg)
     hover = fit.values["hover_thrust"]
     out = []
