@@ -304,6 +304,8 @@ def main() -> int:
     (work / "results.json").write_text(json.dumps(results, indent=1, default=str) + "\n")
     pngs = [png for r in results for png in plot(r, out.parent)]
     note = f"{stamp} UTC, {args.runs} runs per controller and target"
+    if args.reuse:
+        note += f" (the autopilots other than {', '.join(kinds)} from {args.reuse})"
     out.write_text(markdown(results, out, pngs, note), encoding="utf-8")
     print(f"wrote {out} and {len(pngs)} plots; raw results in {work / 'results.json'}")
     return 0
