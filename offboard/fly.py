@@ -9,6 +9,7 @@ time comes from the telemetry (time_boot_ms), so replaying ``DIR/offboard.tlog``
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import signal
 import sys
@@ -20,7 +21,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from offboard.config import PAPER_TARGET_NED_M, Config, to_toml
+from offboard.config import PAPER_TARGET_NED_M, Config, config_to_dict, to_toml, with_overrides
 from offboard.flight.clock import SessionClock
 from offboard.flight.outcome import (
     EXIT_INTERRUPTED,
@@ -36,7 +37,7 @@ from offboard.flight.summary import summarize_flight
 from offboard.interfaces import CommandSource, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError
-from offboard.link.events import ControllerFailed, Event
+from offboard.link.events import ControllerFailed, Event, HoverParam
 from offboard.link.phases import Phase
 from offboard.link.session import Output as SessionOutput
 from offboard.link.session import Session, SessionSettings
@@ -69,6 +70,8 @@ class FlyOptions:
     progress_period_s: float = 1.0  # vehicle seconds between progress lines
     lockstep: bool = False  # the vehicle is a lockstep simulator: timers on its clock
     lockstep_stall_s: float = 2.0  # lockstep: wall s without telemetry before the wall drives
+    # --profile/--config set the hover thrust; if not, the autopilot's hover parameter is used.
+    thrust_scale_given: bool = True
 
 
 @dataclass
@@ -82,6 +85,17 @@ class FlightRecord:
     latency_ms: list[float] = field(default_factory=list)
     nan_commands: int = 0
     skipped: int = 0  # samples not answered because a newer one had arrived already
+    sample_t_s: list[float] = field(default_factory=list)  # every sample while in control
+    # The controller's disturbance estimate, down component m/s^2 (NED), per controlled sample.
+    disturbance_down_m_s2: list[float] = field(default_factory=list)
+    tilt_cos: list[float] = field(default_factory=list)  # cos(roll) cos(pitch) per sample
+
+
+def sample_rate_hz(t_s: list[float]) -> float | None:
+    """Samples per second of vehicle time over t_s (s, increasing); None below 2 samples."""
+    if len(t_s) < 2 or t_s[-1] <= t_s[0]:
+        return None
+    return (len(t_s) - 1) / (t_s[-1] - t_s[0])
 
 
 @dataclass
@@ -184,12 +198,22 @@ def summarize(
 ) -> dict[str, Any]:
     """The --json summary (keys as ``offboard simulate`` plus the live-link ones)."""
     n = len(rec.t_s)
+    hover_est, hover_from = hover_thrust_estimate(
+        rec, opts.cfg.vehicle.hover_thrust, opts.cfg.vehicle.gravity_m_s2
+    )
     t0 = session.offboard_t_s if session.offboard_t_s is not None else (rec.t_s[0] if n else None)
     v = session.vehicle
     link = {
         "commands_sent": session.counters.setpoints,
         "loop_latency_ms": percentiles_ms(np.asarray(rec.latency_ms)),
         "deadline_misses": deadline_misses(rec.t_s, period_s),
+        "telemetry_rate_asked_hz": 1.0 / period_s,
+        "telemetry_rate_hz": _rounded(sample_rate_hz(rec.sample_t_s)),
+        "attitude_rate_hz": _rounded(session.telemetry.attitude_rate_hz),
+        "hover_thrust_model": _rounded(opts.cfg.vehicle.hover_thrust, 4),
+        "hover_thrust_vehicle_param": session.vehicle_hover_thrust,
+        "hover_thrust_estimate": _rounded(hover_est, 4),
+        "hover_thrust_estimate_from": hover_from,
         "failsafe": failsafe_text(session.failsafe),
         "flown_s": float(rec.t_s[-1] - t0) if n and t0 is not None else 0.0,
         "exit_code": exit_code(session.outcome),
@@ -214,6 +238,39 @@ def summarize(
         cfg=opts.cfg,
         extra=link,
     ).to_json()
+
+
+HOVER_ESTIMATE_TAIL_S = 5.0  # the in-flight hover estimate averages the last seconds
+
+
+def hover_thrust_estimate(
+    rec: FlightRecord, model_hover: float, gravity_m_s2: float
+) -> tuple[float | None, str | None]:
+    """The hover thrust the flight shows, normalized 0..1, and how it was estimated.
+
+    With a disturbance observer (the improved controller): the model's hover thrust times
+    (1 + d_down / g), d_down its estimated unmodelled downward acceleration, m/s^2, averaged over
+    the last HOVER_ESTIMATE_TAIL_S of the flight. Without one: the mean of thrust * cos(roll)
+    cos(pitch) over the same stretch (the vertical thrust that, on average, held altitude).
+    """
+    if not rec.t_s:
+        return None, None
+    t = np.asarray(rec.t_s)
+    tail = t >= t[-1] - HOVER_ESTIMATE_TAIL_S
+    d = np.asarray(rec.disturbance_down_m_s2, dtype=float)
+    if d.size == t.size and np.any(d[tail] != 0.0) and np.all(np.isfinite(d[tail])):
+        return float(model_hover * (1.0 + np.mean(d[tail]) / gravity_m_s2)), "disturbance observer"
+    c = np.asarray(rec.tilt_cos, dtype=float)
+    if c.size == t.size:
+        vertical = np.asarray(rec.thrust, dtype=float)[tail] * c[tail]
+        ok = np.isfinite(vertical)
+        if ok.any():
+            return float(np.mean(vertical[ok])), "mean vertical thrust"
+    return None, None
+
+
+def _rounded(x: float | None, digits: int = 2) -> float | None:
+    return None if x is None else round(float(x), digits)
 
 
 class _Interrupts:
@@ -245,7 +302,7 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     """Fly one flight; returns the exit code, the summary and where the logs are."""
     out = out or Output(opts.verbosity)
     cfg = opts.cfg
-    rate_hz = opts.control_rate_hz or 1.0 / cfg.dt_s
+    rate_hz = opts.control_rate_hz or cfg.link.telemetry_rate_hz or 1.0 / cfg.dt_s
     period_s = 1.0 / rate_hz
     factory = opts.controller_factory
     if factory is None:
@@ -279,6 +336,39 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
         banner=provenance.banner(),
     )
     rec = FlightRecord()
+
+    def on_events(events: list[Event]) -> CommandSource | None:
+        """The vehicle's hover parameter: logged; the prior when no profile gave one (a new
+        controller, before any controlled sample); a warning when far from the profile's."""
+        nonlocal cfg
+        for ev in events:
+            if not isinstance(ev, HoverParam):
+                continue
+            record["vehicle_hover_param"] = {"name": ev.name, "value": ev.value}
+            if not opts.thrust_scale_given and not rec.t_s:
+                cfg = with_overrides(cfg, **{"vehicle.hover_thrust": ev.value})
+                opts.cfg = cfg
+                record["config"] = config_to_dict(cfg)
+                record["hover_thrust_from"] = ev.name
+                session.hover_thrust = cfg.vehicle.hover_thrust
+                with contextlib.suppress(OSError):
+                    write_json(log_dir / RUN_JSON, record)
+                    (log_dir / "config.toml").write_text(to_toml(cfg), encoding="utf-8")
+                out.line(
+                    f"hover thrust {cfg.vehicle.hover_thrust:.3f} from the vehicle's {ev.name} "
+                    "(no --profile/--config gave one)"
+                )
+                return factory(cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed)
+            delta = abs(ev.value - cfg.vehicle.hover_thrust)
+            if delta > cfg.link.hover_warn_delta:
+                out.warning(
+                    f"the vehicle's {ev.name} = {ev.value:.3f} differs from the profile's "
+                    f"hover_thrust {cfg.vehicle.hover_thrust:.3f} by {delta:.3f} "
+                    f"(> {cfg.link.hover_warn_delta:g}); flying the profile's (the summary "
+                    "reports the hover thrust the flight shows)"
+                )
+        return None
+
     try:
         conn = Connection(opts.url, key=opts.key, tlog=tlog)
     except LinkError as exc:
@@ -289,7 +379,9 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     reason: str | None = None  # instead of the session's
     try:
         with _Interrupts() as interrupts:
-            _loop(conn, session, controller, opts, out, rec, interrupts, max_rate, period_s)
+            _loop(
+                conn, session, controller, opts, out, rec, interrupts, max_rate, period_s, on_events
+            )
         finished = exit_code(session.outcome)
         code = finished if finished is not None else EXIT_IO
     except KeyboardInterrupt:
@@ -342,6 +434,7 @@ def _loop(
     interrupts: _Interrupts,
     max_rate: Any,
     period_s: float,
+    on_events: Callable[[list[Event]], CommandSource | None] | None = None,
 ) -> None:
     """Receive, control, send, until the session is finished.
 
@@ -375,6 +468,8 @@ def _loop(
             obs = session.receive(msg, mono())
             if obs is not None:
                 clock.sample(obs.t_s, time.monotonic())
+                if session.controlling:
+                    rec.sample_t_s.append(obs.t_s)
                 if newest is not None and session.controlling:
                     rec.skipped += 1
                 # Whether a sample is controlled is decided as it arrives (a HEARTBEAT later in
@@ -406,6 +501,10 @@ def _loop(
         if controlled:
             rec.latency_ms.append((perf() - arrived) * 1e3)
         _print_events(out, output.events)
+        if on_events is not None and output.events:
+            replaced = on_events(output.events)
+            if replaced is not None:
+                controller = replaced
         if newest is not None and controlled:
             if next_progress is None:
                 next_progress = newest.t_s
@@ -437,6 +536,10 @@ def _control(
     rec.pos_ned_m.append(obs.pos_ned_m)
     rec.thrust.append(step.command.thrust)
     rec.step_ms.append(step.step_ms)
+    dist = getattr(controller, "disturbance_estimate", None)
+    rec.disturbance_down_m_s2.append(float(np.asarray(dist)[2]) if dist is not None else 0.0)
+    e = obs.euler_rad
+    rec.tilt_cos.append(float(np.cos(e[0]) * np.cos(e[1])) if e is not None else float("nan"))
     if step.nonfinite:
         rec.nan_commands += 1
 

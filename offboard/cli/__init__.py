@@ -1,4 +1,4 @@
-"""The ``offboard`` command: fly | demo | simulate | replay | bench | compare | tune.
+"""The ``offboard`` command: fly | demo | simulate | replay | bench | compare | tune | identify.
 
 Each subcommand lives in its own module of this package exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; this module only dispatches. Usage errors are one line on stderr, exit 2.
@@ -33,6 +33,7 @@ COMMANDS: dict[str, str] = {
     "replay": "run the controller over a recorded tlog (or only scan it)",
     "compare": "fly every controller on every scenario and seed; tabulate",
     "tune": "search a controller's parameters on tuning seeds; write a profile TOML",
+    "identify": "fit hover thrust, rate time constants, drag, latency to a flight; a profile",
 }
 
 

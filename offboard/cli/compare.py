@@ -14,7 +14,13 @@ from pathlib import Path
 from typing import Any
 
 from offboard import plotting
-from offboard.cli.args import UsageError, config_from_args, positive_float, positive_int
+from offboard.cli.args import (
+    UsageError,
+    add_profile_argument,
+    config_from_args,
+    positive_float,
+    positive_int,
+)
 from offboard.compare import (
     DEFAULT_EXECUTOR,
     EXECUTORS,
@@ -64,6 +70,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="configuration file")
+    add_profile_argument(p)
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
 

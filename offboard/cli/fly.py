@@ -9,9 +9,20 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from offboard.cli.args import UsageError, config_from_args, parse_vec3, positive_float, positive_int
-from offboard.config import CONTROLLERS, PAPER_TARGET_NED_M
+import numpy as np
+
+from offboard.cli.args import (
+    UsageError,
+    add_profile_argument,
+    config_from_args,
+    parse_vec3,
+    positive_float,
+    positive_int,
+    thrust_scale_given,
+)
+from offboard.config import CONTROLLERS, PAPER_TARGET_NED_M, Config, with_overrides
 from offboard.fly import DEFAULT_URL, FlyOptions, fly
+from offboard.interfaces import CommandSource
 from offboard.link.connection import LinkError, normalize_url, signing_key
 
 
@@ -22,6 +33,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
     p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
+    add_profile_argument(p)
     p.add_argument(
         "--controller",
         choices=CONTROLLERS,
@@ -81,6 +93,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="the vehicle is a lockstep simulator (sitl-stub --lockstep): run the session's "
         "timers on its clock, so the same seed flies the same flight",
     )
+    p.add_argument(
+        "--identify",
+        action="store_true",
+        help="excitation flight for offboard identify: the pid controller holds the target "
+        "while doublets on thrust and each body rate in turn are added (its commands are not "
+        "those of a replay)",
+    )
     p.add_argument("--signing-key", metavar="FILE", help="MAVLink 2 signing key, 32 raw bytes")
     p.add_argument(
         "--signing-passphrase",
@@ -107,7 +126,14 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
         raise UsageError(f"--system-id must be within 1..255, got {sysid}")
     if args.seed < 0:
         raise UsageError(f"--seed must be a non-negative integer, got {args.seed}")
+    factory = None
+    if getattr(args, "identify", False):
+        if cfg.controller != "pid" and getattr(args, "controller", None) not in (None, "pid"):
+            raise UsageError("--identify flies the pid controller; leave out --controller")
+        cfg = with_overrides(cfg, controller="pid")
+        factory = _excitation_factory
     return FlyOptions(
+        controller_factory=factory,
         cfg=cfg,
         url=url,
         target_ned_m=getattr(args, "target", PAPER_TARGET_NED_M),
@@ -120,9 +146,17 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
         connect_timeout_s=getattr(args, "connect_timeout", 10.0),
         control_rate_hz=args.control_rate,
         system_id=sysid,
+        thrust_scale_given=thrust_scale_given(args),
         verbosity=0 if args.quiet else (2 if args.verbose else 1),
         lockstep=bool(getattr(args, "lockstep", False)),
     )
+
+
+def _excitation_factory(cfg: Config, target: np.ndarray, seed: int) -> CommandSource:
+    from offboard.controller import make_controller
+    from offboard.identify import Excitation
+
+    return Excitation(make_controller(cfg, target, seed), cfg.vehicle.max_rate_rad_s)
 
 
 def run(args: argparse.Namespace) -> int:

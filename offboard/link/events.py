@@ -54,6 +54,7 @@ class Why(StrEnum):
     STAYED = "stayed"
     NOT_LANDED = "not landed"
     GUID_OPTIONS = "GUID_OPTIONS bit 3 clear"  # ArduPilot would read our thrust as climb rate
+    PREARM = "pre-arm checks"  # ArduPilot's never passed (or no position came) in time
 
 
 class Cause(StrEnum):
@@ -171,6 +172,40 @@ class GuidOptions:
 
 
 @dataclass(frozen=True)
+class AngleBoost:
+    """ArduPilot's ATC_ANGLE_BOOST as read back: when enabled, its attitude controller divides
+    the thrust we send by cos(roll) cos(pitch), a second tilt compensation on top of ours."""
+
+    value: int
+
+
+@dataclass(frozen=True)
+class HoverParam:
+    """The autopilot's own hover thrust estimate as read back (PX4 MPC_THR_HOVER, ArduPilot
+    MOT_THST_HOVER), normalized 0..1: a prior, not the truth (ArduCopter's stays 0.39 in
+    GUIDED_NOGPS while 0.37 holds)."""
+
+    name: str
+    value: float
+
+
+@dataclass(frozen=True)
+class WaitingPrearm:
+    """ArduPilot: its pre-arm checks have not passed yet (SYS_STATUS health bit); we keep the
+    setpoint stream and wait before switching mode. waited_s: wall seconds so far."""
+
+    waited_s: float
+    vehicle_said: str | None = None
+    prearm_ok: bool = False  # the SYS_STATUS pre-arm bit is set
+    position: bool = False  # a LOCAL_POSITION_NED has come
+
+
+@dataclass(frozen=True)
+class PrearmPassed:
+    waited_s: float
+
+
+@dataclass(frozen=True)
 class TelemetryLate:
     age_s: float
 
@@ -206,6 +241,10 @@ Event = (
     | IntervalNotAccepted
     | ThrustIsClimbRate
     | GuidOptions
+    | HoverParam
+    | AngleBoost
+    | WaitingPrearm
+    | PrearmPassed
     | TelemetryLate
     | TelemetryBack
     | VehicleText

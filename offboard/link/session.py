@@ -21,6 +21,7 @@ import numpy as np
 from offboard.interfaces import Command, Observation
 from offboard.link import convert
 from offboard.link.events import (
+    AngleBoost,
     Cause,
     ControllerFailed,
     Event,
@@ -28,9 +29,11 @@ from offboard.link.events import (
     Failsafe,
     Finished,
     GuidOptions,
+    HoverParam,
     IntervalNotAccepted,
     Outcome,
     PhaseChanged,
+    PrearmPassed,
     Refused,
     Retrying,
     Step,
@@ -40,6 +43,7 @@ from offboard.link.events import (
     ThrustIsClimbRate,
     VehicleText,
     VehicleView,
+    WaitingPrearm,
     Why,
 )
 from offboard.link.phases import DEADLINES, TERMINAL, Deadline, Phase, Since, Trigger, next_phase
@@ -61,6 +65,13 @@ _COPTER_HOLDS_BY_ITSELF = (
     CopterMode.BRAKE,
     CopterMode.SMART_RTL,
 )
+
+
+ANGLE_BOOST_PARAM = "ATC_ANGLE_BOOST"  # ArduPilot: 1 = it boosts our thrust when tilted
+SYS_STATUS_PREARM_CHECK = 0x10000000  # MAV_SYS_STATUS_PREARM_CHECK: the pre-arm checks pass
+
+# The autopilot's own hover thrust (normalized 0..1), read once as a prior.
+HOVER_PARAMS = {convert.PX4: "MPC_THR_HOVER", convert.ARDUPILOT: "MOT_THST_HOVER"}
 
 
 def __getattr__(name: str) -> int:
@@ -93,6 +104,13 @@ class SessionSettings:
     stop_timeout_s: float = 5.0  # after a failsafe, for the hold/land request to be answered
     bad_signature_fail_s: float = 3.0  # only wrongly signed packets for this long: refuse
     land: bool = False  # end (and fail safe) by landing and disarming instead of holding
+    read_hover_param: bool = True  # ask for MPC_THR_HOVER / MOT_THST_HOVER (a prior)
+    # ArduPilot: wait (streaming hover setpoints) for the SYS_STATUS pre-arm bit and the first
+    # LOCAL_POSITION_NED (its EKF origin) before the mode switch; say so every prearm_report_s.
+    wait_prearm: bool = True
+    prearm_timeout_s: float = 120.0
+    prearm_report_s: float = 5.0
+    prearm_grace_s: float = 1.0  # for a first SYS_STATUS (ArduPilot sends >= 1 Hz from boot)
 
 
 @dataclass
@@ -167,6 +185,9 @@ class Session:
         self._last_command: Command | None = None
         self._interrupted = False
         self._landing_disarm_sent = False
+        self.vehicle_hover_thrust: float | None = None  # the autopilot's hover parameter
+        self.prearm_ok: bool | None = None  # SYS_STATUS pre-arm health bit; None: not seen
+        self._prearm_reported = 0.0
 
     # --- properties -------------------------------------------------------------------------
 
@@ -192,6 +213,7 @@ class Session:
         """Whether setpoints are to go out now (each sample answered, keep-alive running)."""
         return self._phase in (
             Phase.STREAMING,
+            Phase.PREARM,
             Phase.OFFBOARD,
             Phase.ARMING,
             Phase.ACTIVE,
@@ -228,8 +250,19 @@ class Session:
             self._heartbeat(now)
         elif kind == "STATUSTEXT":
             self._event(VehicleText(convert.text_of(msg.text)))
+        elif kind == "SYS_STATUS":
+            bit = SYS_STATUS_PREARM_CHECK
+            if msg.onboard_control_sensors_present & bit:
+                self.prearm_ok = bool(msg.onboard_control_sensors_health & bit)
         elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) == "GUID_OPTIONS":
             self._guid_options(msg, now)
+        elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) == ANGLE_BOOST_PARAM:
+            self._event(AngleBoost(int(msg.param_value)))
+        elif kind == "PARAM_VALUE" and convert.text_of(msg.param_id) in HOVER_PARAMS.values():
+            value = float(msg.param_value)
+            if self.vehicle_hover_thrust is None and 0.0 < value < 1.0:
+                self.vehicle_hover_thrust = value
+                self._event(HoverParam(convert.text_of(msg.param_id), value))
         return obs
 
     def _guid_options(self, msg: Any, now: float) -> None:
@@ -240,7 +273,7 @@ class Session:
         v = self.vehicle
         if v is None or v.kind != convert.ARDUPILOT:
             return
-        before_arming = (Phase.STREAMING, Phase.OFFBOARD, Phase.ARMING)
+        before_arming = (Phase.STREAMING, Phase.PREARM, Phase.OFFBOARD, Phase.ARMING)
         if value & convert.ARDUPILOT_GUID_OPTIONS_REAL_THRUST or self._phase not in before_arming:
             return
         refused = Refused(Why.GUID_OPTIONS, Step.STREAM, self._phase, value=value, mode=v.mode)
@@ -557,6 +590,8 @@ class Session:
             self._check_landed(now)
             if self.finished:
                 return
+        if self._phase == Phase.PREARM:
+            self._prearm_poll(now)
         for deadline in DEADLINES[self._phase]:
             since = self._since(deadline.since)
             if since is not None and deadline.passed(since, getattr(self.s, deadline.setting), now):
@@ -583,7 +618,17 @@ class Session:
             Phase.LEAVING: Step.LEAVE,
             Phase.LANDING: Step.LAND,
         }.get(ph, Step.FAILSAFE_EXIT)
-        if ph == Phase.CONNECTING:
+        if ph == Phase.PREARM:
+            refusal = Refused(
+                Why.PREARM,
+                Step.STREAM,
+                ph,
+                limit_s=limit,
+                label="position" if self.prearm_ok else "pre-arm",  # what was still missing
+                vehicle_said=self.telemetry.last_statustext,
+            )
+            self._refuse(now, trigger, refusal)
+        elif ph == Phase.CONNECTING:
             if self._first_bad_signature_at is not None:
                 self._refuse(now, trigger, self._signature_refusal())
             else:
@@ -638,18 +683,58 @@ class Session:
             self._outbox.append(
                 convert.param_request_read(v.system_id, v.component_id, "GUID_OPTIONS")
             )
+        hover_param = HOVER_PARAMS.get(v.kind or "")
+        if self.s.read_hover_param and hover_param is not None:
+            self._outbox.append(
+                convert.param_request_read(v.system_id, v.component_id, hover_param)
+            )
+        if v.kind == convert.ARDUPILOT:
+            self._outbox.append(
+                convert.param_request_read(v.system_id, v.component_id, ANGLE_BOOST_PARAM)
+            )
         if self.banner:
             self._outbox.append(convert.statustext(self.banner))
         rate = self.s.control_rate_hz
-        for msg_id, name, hz in (
+        intervals = [
             (ids.MSG_LOCAL_POSITION_NED, "LOCAL_POSITION_NED", rate),
             (ids.MSG_ATTITUDE, "ATTITUDE", rate),
             (ids.MSG_HEARTBEAT, "HEARTBEAT", self.s.heartbeat_rate_hz),
-        ):
+        ]
+        prearm = self.s.wait_prearm and v.kind == convert.ARDUPILOT
+        if prearm:
+            intervals.append((ids.MSG_SYS_STATUS, "SYS_STATUS", 2.0))
+        for msg_id, name, hz in intervals:
             self._requests.add(
                 Step.MESSAGE_INTERVAL, convert.set_message_interval(msg_id, hz, name)
             )
         self._event(Streaming(self.hover_thrust))
+        if prearm:
+            self._prearm_reported = now
+            self._go(Trigger.WAIT_PREARM, Phase.PREARM, now, VehicleView.of(v))
+
+    def _prearm_poll(self, now: float) -> None:
+        """PREARM: on to STREAMING (its clock restarts) once the pre-arm bit is set and fresh
+        position telemetry flows (a vehicle whose SYS_STATUS has no pre-arm bit: position only);
+        meanwhile say what is awaited every prearm_report_s."""
+        waited = now - self._phase_since
+        fresh = self.telemetry_age_s(now) <= self.s.stale_hover_s
+        # A vehicle that reports no pre-arm bit in SYS_STATUS (None after prearm_grace_s)
+        # waits for position only.
+        known = self.prearm_ok is not None or waited >= self.s.prearm_grace_s
+        if known and self.prearm_ok is not False and fresh:
+            self._go(Trigger.PREARM_OK, Phase.STREAMING, now, self._view())
+            self._event(PrearmPassed(waited))
+            return
+        if now - self._prearm_reported >= self.s.prearm_report_s:
+            self._prearm_reported = now
+            self._event(
+                WaitingPrearm(
+                    waited,
+                    self.telemetry.last_statustext,
+                    prearm_ok=bool(self.prearm_ok),
+                    position=self._last_sample_at is not None,
+                )
+            )
 
     def _request_offboard(self, now: float) -> None:
         v = self.vehicle
