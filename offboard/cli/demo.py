@@ -63,10 +63,15 @@ def run(args: argparse.Namespace) -> int:
         return EXIT_STUB
     opts.log_dir = log_dir
     opts.lockstep = args.lockstep
+    # the stub is the paper's vehicle: its hover thrust is known, not a prior to read from it
+    opts.thrust_scale_given = True
     opts.lockstep_stall_s = LOCKSTEP_PATIENCE_S
     # The controller is built (and its kernel compiled) before the stub starts its clock.
     controller = make_controller(opts.cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed)
-    opts.controller_factory = lambda cfg, target, seed: controller
+    built_for = opts.cfg  # fly may rebuild it for the vehicle's hover thrust (no --profile)
+    opts.controller_factory = lambda cfg, target, seed: (
+        controller if cfg == built_for else make_controller(cfg, target, seed)
+    )
     port = free_udp_port()
     opts.url = f"udpin:127.0.0.1:{port}"
     cmd = stub_command(port, opts.seed, log_dir, args.lockstep)
