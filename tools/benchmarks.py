@@ -407,6 +407,9 @@ def render(data: dict[str, Any], figures: list[tuple[str, str]],
               "planner as written does not reach the target, and these losses in words.",
               ""]  # fmt: skip
     lines += scaling_section(scaling)
+    lines += ["## Real autopilots", "",
+              "PX4 SIH and ArduCopter SITL flights (`tools/real_autopilots.py`, real time, 3 runs "
+              "per controller and target) are in docs/real_autopilots.md.", ""]  # fmt: skip
     if figures:
         lines += ["## Figures", ""]
         for title, rel in figures:
