@@ -14,6 +14,7 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -209,3 +210,31 @@ class ArduCopterSitl(_Sitl):
             if not self.alive():
                 raise RuntimeError(f"ArduCopter SITL exited at start: {self.tail()}")
             time.sleep(0.2)
+
+
+def fly_process(url: str, profile: str, log: Path, target: str) -> subprocess.Popen[str]:
+    """``offboard fly`` with the pid controller in its own process group, output piped."""
+    cmd = [sys.executable, "-m", "offboard", "fly", "--connect", url, "--profile", profile,
+           "--controller", "pid", "--target", target, "--duration", "60",
+           "--connect-timeout", "30", "--log", str(log)]  # fmt: skip
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    return subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+        start_new_session=True,
+    )  # fmt: skip
+
+
+def wait_for_line(proc: subprocess.Popen[str], text: str, timeout_s: float) -> list[str]:
+    """The process's output lines up to the first containing ``text``; AssertionError if it
+    does not come within timeout_s."""
+    assert proc.stdout is not None
+    lines: list[str] = []
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        lines.append(line)
+        if text in line:
+            return lines
+    raise AssertionError(f"no '{text}' within {timeout_s:g} s: {''.join(lines)[-2000:]}")

@@ -14,8 +14,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -33,7 +31,6 @@ pytestmark = [
     ),
 ]
 
-ENV = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
 GUIDED_NOGPS = 20
 PROFILE = "arducopter-sitl"
 
@@ -122,55 +119,10 @@ def test_identify_on_the_flight(flight: Path, tmp_path: Path) -> None:
     assert 0.0 < p["drag_h_1_s"]["value"] < 2.0
 
 
-def _fly_subprocess(copter: sitl.ArduCopterSitl, log: Path, target: str) -> subprocess.Popen[str]:
-    cmd = [
-        sys.executable,
-        "-m",
-        "offboard",
-        "fly",
-        "--connect",
-        copter.url,
-        "--profile",
-        PROFILE,
-        "--controller",
-        "pid",
-        "--target",
-        target,
-        "--duration",
-        "60",
-        "--connect-timeout",
-        "30",
-        "--log",
-        str(log),
-    ]
-    return subprocess.Popen(
-        cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=ENV,
-        start_new_session=True,
-    )
-
-
-def _wait_for_line(proc: subprocess.Popen[str], text: str, timeout_s: float) -> list[str]:
-    assert proc.stdout is not None
-    lines: list[str] = []
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if text in line:
-            return lines
-    raise AssertionError(f"no '{text}' within {timeout_s:g} s: {''.join(lines)[-2000:]}")
-
-
 def test_ctrl_c_leaves_offboard(copter: sitl.ArduCopterSitl, flight: Path, tmp_path: Path) -> None:
-    proc = _fly_subprocess(copter, tmp_path / "log", "0,0,-3")
+    proc = sitl.fly_process(copter.url, PROFILE, tmp_path / "log", "0,0,-3")
     try:
-        _wait_for_line(proc, "armed: the controller is flying", 60)
+        sitl.wait_for_line(proc, "armed: the controller is flying", 60)
         time.sleep(2.0)
         os.killpg(proc.pid, signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
@@ -193,9 +145,9 @@ def test_autopilot_failsafe_when_our_controller_stops(
 
     from pymavlink import mavutil
 
-    proc = _fly_subprocess(copter, tmp_path / "log", "3,0,-3")
+    proc = sitl.fly_process(copter.url, PROFILE, tmp_path / "log", "3,0,-3")
     try:
-        _wait_for_line(proc, "armed: the controller is flying", 60)
+        sitl.wait_for_line(proc, "armed: the controller is flying", 60)
         time.sleep(1.0)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)

@@ -11,8 +11,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -28,7 +26,6 @@ pytestmark = [
     pytest.mark.skipif(sitl.skip_reason("px4") is not None, reason=sitl.skip_reason("px4") or ""),
 ]
 
-ENV = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
 OFFBOARD_MAIN = 6  # PX4 main mode OFFBOARD in custom_mode bits 16-23
 
 
@@ -115,55 +112,10 @@ def test_identify_on_the_flight(flight: Path, tmp_path: Path) -> None:
     assert 0.5 < p["drag_h_1_s"]["value"] < 1.5  # SIH_KDV 1 N/(m/s) on 1 kg
 
 
-def _fly_subprocess(px4: sitl.Px4Sih, log: Path, target: str) -> subprocess.Popen[str]:
-    cmd = [
-        sys.executable,
-        "-m",
-        "offboard",
-        "fly",
-        "--connect",
-        px4.url,
-        "--profile",
-        "px4-sih-quadx",
-        "--controller",
-        "pid",
-        "--target",
-        target,
-        "--duration",
-        "60",
-        "--connect-timeout",
-        "30",
-        "--log",
-        str(log),
-    ]
-    return subprocess.Popen(
-        cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=ENV,
-        start_new_session=True,
-    )
-
-
-def _wait_for_line(proc: subprocess.Popen[str], text: str, timeout_s: float) -> list[str]:
-    assert proc.stdout is not None
-    lines: list[str] = []
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        line = proc.stdout.readline()
-        if not line:
-            break
-        lines.append(line)
-        if text in line:
-            return lines
-    raise AssertionError(f"no '{text}' within {timeout_s:g} s: {''.join(lines)[-2000:]}")
-
-
 def test_ctrl_c_leaves_offboard(px4: sitl.Px4Sih, flight: Path, tmp_path: Path) -> None:
-    proc = _fly_subprocess(px4, tmp_path / "log", "0,0,-3")
+    proc = sitl.fly_process(px4.url, "px4-sih-quadx", tmp_path / "log", "0,0,-3")
     try:
-        _wait_for_line(proc, "armed: the controller is flying", 60)
+        sitl.wait_for_line(proc, "armed: the controller is flying", 60)
         time.sleep(2.0)
         os.killpg(proc.pid, signal.SIGINT)
         out, _ = proc.communicate(timeout=30)
@@ -183,9 +135,9 @@ def test_autopilot_failsafe_when_our_controller_stops(
     after COM_OF_LOSS_T (1 s), which its HEARTBEAT shows."""
     from pymavlink import mavutil
 
-    proc = _fly_subprocess(px4, tmp_path / "log", "5,0,-3")
+    proc = sitl.fly_process(px4.url, "px4-sih-quadx", tmp_path / "log", "5,0,-3")
     try:
-        _wait_for_line(proc, "armed: the controller is flying", 60)
+        sitl.wait_for_line(proc, "armed: the controller is flying", 60)
         time.sleep(2.0)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
