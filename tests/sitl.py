@@ -212,11 +212,16 @@ class ArduCopterSitl(_Sitl):
             time.sleep(0.2)
 
 
+def fly_args(url: str, profile: str, target: str, log: Path, duration_s: float) -> list[str]:
+    """The ``offboard fly`` arguments of the SITL tests: the pid controller to ``target``."""
+    return ["fly", "--connect", url, "--profile", profile, "--controller", "pid",
+            "--target", target, "--duration", f"{duration_s:g}", "--connect-timeout", "30",
+            "--log", str(log)]  # fmt: skip
+
+
 def fly_process(url: str, profile: str, log: Path, target: str) -> subprocess.Popen[str]:
     """``offboard fly`` with the pid controller in its own process group, output piped."""
-    cmd = [sys.executable, "-m", "offboard", "fly", "--connect", url, "--profile", profile,
-           "--controller", "pid", "--target", target, "--duration", "60",
-           "--connect-timeout", "30", "--log", str(log)]  # fmt: skip
+    cmd = [sys.executable, "-m", "offboard", *fly_args(url, profile, target, log, 60)]
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     return subprocess.Popen(
         cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,

@@ -50,26 +50,7 @@ def copter(tmp_path_factory: pytest.TempPathFactory) -> Iterator[sitl.ArduCopter
 def flight(copter: sitl.ArduCopterSitl, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One pid flight from the ground to 0,0,-3 for 15 s (after the pre-arm wait); its log."""
     log = tmp_path_factory.mktemp("arducopter-flight") / "log"
-    code = main(
-        [
-            "fly",
-            "--connect",
-            copter.url,
-            "--profile",
-            PROFILE,
-            "--controller",
-            "pid",
-            "--target",
-            "0,0,-3",
-            "--duration",
-            "15",
-            "--connect-timeout",
-            "30",
-            "--log",
-            str(log),
-            "--quiet",
-        ]
-    )
+    code = main([*sitl.fly_args(copter.url, PROFILE, "0,0,-3", log, 15), "--quiet"])
     assert code == 0, copter.tail()
     return log
 

@@ -44,26 +44,7 @@ def px4(tmp_path_factory: pytest.TempPathFactory) -> Iterator[sitl.Px4Sih]:
 def flight(px4: sitl.Px4Sih, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """One pid flight from the ground to 5,0,-3 for 15 s; its log directory."""
     log = tmp_path_factory.mktemp("px4-flight") / "log"
-    code = main(
-        [
-            "fly",
-            "--connect",
-            px4.url,
-            "--profile",
-            "px4-sih-quadx",
-            "--controller",
-            "pid",
-            "--target",
-            "5,0,-3",
-            "--duration",
-            "15",
-            "--connect-timeout",
-            "30",
-            "--log",
-            str(log),
-            "--quiet",
-        ]
-    )
+    code = main([*sitl.fly_args(px4.url, "px4-sih-quadx", "5,0,-3", log, 15), "--quiet"])
     assert code == 0, px4.tail()
     return log
 

@@ -158,3 +158,20 @@ def config_from_args(args: argparse.Namespace) -> Config:
         return with_overrides(cfg, **overrides) if overrides else cfg
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
+
+
+def add_model_arguments(p: argparse.ArgumentParser, controller: bool = True) -> None:
+    """--particles, --horizon, --config, --profile and (unless ``controller`` is False)
+    --controller: what every command that builds a controller takes."""
+    from offboard.config import CONTROLLERS
+
+    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
+    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
+    p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
+    add_profile_argument(p)
+    if controller:
+        p.add_argument(
+            "--controller",
+            choices=CONTROLLERS,
+            help="paper (PF-MPC as written), improved (the default) or pid (cascaded baseline)",
+        )

@@ -16,7 +16,7 @@ from typing import Any
 from offboard import plotting
 from offboard.cli.args import (
     UsageError,
-    add_profile_argument,
+    add_model_arguments,
     config_from_args,
     positive_float,
     positive_int,
@@ -67,10 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="fly every scenario for S seconds instead of its own duration",
     )
-    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
-    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
-    p.add_argument("--config", metavar="FILE.toml", help="configuration file")
-    add_profile_argument(p)
+    add_model_arguments(p, controller=False)
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
 

@@ -13,14 +13,13 @@ import numpy as np
 
 from offboard.cli.args import (
     UsageError,
-    add_profile_argument,
+    add_model_arguments,
     config_from_args,
     parse_vec3,
     positive_float,
-    positive_int,
     thrust_scale_given,
 )
-from offboard.config import CONTROLLERS, PAPER_TARGET_NED_M, Config, with_overrides
+from offboard.config import PAPER_TARGET_NED_M, Config, with_overrides
 from offboard.fly import DEFAULT_URL, FlyOptions, fly
 from offboard.interfaces import CommandSource
 from offboard.link.connection import LinkError, normalize_url, signing_key
@@ -30,15 +29,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Flags that fly and demo share."""
 
     p.add_argument("--seed", type=int, default=0, help="seed of the controller (default 0)")
-    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
-    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
-    p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
-    add_profile_argument(p)
-    p.add_argument(
-        "--controller",
-        choices=CONTROLLERS,
-        help="paper (PF-MPC as written), improved (the default) or pid (cascaded baseline)",
-    )
+    add_model_arguments(p)
     p.add_argument("--log", metavar="DIR", help="log directory (default runs/<timestamp>/)")
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--land", action="store_true", help="land and disarm at the end")

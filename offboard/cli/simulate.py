@@ -12,13 +12,12 @@ import sys
 from pathlib import Path
 
 from offboard.cli.args import (
-    add_profile_argument,
+    add_model_arguments,
     config_from_args,
     parse_vec3,
     positive_float,
-    positive_int,
 )
-from offboard.config import CONTROLLERS, PAPER_TARGET_NED_M
+from offboard.config import PAPER_TARGET_NED_M
 from offboard.simulate import simulate, write_csv
 
 
@@ -46,15 +45,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="SECONDS",
         help="simulated seconds to fly (default 20)",
     )
-    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
-    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
-    p.add_argument("--config", metavar="FILE.toml", help="configuration file")
-    add_profile_argument(p)
-    p.add_argument(
-        "--controller",
-        choices=CONTROLLERS,
-        help="paper (PF-MPC as written), improved (PF-MPC, the default) or pid (cascaded baseline)",
-    )
+    add_model_arguments(p)
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--csv", metavar="PATH", help="write the time series as CSV")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")  # fmt: skip
