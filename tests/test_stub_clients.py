@@ -80,13 +80,17 @@ def test_spec_following_client_flies_the_stub(tmp_path: Path, autopilot: str) ->
     assert not vehicle["armed"]
 
 
-def _acks_for(conn, command: int, timeout: float) -> int:
+def _acks_for(conn, command: int, window: float, first_within: float = 5.0) -> int:
+    """ACKs for ``command``: waits up to ``first_within`` s for the first (a loaded machine may
+    delay it), then counts duplicates arriving within ``window`` s after it."""
     n = 0
-    end = time.monotonic() + timeout
+    end = time.monotonic() + first_within
     while time.monotonic() < end:
         m = conn.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.05)
         if m is not None and m.command == command:
             n += 1
+            if n == 1:
+                end = time.monotonic() + window
     return n
 
 
@@ -140,7 +144,7 @@ def test_a_ground_station_watches_while_the_controller_flies(tmp_path: Path) -> 
         ack = gcs.recv_match(type="COMMAND_ACK", blocking=True, timeout=5)
         assert ack is not None and ack.command == 512 and ack.target_system == 255
         assert gcs.recv_match(type="AUTOPILOT_VERSION", blocking=True, timeout=5) is not None
-        assert _acks_for(ctl, 512, 0.5) == 0
+        assert _acks_for(ctl, 512, 0.5, first_within=0.5) == 0
         # the controller's parameter change is seen by the ground station (PARAM_VALUE to all)
         ctl.mav.param_set_send(1, 1, b"COM_OF_LOSS_T", 2.0, 9)
         pv = gcs.recv_match(type="PARAM_VALUE", blocking=True, timeout=5)
