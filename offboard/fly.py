@@ -370,7 +370,13 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
         return None
 
     try:
-        conn = Connection(opts.url, key=opts.key, tlog=tlog)
+        conn = Connection(
+            opts.url,
+            key=opts.key,
+            tlog=tlog,
+            vehicle=lambda: session.vehicle,
+            on_warning=out.warning,
+        )
     except LinkError as exc:
         tlog.close()
         out.error(str(exc))

@@ -5,8 +5,9 @@ Framing, signature stripping and the signing key are the shared ``offboard.proto
 
 No sockets: bytes in, decoded pymavlink messages (or a rejection reason) out; messages in, wire
 bytes (signed when a key is set) plus the unsigned form for the tlog out. pymavlink's parser is
-used only to decode one framed packet at a time; signatures are checked here (HMAC before the
-replay check, so a forged packet cannot poison a stream's timestamp).
+used only to decode one framed packet at a time; signatures are checked by the shared
+``offboard.protocol.signing.StreamVerifier`` (HMAC before the replay check, so a forged packet
+cannot poison a stream's timestamp), the same check the controller uses.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from offboard.protocol.framing import strip_signature as strip_signature
 from offboard.protocol.signing import key_from_passphrase as key_from_passphrase
 
 ARDUPILOT_MESSAGE_IDS: frozenset[int] = frozenset(mavlink2.mavlink_map)
-REPLAY_NEW_STREAM_SLACK = 6_000_000  # 1 minute in 10 us units
+REPLAY_NEW_STREAM_SLACK = signing.NEW_STREAM_SLACK  # 1 minute in 10 us units
 
 
 class Codec:
@@ -39,10 +40,11 @@ class Codec:
         self.known_ids = known_ids  # others are rejected as 'unknown_message' (PX4: common)
         self._tx = mavlink2.MAVLink(None, srcSystem=system, srcComponent=component)
         self._rx = mavlink2.MAVLink(None)
-        self._stream_ts: dict[tuple[int, int, int], int] = {}
+        self.verifier: signing.StreamVerifier | None = None
         if key is not None:
-            if len(key) != signing.KEY_LEN:
-                raise ValueError("a MAVLink signing key is 32 bytes")
+            self.verifier = signing.StreamVerifier(
+                key, clock=lambda: max(signing.timestamp_now(), int(self._tx.signing.timestamp))
+            )
             self._tx.signing.secret_key = key
             self._tx.signing.sign_outgoing = True
             self._tx.signing.link_id = link_id
@@ -86,18 +88,12 @@ class Codec:
             return None, "decode_error"
 
     def _check_signature(self, packet: bytes, src_sys: int, src_comp: int) -> str | None:
-        assert self.key is not None
-        if not framing.is_signed(packet):
-            return "unsigned"
-        if not signing.signature_matches(self.key, packet):
-            return "bad_signature"
-        ts = signing.timestamp(packet)
-        stream = (signing.link_id(packet), src_sys, src_comp)
-        last = self._stream_ts.get(stream)
-        if last is not None and ts <= last:
-            return "replayed"
-        if last is None and ts + REPLAY_NEW_STREAM_SLACK < self._tx.signing.timestamp:
-            return "replayed"
-        self._stream_ts[stream] = ts
-        self._tx.signing.timestamp = max(self._tx.signing.timestamp, ts)
-        return None
+        """None when accepted, else the rejection reason ('unsigned', 'bad_signature',
+        'replayed': a replay, reordered, or a new stream more than a minute old)."""
+        assert self.verifier is not None
+        verdict = self.verifier.check(packet, src_sys, src_comp)
+        if verdict is signing.Verdict.OK:
+            s = self._tx.signing
+            s.timestamp = max(s.timestamp, signing.timestamp(packet))
+            return None
+        return "replayed" if verdict is signing.Verdict.TOO_OLD else verdict.value

@@ -135,7 +135,7 @@ class Since(StrEnum):
     PHASE_START = "phase start"
     PHASE_START_NO_SAMPLE = "phase start, while no LOCAL_POSITION_NED has come"
     LAST_SAMPLE = "the last new LOCAL_POSITION_NED"
-    FIRST_BAD_SIGNATURE = "the first badly signed packet"
+    FIRST_BAD_SIGNATURE = "the first badly signed packet, while none verified"
     ACK_ACCEPTED = "the ACK that accepted the step's request"
 
 

@@ -115,8 +115,8 @@ class SessionSettings:
 
 @dataclass
 class Counters:
-    """What the session counted (bad_signatures: wrongly signed; unsigned_rejected: unsigned
-    while we sign)."""
+    """What the session counted (bad_signatures: wrongly signed; replayed_signatures: signed
+    with our key but not newer than their stream; unsigned_rejected: unsigned while we sign)."""
 
     setpoints: int = 0
     """SET_ATTITUDE_TARGETs sent, of which:"""
@@ -129,6 +129,7 @@ class Counters:
     bad_packets: int = 0
     """Packets that did not decode, of which signature rejections:"""
     bad_signatures: int = 0
+    replayed_signatures: int = 0
     unsigned_rejected: int = 0
 
 
@@ -180,6 +181,7 @@ class Session:
         self._last_setpoint_sent = -1e9
         self._last_sample_at: float | None = None  # wall time of the last new sample
         self._first_bad_signature_at: float | None = None
+        self._signature_verified = False  # a packet passed the signature check (we sign)
         self._accepted_at: float | None = None  # the ACK of the confirm-awaiting request
         self._stale_warned = False
         self._last_command: Command | None = None
@@ -235,6 +237,7 @@ class Session:
         if kind == "BAD_DATA":
             self._bad_data(msg, now)
             return None
+        self._signature_verified = self._signature_verified or self.signing
         obs = self.telemetry.feed(msg)
         v = self.telemetry.vehicle
         if v is None or msg.get_srcSystem() != v.system_id:
@@ -286,6 +289,9 @@ class Session:
             return
         data = bytes(msg.get_msgbuf())
         signed = len(data) > 2 and data[0] == 0xFD and data[2] & 1
+        if signed and "replayed" in reason:  # our key: a replay or reordered, not another key
+            self.counters.replayed_signatures += 1
+            return
         if signed:
             self.counters.bad_signatures += 1
         else:
@@ -581,8 +587,8 @@ class Session:
             return self._phase_since if self._last_sample_at is None else None
         if since is Since.LAST_SAMPLE:
             return self._last_sample_at
-        if since is Since.FIRST_BAD_SIGNATURE:
-            return self._first_bad_signature_at
+        if since is Since.FIRST_BAD_SIGNATURE:  # only while no packet verified
+            return None if self._signature_verified else self._first_bad_signature_at
         return self._accepted_at
 
     def _timers(self, now: float) -> None:
@@ -629,7 +635,7 @@ class Session:
             )
             self._refuse(now, trigger, refusal)
         elif ph == Phase.CONNECTING:
-            if self._first_bad_signature_at is not None:
+            if self._first_bad_signature_at is not None and not self._signature_verified:
                 self._refuse(now, trigger, self._signature_refusal())
             else:
                 self._refuse(now, trigger, Refused(Why.NO_HEARTBEAT, step, ph, limit_s=limit))
