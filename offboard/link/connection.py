@@ -213,7 +213,9 @@ class Connection:
         return fd if isinstance(fd, int) and fd >= 0 else None
 
     def wait(self, timeout_s: float) -> None:
-        """Sleep until data may be there or timeout_s passes."""
+        """Sleep until data may be there or timeout_s passes (the tlog is flushed when due)."""
+        if self.tlog is not None:
+            self.tlog.poll()
         fd = self.fileno()
         if fd is None:
             time.sleep(max(0.0, min(timeout_s, 0.005)))

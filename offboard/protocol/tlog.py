@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import struct
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO, NamedTuple
@@ -21,26 +21,38 @@ STAMP = struct.Struct(">Q")
 STAMP_LEN = STAMP.size  # 8
 MAX_STAMP_JUMP_US = 86_400 * 10**6
 """A record after garbage must be stamped within a day of the last good one."""
+FLUSH_S = 0.04
+"""Default for how long a written record may wait in the buffer (s): a kill -9 loses less than
+50 ms of records when writes or ``poll`` calls come at least every 10 ms."""
 
 
 class TlogWriter:
     """Append records to a tlog.
 
-    flush_s: flush at most this often (s, monotonic clock) and on close; None = only when
-    ``flush`` is called. nondecreasing: a stamp older than the last one is written as the last
-    one, so that readers can rely on their order.
+    flush_s: the oldest unflushed record is handed to the OS (``flush``, no fsync: it survives
+    a killed process, not a power cut) at the first ``write`` or ``poll`` at least flush_s
+    (s, ``clock``) after it was written, and on close; None = only when ``flush`` is called.
+    So the records a kill -9 loses span at most flush_s plus the gap between two calls.
+    nondecreasing: a stamp older than the last one is written as the last one, so that readers
+    can rely on their order. clock: monotonic seconds (injectable for tests).
     """
 
     def __init__(
-        self, path: str | Path, flush_s: float | None = 0.25, nondecreasing: bool = False
+        self,
+        path: str | Path,
+        flush_s: float | None = FLUSH_S,
+        nondecreasing: bool = False,
+        clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.path = Path(path)
         self._f: BinaryIO | None = open(self.path, "wb")
         self.flush_s = flush_s
         self.nondecreasing = nondecreasing
-        self._last_flush = time.monotonic()
+        self.clock = clock
+        self._dirty_since: float | None = None  # when the oldest unflushed record was written
         self._last_us = 0
         self.records = 0
+        self.flushes = 0
 
     def write(self, packet: bytes | bytearray, t_unix_s: float | None = None) -> None:
         """One record stamped t_unix_s (s; default now, wall clock, as tlogs do); empty skipped."""
@@ -59,14 +71,28 @@ class TlogWriter:
         self._f.write(STAMP.pack(t_us) + bytes(packet))
         self.records += 1
         if self.flush_s is not None:
-            now = time.monotonic()
-            if now - self._last_flush >= self.flush_s:
-                self._f.flush()
-                self._last_flush = now
+            now = self.clock()
+            if self._dirty_since is None:
+                self._dirty_since = now
+            elif now - self._dirty_since >= self.flush_s:
+                self.flush()
+
+    def poll(self) -> None:
+        """Flush when the oldest unflushed record has waited flush_s (call when idle)."""
+        since = self._dirty_since
+        if since is not None and self.flush_s is not None and self.clock() - since >= self.flush_s:
+            self.flush()
+
+    @property
+    def unflushed(self) -> bool:
+        """Records written since the last flush."""
+        return self._dirty_since is not None
 
     def flush(self) -> None:
         if self._f is not None:
             self._f.flush()
+            self.flushes += 1
+        self._dirty_since = None
 
     def close(self) -> None:
         if self._f is not None:
