@@ -7,8 +7,13 @@ whatever floods the port (counted as entries, not RSS).
 
 from __future__ import annotations
 
+import json
 import os
+import queue
+import select
 import socket
+import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -264,3 +269,127 @@ def test_with_signing_a_forged_vehicle_neither_binds_nor_moves_it() -> None:
         conn.close()
         vehicle.close()
         attacker.close()
+
+
+# --- end to end: the vehicle changes source port mid-flight -------------------------------------
+
+
+class PortHopper:
+    """A UDP relay between the stub (udpout to ``port``) and fly (udpin ``fly_port``) that sends
+    the vehicle's packets to fly from one source port, then, after ``hop()``, from another."""
+
+    def __init__(self, fly_port: int) -> None:
+        self.fly = ("127.0.0.1", fly_port)
+        self.a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.a.bind(("127.0.0.1", 0))
+        self.port = self.a.getsockname()[1]
+        self.b = [_udp(), _udp()]
+        self.current = 0
+        self.stub: tuple[str, int] | None = None
+        self.to_old_after_hop = 0  # datagrams fly sent to the old port after the hop
+        self.hopped_at: float | None = None
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def hop(self) -> None:
+        self.current = 1
+        self.hopped_at = time.monotonic()
+
+    def _run(self) -> None:
+        socks = [self.a, *self.b]
+        while not self._stop.is_set():
+            ready, _, _ = select.select(socks, [], [], 0.05)
+            for s in ready:
+                try:
+                    data, addr = s.recvfrom(65535)
+                except OSError:
+                    continue
+                if s is self.a:
+                    self.stub = addr
+                    self.b[self.current].sendto(data, self.fly)
+                    continue
+                if s is self.b[0] and self.hopped_at is not None:
+                    # fly's answers to the old port once it has had 0.5 s to see the new one
+                    if time.monotonic() - self.hopped_at > 0.5:
+                        self.to_old_after_hop += 1
+                if self.stub is not None:
+                    self.a.sendto(data, self.stub)
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(5)
+        for s in (self.a, *self.b):
+            s.close()
+
+
+def test_a_flight_survives_the_vehicle_changing_source_port(tmp_path: Path) -> None:
+
+    port = free_udp_port()
+    env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
+    fly = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "offboard",
+            "fly",
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--log",
+            str(tmp_path / "log"),
+            "--json",
+            str(tmp_path / "summary.json"),
+            "--connect-timeout",
+            "30",
+            "--duration",
+            "4",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        text=True,
+        env=env,
+    )
+    q: queue.Queue[str] = queue.Queue()
+    lines: list[str] = []
+
+    def read() -> None:
+        assert fly.stdout is not None
+        for line in fly.stdout:
+            lines.append(line)
+            q.put(line)
+
+    threading.Thread(target=read, daemon=True).start()
+    relay = PortHopper(port)
+    stub = subprocess.Popen(
+        [sys.executable, "-m", "sitl_stub", "--connect", f"udpout:127.0.0.1:{relay.port}"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        stdin=subprocess.DEVNULL,
+        env=env,
+    )
+    try:
+        end = time.monotonic() + 120
+        armed = False
+        while time.monotonic() < end and not armed:
+            try:
+                armed = "armed" in q.get(timeout=0.1)
+            except queue.Empty:
+                continue
+        assert armed, "".join(lines)
+        time.sleep(1.0)
+        relay.hop()
+        fly.wait(240)
+    finally:
+        if fly.poll() is None:
+            fly.kill()
+            fly.wait(10)
+        stub.terminate()
+        stub.wait(20)
+        relay.close()
+    text = "".join(lines)
+    assert fly.returncode == 0, text
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["failsafe"] is None, s
+    assert text.count("now sends from") == 1, text  # warned once
+    assert relay.to_old_after_hop == 0
