@@ -216,6 +216,8 @@ class Connection:
         """Sleep until data may be there or timeout_s passes (the tlog is flushed when due)."""
         if self.tlog is not None:
             self.tlog.poll()
+        if self._pending:
+            return  # decoded messages of the last datagram are waiting
         fd = self.fileno()
         if fd is None:
             time.sleep(max(0.0, min(timeout_s, 0.005)))
