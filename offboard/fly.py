@@ -224,6 +224,8 @@ def summarize(
         "keepalive_resends": session.counters.keepalive_resends,
         "stale_hovers": session.counters.stale_hovers,
         "bad_packets": session.counters.bad_packets,
+        "bad_signatures": session.counters.bad_signatures,
+        "replayed_signatures": session.counters.replayed_signatures,
     }
     return summarize_flight(
         rec.t_s,

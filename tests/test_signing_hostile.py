@@ -426,4 +426,4 @@ def test_signed_flight_survives_forged_far_future_heartbeats(tmp_path: Path) -> 
     assert "Traceback" not in text
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["failsafe"] is None and s["steps"] > 50, s
-    assert s["bad_packets"] >= 2, s  # both forged HEARTBEATs reached us and were rejected
+    assert s["bad_signatures"] == 2, s  # both forged HEARTBEATs reached us, were rejected
