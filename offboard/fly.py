@@ -224,6 +224,8 @@ def summarize(
         "keepalive_resends": session.counters.keepalive_resends,
         "stale_hovers": session.counters.stale_hovers,
         "bad_packets": session.counters.bad_packets,
+        "bad_signatures": session.counters.bad_signatures,
+        "replayed_signatures": session.counters.replayed_signatures,
     }
     return summarize_flight(
         rec.t_s,
@@ -370,7 +372,13 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
         return None
 
     try:
-        conn = Connection(opts.url, key=opts.key, tlog=tlog)
+        conn = Connection(
+            opts.url,
+            key=opts.key,
+            tlog=tlog,
+            vehicle=lambda: session.vehicle,
+            on_warning=out.warning,
+        )
     except LinkError as exc:
         tlog.close()
         out.error(str(exc))
