@@ -435,39 +435,28 @@ def plot_paths(
     scenarios: list[Scenario],
     paths: dict[str, dict[str, list[Any]]],
     seed: int,
+    per_seed: dict[str, dict[str, list[dict[str, Any]]]] | None = None,
 ) -> list[Path]:
-    """One PNG per scenario: top view and altitude of every controller's path (first seed)."""
-    from offboard import plotting
+    """Per scenario DIR/paths_<name>.png (top and side view of every controller's path, first
+    seed) and, given per_seed, DIR/boxes_<name>.png (a box plot per figure over the seeds).
 
-    plt = plotting.pyplot()
-    if plt is None:
+    Nothing when matplotlib is missing; ``offboard.plots.PlotError`` when a file cannot be
+    written."""
+    from offboard import plots
+
+    if not plots.available():
         return []
-    directory.mkdir(parents=True, exist_ok=True)
-    written = []
+    from offboard.plots.compare import boxes_figure, paths_figure
+    from offboard.plots.output import save
+
+    written: list[Path] = []
     for sc in scenarios:
-        fig, ax = plt.subplots(1, 2, figsize=(12, 4.5))
+        mine = {c: by_s[sc.name] for c, by_s in paths.items() if sc.name in by_s}
         ref = reference_of(cfg, sc).points()
-        ax[0].plot(ref[:, 1], ref[:, 0], "k:", lw=1, label="reference (eq. 27)")
-        ax[1].plot(np.hypot(ref[:, 0], ref[:, 1]), -ref[:, 2], "k:", lw=1, label="reference")
-        for c, by_s in paths.items():
-            if sc.name not in by_s:
-                continue
-            p = np.asarray(by_s[sc.name])
-            ax[0].plot(p[:, 1], p[:, 0], lw=1.2, label=c)
-            along = np.hypot(p[:, 0] - sc.start_ned_m[0], p[:, 1] - sc.start_ned_m[1])
-            ax[1].plot(along, -p[:, 2], lw=1.2, label=c)
-        t = sc.target_ned_m
-        ax[0].plot(t[1], t[0], "r*", ms=12, label="target")
-        ax[1].plot(math.hypot(t[0] - sc.start_ned_m[0], t[1] - sc.start_ned_m[1]), -t[2],
-                   "r*", ms=12)  # fmt: skip
-        ax[0].set(xlabel="east [m]", ylabel="north [m]", title=f"{sc.name}: top view")
-        ax[0].axis("equal")
-        ax[1].set(xlabel="horizontal distance from start [m]", ylabel="altitude -d [m]",
-                  title=f"{sc.name}: altitude, seed {seed}")  # fmt: skip
-        ax[0].legend(fontsize=8)
-        fig.tight_layout()
-        path = directory / f"paths_{sc.name}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        written.append(path)
+        fig = paths_figure(sc.name, sc.start_ned_m, sc.target_ned_m, ref, mine, seed)
+        written.append(save(fig, directory / f"paths_{sc.name}.png"))
+        if per_seed:
+            rows = {c: by_s[sc.name] for c, by_s in per_seed.items() if sc.name in by_s}
+            fig = boxes_figure(sc.name, rows, FIGURES)
+            written.append(save(fig, directory / f"boxes_{sc.name}.png"))
     return written

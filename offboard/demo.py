@@ -2,8 +2,8 @@
 
 Starts ``python -m sitl_stub`` on a free loopback UDP port (lockstep by default), flies from the
 origin to (20, 0, -5) NED with the paper's parameters through the same code as ``offboard
-fly``, stops the vehicle and prints the summary and where the logs are. ``--plot`` writes a PNG
-when matplotlib is installed.
+fly``, stops the vehicle and prints the summary and where the logs are. ``--plot`` draws the
+run folder (``offboard.plots``) when matplotlib is installed.
 """
 
 from __future__ import annotations
@@ -14,13 +14,6 @@ import socket
 import subprocess
 import sys
 from pathlib import Path
-
-import numpy as np
-
-from offboard.fly import (
-    FlightResult,
-    FlyOptions,
-)
 
 EXIT_STUB = 1
 LOCKSTEP_PATIENCE_S = 5.0  # wall s the stub (and our session clock) wait before running alone
@@ -88,42 +81,3 @@ def tail(path: Path, lines: int = 5) -> str:
     except OSError:
         return ""
     return " | ".join(text[-lines:])
-
-
-def plot_flight(result: FlightResult, opts: FlyOptions, path: Path) -> str | None:
-    """Write a PNG of the flight; returns None, or why it was not written."""
-    from offboard import plotting
-
-    plt = plotting.pyplot()
-    if plt is None:
-        return f"{plotting.MISSING}: no plot written"
-    rec = result.record
-    if rec is None or not rec.t_s:
-        return "nothing was flown: no plot written"
-    t = np.asarray(rec.t_s) - rec.t_s[0]
-    pos = np.asarray(rec.pos_ned_m)
-    target = np.asarray(opts.target_ned_m)
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.2))
-    ax[0].plot(pos[:, 0], -pos[:, 2], label="reported position")
-    ax[0].plot(target[0], -target[2], "r*", ms=14, label="target")
-    ax[0].set(xlabel="north [m]", ylabel="altitude -d [m]", title="trajectory")
-    ax[0].legend()
-    ax[1].plot(t, np.linalg.norm(pos - target, axis=1))
-    ax[1].axhline(0.5, color="r", ls=":", label="0.5 m")
-    ax[1].set(
-        xlabel="vehicle time since control start [s]",
-        ylabel="distance [m]",
-        title="distance to target",
-        yscale="log",
-    )
-    ax[1].legend()
-    ax[2].plot(t, rec.thrust)
-    ax[2].set(
-        xlabel="vehicle time since control start [s]",
-        ylabel="thrust 0..1",
-        title="commanded thrust",
-    )
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return None

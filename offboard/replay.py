@@ -464,48 +464,6 @@ def write_csv(path: Path, rows: list[Row]) -> int:
     return n
 
 
-def write_plot(path: Path, rows: list[Row], target: tuple[float, float, float]) -> str | None:
-    """A PNG of the trajectory and the commands over time; None, or why it was not written."""
-    from offboard import plotting
-
-    plt = plotting.pyplot()
-    if plt is None:
-        return f"{plotting.MISSING}: no plot written"
-    t = np.array([r.sample.obs.t_s for r in rows])
-    meas = np.array([r.sample.obs.pos_ned_m for r in rows])
-    ran = [r for r in rows if r.ran]
-    fig, ax = plt.subplots(3, 1, figsize=(9, 10), constrained_layout=True)
-    ax[0].plot(meas[:, 1], meas[:, 0], ".", ms=2, label="measured")
-    if ran:
-        est = np.array([r.estimate[:3] for r in ran if r.estimate is not None])
-        ax[0].plot(est[:, 1], est[:, 0], "-", lw=1, label="estimated")
-    ax[0].plot([target[1]], [target[0]], "x", label="target")
-    ax[0].set(xlabel="east, m", ylabel="north, m", title="trajectory (NED)")
-    ax[0].legend()
-    ax[1].plot(t, -meas[:, 2], ".", ms=2, label="measured altitude (-D)")
-    ax[1].set(xlabel="vehicle time, s", ylabel="m")
-    ax[1].legend()
-    if ran:
-        tc = np.array([r.sample.obs.t_s for r in ran if r.computed is not None])
-        cmd = np.array([[c.thrust, *c.rates_frd_rad_s] for r in ran if (c := r.computed)])
-        for j, name in enumerate(("thrust", "p rad/s", "q rad/s", "r rad/s")):
-            ax[2].plot(tc, cmd[:, j], lw=1, label=name)
-        rec = [(r.sample.obs.t_s, c.thrust) for r in ran if (c := r.sample.recorded)]
-        if rec:
-            ax[2].plot(
-                [t for t, _ in rec],
-                [thrust for _, thrust in rec],
-                ".",
-                ms=2,
-                label="recorded thrust",
-            )
-    ax[2].set(xlabel="vehicle time, s", title="commands")
-    ax[2].legend()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return None
-
-
 class Progress:
     """A progress bar on stderr, only when stderr is a terminal."""
 

@@ -166,7 +166,7 @@ def test_compare_json_contract_and_jobs_do_not_change_the_figures(tmp_path: Path
     assert r2.returncode == 0, r2.stderr
     # Either the plots are written or one line says why not (matplotlib is optional).
     pngs = sorted(p.name for p in plots.glob("*.png")) if plots.exists() else []
-    assert pngs == ["paths_paper.png", "paths_wind.png"] or (
+    assert pngs == ["boxes_paper.png", "boxes_wind.png", "paths_paper.png", "paths_wind.png"] or (
         "matplotlib is not installed" in r2.stderr and len(r2.stderr.strip().splitlines()) == 1
     )
     d1, d2 = json.loads(one.read_text()), json.loads(two.read_text())

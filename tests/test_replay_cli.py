@@ -296,9 +296,10 @@ def test_plot_writes_a_png_or_says_why_not(tmp_path, capsys):
         import matplotlib  # noqa: F401
     except ImportError:
         assert "matplotlib is not installed" in out
-        assert not (tmp_path / "out" / "replay.png").exists()
+        assert not (tmp_path / "out" / "replay_flight.png").exists()
     else:
-        assert (tmp_path / "out" / "replay.png").read_bytes()[:4] == b"\x89PNG"
+        for name in ("replay_flight.png", "replay_commands.png"):
+            assert (tmp_path / "out" / name).read_bytes()[:4] == b"\x89PNG"
 
 
 def test_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path, capsys):

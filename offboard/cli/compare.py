@@ -33,6 +33,7 @@ from offboard.compare import (
     run_comparison,
 )
 from offboard.config import CONTROLLERS
+from offboard.plots import PlotError
 from offboard.sim.scenarios import SCENARIOS
 
 
@@ -59,7 +60,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--first-seed", type=int, default=0, metavar="S", help="default 0")
     p.add_argument("--json", metavar="PATH", help="write the results as JSON")
-    p.add_argument("--plot", metavar="DIR", help="write DIR/paths_<scenario>.png (matplotlib)")
+    p.add_argument(
+        "--plot",
+        metavar="DIR",
+        help="write DIR/paths_<scenario>.png and DIR/boxes_<scenario>.png (matplotlib)",
+    )
     add_executor_arguments(p)
     p.add_argument(
         "--duration",
@@ -164,8 +169,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.json:
             Path(args.json).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
-        written = plot_paths(Path(args.plot), cfg, scenarios, paths, seeds[0]) if args.plot else []
-    except OSError as exc:
+        written = (
+            plot_paths(Path(args.plot), cfg, scenarios, paths, seeds[0], comparison.per_seed)
+            if args.plot
+            else []
+        )
+    except (OSError, PlotError) as exc:
         sys.stderr.write(f"offboard compare: error: cannot write output: {exc}\n")
         return 1
     if not args.quiet:

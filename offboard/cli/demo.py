@@ -20,13 +20,13 @@ from offboard.demo import (
     EXIT_STUB,
     LOCKSTEP_PATIENCE_S,
     free_udp_port,
-    plot_flight,
     start_stub,
     stop_stub,
     stub_command,
     tail,
 )
 from offboard.fly import Output, default_log_dir, fly
+from offboard.plots.output import plot_run_folder
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -45,7 +45,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="vehicle seconds to fly from entering offboard (default 20)",
     )
-    p.add_argument("--plot", action="store_true", help="write DIR/flight.png (needs matplotlib)")
+    p.add_argument(
+        "--plot",
+        action="store_true",
+        help="write flight.png and commands.png in the log directory (needs matplotlib)",
+    )
     add_common_arguments(p)
 
 
@@ -96,7 +100,6 @@ def run(args: argparse.Namespace) -> int:
     if code not in (0, None, -signal.SIGINT, 130):
         out.warning(f"the stub vehicle ended with {code}: {tail(stub_log)}")
     if args.plot:
-        why = plot_flight(result, opts, log_dir / "flight.png")
-        out.line(why if why else f"plot: {log_dir / 'flight.png'}")
+        out.line(plot_run_folder(log_dir))
     out.line(f"vehicle records: {log_dir / 'vehicle.tlog'}, {log_dir / 'truth.csv'}")
     return result.exit_code

@@ -23,6 +23,7 @@ from offboard.config import PAPER_TARGET_NED_M, Config, with_overrides
 from offboard.fly import DEFAULT_URL, FlyOptions, fly
 from offboard.interfaces import CommandSource
 from offboard.link.connection import LinkError, normalize_url, signing_key
+from offboard.plots.output import plot_run_folder
 
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
@@ -97,6 +98,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="TEXT",
         help="MAVLink 2 signing key as SHA-256 of TEXT (as MAVProxy)",
     )
+    p.add_argument(
+        "--plot",
+        action="store_true",
+        help="after the flight, write flight.png and commands.png in the log directory (with "
+        "the true path when the stub's truth.csv is there; needs matplotlib)",
+    )
     add_common_arguments(p)
 
 
@@ -152,4 +159,9 @@ def _excitation_factory(cfg: Config, target: np.ndarray, seed: int) -> CommandSo
 
 def run(args: argparse.Namespace) -> int:
     opts = options_from_args(args)
-    return fly(opts).exit_code
+    result = fly(opts)
+    if getattr(args, "plot", False) and result.log_dir is not None:
+        note = plot_run_folder(result.log_dir)
+        if not args.quiet:
+            print(note)
+    return result.exit_code

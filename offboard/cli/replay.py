@@ -26,6 +26,7 @@ from offboard.config import CONTROLLERS
 from offboard.flight.provenance import RunRecord, RunRecordError, find_run_json, run_json_applies
 from offboard.flight.summary import summarize_flight
 from offboard.link import convert
+from offboard.plots.output import plot_replay
 from offboard.replay import (
     EXIT_BAD_INPUT,
     EXIT_MISMATCH,
@@ -45,7 +46,6 @@ from offboard.replay import (
     replay_samples,
     scan_tlog,
     write_csv,
-    write_plot,
 )
 
 
@@ -55,10 +55,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--out",
         metavar="DIR",
-        help="write DIR/replay.csv (and DIR/replay.png); default runs/replay-<name>-<UTC>",
+        help="write DIR/replay.csv (and the --plot PNGs); default runs/replay-<name>-<UTC>",
     )
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
-    p.add_argument("--plot", action="store_true", help="write DIR/replay.png (needs matplotlib)")
+    p.add_argument(
+        "--plot",
+        action="store_true",
+        help="write DIR/replay_flight.png and DIR/replay_commands.png (needs matplotlib)",
+    )
     p.add_argument(
         "--config",
         metavar="FILE.toml",
@@ -251,19 +255,12 @@ def run(args: argparse.Namespace) -> int:
             f"offboard replay: error: cannot write {out_dir}/replay.csv: {exc.strerror or exc}\n"
         )
         return EXIT_MISMATCH
-    plot_note = None
-    if args.plot:
-        try:
-            plot_note = write_plot(out_dir / "replay.png", outcome.rows, target)
-        except OSError as exc:
-            plot_note = f"cannot write the plot: {exc.strerror or exc}"
+    plot_note = plot_replay(out_dir, outcome.rows, target, setup.cfg, path) if args.plot else None
     report.update(_outcome_report(outcome, log, setup, sysid, target, rows_written, out_dir, ours))
     report["position_samples"] = len(samples)
     _print_result(args, path, report, outcome)
     if plot_note:
-        _say(args, f"plot: {plot_note}")
-    elif args.plot:
-        _say(args, f"plot: {out_dir / 'replay.png'}")
+        _say(args, plot_note)
     if outcome.first_mismatch is not None and setup.platform_differences:
         dev = outcome.max_deviation
         _say(

@@ -18,6 +18,7 @@ from offboard.cli.args import (
     positive_float,
 )
 from offboard.config import PAPER_TARGET_NED_M
+from offboard.plots.output import plot_simulation
 from offboard.simulate import simulate, write_csv
 
 
@@ -48,6 +49,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_model_arguments(p)
     p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
     p.add_argument("--csv", metavar="PATH", help="write the time series as CSV")
+    p.add_argument(
+        "--plot",
+        metavar="DIR",
+        help="write DIR/simulate_flight.png and DIR/simulate_commands.png (needs matplotlib)",
+    )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")  # fmt: skip
 
 
@@ -63,6 +69,7 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         sys.stderr.write(f"offboard simulate: error: cannot write output: {exc}\n")
         return 1
+    note = plot_simulation(Path(args.plot), result, cfg) if args.plot else None
     if not args.quiet:
         tt = s["time_to_target_s"]
         policy = "cascaded PID" if s["controller"] == "pid" else f"{s['controller']} PF-MPC"
@@ -77,4 +84,6 @@ def run(args: argparse.Namespace) -> int:
             f"[{s['min_thrust']:.3f}, {s['max_thrust']:.3f}], step p50 "
             f"{s['controller_step_ms']['p50']:.2f} ms p99 {s['controller_step_ms']['p99']:.2f} ms"
         )
+        if note:
+            print(note)
     return 0
