@@ -25,6 +25,12 @@ from offboard.model import dynamics
 from offboard.sim.disturbances import Wind
 from offboard.sim.world import World
 
+MODELS = ("full", "paper-linear")
+"""``simulate --model``: the quadcopter model flown through thrust and body rates (``full``), or
+the paper's linear model read literally, u = [a; alpha] against a point-mass truth
+(``paper-linear``, with ``--controller paper``: ``offboard.sim.paper_linear``)."""
+FIG4_STEPS = (10, 100, 200)  # the steps Fig. 4 of the paper shows
+
 CSV_COLUMNS = (
     "t_s",
     "true_n_m", "true_e_m", "true_d_m",
@@ -171,3 +177,26 @@ def write_csv(result: SimResult, path: str | Path) -> None:
         )
         for row in cols:
             w.writerow([f"{v:.6g}" for v in row])
+
+
+def simulate_paper_linear_ned(
+    literal: Any,
+    target_ned_m: tuple[float, float, float] = PAPER_TARGET_NED_M,
+    seed: int = 0,
+    duration_s: float = 5.0,
+    start_ned_m: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    keep_plans: tuple[int, ...] = (),
+) -> Any:
+    """``--model paper-linear``: the literal PF-MPC (``PaperLiteralConfig`` literal) from NED
+    start to NED target, run in the paper's frame (x = N, z = -D);
+    ``offboard.sim.paper_linear.LiteralResult``."""
+    from offboard.sim.paper_linear import ned_to_paper, simulate_paper_linear
+
+    return simulate_paper_linear(
+        literal,
+        ned_to_paper(target_ned_m),
+        seed,
+        duration_s,
+        ned_to_paper(start_ned_m),
+        keep_plans,
+    )
