@@ -12,7 +12,9 @@ paper's Sigma entries on y are 0). The open choices of the paper are fields of
 - ``input_var_unit``: what the numbers of Sigma_u are, ``"step"`` a variance per step of
   Delta, ``"second"`` a variance per second (per step: Sigma_u Delta), ``"std"`` a standard
   deviation per step;
-- ``reference_ts_m``: T_s of eq. 27 (a length: it divides x - y_x).
+- ``reference_ts_m``: T_s of eq. 27 (a length: it divides x - y_x);
+- ``clamp_behind_start``: eq. 27 behind the measured position as printed (False: the curve
+  falls exponentially, so backing away and diving tracks it) or held at y_z there.
 
 Not on the hot path of the flying controllers: this is a research mode.
 """
@@ -61,6 +63,8 @@ class PaperLiteralConfig:
     reference_ts_m: float = 3.0
     terminal: str = "position"
     horizon_process_noise: bool = True  # xi in eq. 23
+    # eq. 27 behind the start (x < y_x) as printed (the curve dives exponentially) or flat there
+    clamp_behind_start: bool = False
 
     def __post_init__(self) -> None:
         if self.input_var_unit not in INPUT_VAR_UNITS:
@@ -211,9 +215,12 @@ class PaperLiteralController:
 
     def distance(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """d of eq. 28 for states x (M, 12) given the measurement y (3,): |z - s(x)|, eq. 27
-        as printed (no clamping behind the start, no cap on T_s)."""
+        as printed (no cap on T_s; behind the start only with clamp_behind_start)."""
         r = self.target_m
-        arg = np.minimum(-(x[:, 0] - y[0]) / self.cfg.reference_ts_m, MAX_EXPONENT)
+        ahead = x[:, 0] - y[0]
+        if self.cfg.clamp_behind_start:
+            ahead = np.maximum(ahead, 0.0)
+        arg = np.minimum(-ahead / self.cfg.reference_ts_m, MAX_EXPONENT)
         s = (r[2] - y[2]) * (1.0 - np.exp(arg)) + y[2]
         return np.asarray(np.abs(x[:, 2] - s))
 

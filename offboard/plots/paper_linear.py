@@ -2,9 +2,10 @@
 
 One row per chosen step k: (a) state values, the side view (x forward, z up, m, the paper's
 frame) of the true path up to k, the particles' predicted paths over the horizon from k, the
-reference curve of eq. 27 from the measurement at k and the target with the 0.25 m and 0.5 m
-circles; (b) inputs, a_x and a_z (m/s^2) and alpha_y (rad/s^2) applied up to k and the
-particles' input sequences over the horizon.
+reference curve of eq. 27 from the measurement at k and the target (the axes are not at equal
+aspect: the paths run hundreds of metres forward, metres up); (b) inputs, a_x and a_z (m/s^2) and alpha_y (rad/s^2) applied up to k and the
+particles' input sequences over the horizon (after resampling inside the horizon they share
+their early part, so few distinct lines show).
 """
 
 from __future__ import annotations
@@ -23,8 +24,6 @@ INPUTS = ((0, "a_x [m/s^2]", "tab:blue"), (2, "a_z [m/s^2]", "tab:orange"),
 def fig4_figure(result: Any, steps: Sequence[int], ts_m: float, title: str = "") -> Any:
     """A Figure with a row [state values, inputs] per step k of ``steps`` whose plan was kept
     (``offboard.sim.paper_linear.LiteralResult``); ts_m: T_s of eq. 27 for the curve."""
-    from matplotlib.patches import Circle
-
     ks = [k for k in steps if k in result.plans]
     fig = figure(figsize=(13, 3.4 * max(1, len(ks))), layout="constrained")
     axes = np.atleast_2d(fig.subplots(max(1, len(ks)), 2, squeeze=False))
@@ -46,8 +45,6 @@ def fig4_figure(result: Any, steps: Sequence[int], ts_m: float, title: str = "")
         s = (r[2] - y[2]) * (1.0 - np.exp(-(xs - y[0]) / ts_m)) + y[2]
         st.plot(xs, s, "k:", lw=1.0, label=f"reference eq. 27 (T_s {ts_m:g} m)")
         st.plot([r[0]], [r[2]], "*", color="tab:red", ms=8, label="target")
-        for rad, ls in ((0.25, "-"), (0.5, ":")):
-            st.add_patch(Circle((r[0], r[2]), rad, fill=False, color="tab:red", ls=ls, lw=0.8))
         st.set(xlabel="x forward [m]", ylabel="z up [m]",
                title=f"(a) state values, k = {k} (t = {k * dt:.2f} s), "
                f"distance {result.distance_m[k]:.2f} m")  # fmt: skip
