@@ -3,9 +3,9 @@
 One row per chosen step k: (a) state values, the side view (x forward, z up, m, the paper's
 frame) of the true path up to k, the particles' predicted paths over the horizon from k, the
 reference curve of eq. 27 from the measurement at k and the target (the axes are not at equal
-aspect: the paths run hundreds of metres forward, metres up); (b) inputs, a_x and a_z (m/s^2) and alpha_y (rad/s^2) applied up to k and the
-particles' input sequences over the horizon (after resampling inside the horizon they share
-their early part, so few distinct lines show).
+aspect: the paths run hundreds of metres forward, metres up); (b) inputs, a_x and a_z (m/s^2)
+and alpha_y (rad/s^2) applied up to k and the particles' input sequences over the horizon
+(after resampling inside the horizon they share their early part, so few distinct lines show).
 """
 
 from __future__ import annotations
