@@ -137,6 +137,7 @@ def fly(port: int, tmp: Path, *extra: str) -> Proc:
             str(tmp / "summary.json"),
             "--connect-timeout",
             "30",
+            *([] if "--target" in extra else ["--target", "20,0,-5"]),
             *extra,
         ]
     )
@@ -432,6 +433,8 @@ def test_no_vehicle_is_a_connect_timeout(tmp_path):
             "fly",
             "--connect",
             f"udpin:127.0.0.1:{free_udp_port()}",
+            "--target",
+            "20,0,-5",
             "--connect-timeout",
             "1",
             "--log",

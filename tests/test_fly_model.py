@@ -102,6 +102,8 @@ def test_pf_mpc_over_mavlink_reaches_against_its_own_model(tmp_path):
                 "fly",
                 "--connect",
                 f"udpin:127.0.0.1:{port}",
+                "--target",
+                "20,0,-5",
                 "--duration",
                 "14",
                 "--seed",

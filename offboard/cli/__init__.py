@@ -1,4 +1,5 @@
-"""The ``offboard`` command: fly | demo | simulate | replay | bench | compare | tune | identify.
+"""The ``offboard`` command: fly | demo | simulate | replay | bench | compare | tune | identify |
+config | runs.
 
 Each subcommand lives in its own module of this package exposing ``add_arguments(parser)`` and
 ``run(args) -> int``; this module only dispatches. Usage errors are one line on stderr, exit 2.
@@ -10,6 +11,8 @@ from offboard.platform_info import pin_blas_environment
 
 pin_blas_environment()  # one BLAS thread, set before numpy loads (the controller pins it too)
 
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
 import importlib  # noqa: E402
 import sys  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
@@ -34,11 +37,17 @@ COMMANDS: dict[str, str] = {
     "compare": "fly every controller on every scenario and seed; tabulate",
     "tune": "search a controller's parameters on tuning seeds; write a profile TOML",
     "identify": "fit hover thrust, rate time constants, drag, latency to a flight; a profile",
+    "config": "print the full TOML of the defaults or of a profile (loadable by --config)",
+    "runs": "list the last flights under runs/ (time, command, vehicle, outcome, folder)",
 }
 
 
 def build_parser() -> OneLineParser:
-    parser = OneLineParser(prog="offboard", description=(__doc__ or "").splitlines()[0])
+    parser = OneLineParser(
+        prog="offboard",
+        description="PF-MPC offboard control of quadcopters over MAVLink; "
+        "offboard COMMAND --help tells each command's flags",
+    )
     parser.add_argument("--version", action="version", version=f"offboard {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     for name, help_text in COMMANDS.items():
@@ -49,14 +58,45 @@ def build_parser() -> OneLineParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def subparser(parser: argparse.ArgumentParser, command: str) -> OneLineParser:
+    """The parser of one subcommand."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            found = action.choices[command]
+            assert isinstance(found, OneLineParser)
+            return found
+    raise KeyError(command)
+
+
+def parse(argv: Sequence[str] | None = None) -> tuple[OneLineParser, argparse.Namespace]:
+    """The parser and the parsed flags; a usage error (one line, exit 2) raises SystemExit,
+    an unknown flag with the subcommand's closest ones."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extras = parser.parse_known_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
+    if extras:
+        owner = subparser(parser, args.command) if args.command else parser
+        owner.unknown_arguments(extras)
+    return parser, args
+
+
+def dispatch(args: argparse.Namespace) -> int:
+    """Run the parsed command. With ``--json -`` the JSON alone goes to stdout: the command's
+    human output goes to stderr meanwhile (``args.json_stream`` is the real stdout)."""
+    if getattr(args, "json", None) == "-":
+        args.json_stream = sys.stdout
+        with contextlib.redirect_stdout(sys.stderr):
+            return int(args._run(args))
+    return int(args._run(args))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser, args = parse(argv)
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
     try:
-        return int(args._run(args))
+        return dispatch(args)
     except UsageError as exc:
         sys.stderr.write(f"offboard {args.command}: error: {exc}\n")
         return 2

@@ -7,9 +7,12 @@ ones by raising ``UsageError`` from a command's ``run``.
 from __future__ import annotations
 
 import argparse
+import difflib
+import json
 import math
+import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -30,12 +33,131 @@ class UsageError(Exception):
     """A bad flag or value; reported as one line, exit 2."""
 
 
+# A value that argparse would take for a flag: "-10,5,-3", "-1e1,0,-3", "-.5", "-inf".
+_NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d|inf|nan)", re.IGNORECASE)
+# RST markup in docstrings and help strings: ``literal``, :role:`text`, `link`_.
+_RST = (
+    (re.compile(r"``([^`]+)``"), r"\1"),
+    (re.compile(r":[a-z]+:`([^`]+)`"), r"\1"),
+    (re.compile(r"`([^`]+)`_{0,2}"), r"\1"),
+)
+
+
+def plain_text(text: str) -> str:
+    """``text`` without RST markup (for --help, which a terminal shows as it is)."""
+    for pattern, repl in _RST:
+        text = pattern.sub(repl, text)
+    return text
+
+
 class OneLineParser(argparse.ArgumentParser):
-    """argparse with a one-line error instead of the usage block."""
+    """argparse with a one-line error instead of the usage block, negative numbers as the
+    values of flags (``--target -10,5,-3``), help without RST markup, and a close-match
+    suggestion for a mistyped flag."""
 
     def error(self, message: str) -> NoReturn:
         sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
         raise SystemExit(2)
+
+    def _get_values(self, action: argparse.Action, arg_strings: list[str]) -> Any:
+        # argparse drops a "--" given as a flag's value (--target=--) and passes no value on:
+        # it is the value, and the flag's type judges it.
+        if action.nargs is None and action.option_strings and arg_strings == ["--"]:
+            value = self._get_value(action, "--")
+            self._check_value(action, value)
+            return value
+        return super()._get_values(action, arg_strings)
+
+    def format_help(self) -> str:
+        return plain_text(super().format_help())
+
+    def format_usage(self) -> str:
+        return plain_text(super().format_usage())
+
+    def parse_known_args(  # type: ignore[override]
+        self, args: Sequence[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        tokens = list(sys.argv[1:] if args is None else args)
+        return super().parse_known_args(self.join_negative_values(tokens), namespace)
+
+    def join_negative_values(self, tokens: list[str]) -> list[str]:
+        """``--flag -10,5,-3`` -> ``--flag=-10,5,-3`` for a flag of this parser that takes one
+        value (argparse alone reads "-10,5,-3" as a flag and says "expected one argument").
+        Stops at the subcommand name: a subparser joins its own."""
+        out: list[str] = []
+        i = 0
+        while i < len(tokens):
+            tok = tokens[i]
+            if tok == "--" or self._is_subcommand(tok):
+                out.extend(tokens[i:])
+                break
+            action = self._flag_action(tok)
+            nxt = tokens[i + 1] if i + 1 < len(tokens) else None
+            if (
+                action is not None
+                and action.nargs is None
+                and nxt is not None
+                and _NEGATIVE_VALUE.match(nxt)
+            ):
+                out.append(f"{tok}={nxt}")
+                i += 2
+                continue
+            out.append(tok)
+            i += 1
+        return out
+
+    def _is_subcommand(self, tok: str) -> bool:
+        return any(
+            isinstance(a, argparse._SubParsersAction) and tok in a.choices for a in self._actions
+        )
+
+    def _flag_action(self, tok: str) -> argparse.Action | None:
+        """The action of a long flag as typed (exact, or a unique prefix), else None."""
+        if not tok.startswith("--") or "=" in tok:
+            return None
+        actions = self._option_string_actions
+        if tok in actions:
+            return actions[tok]
+        matches = {actions[o] for o in actions if o.startswith(tok)}
+        return matches.pop() if len(matches) == 1 else None
+
+    def long_flags(self) -> list[str]:
+        """Every long flag of this parser (for suggestions and completion)."""
+        return sorted(o for o in self._option_string_actions if o.startswith("--"))
+
+    def unknown_arguments(self, extras: Sequence[str]) -> NoReturn:
+        """One line for arguments this parser does not know: the first unknown flag with the
+        closest known ones, or the stray values; exit 2."""
+        flags = [e.split("=", 1)[0] for e in extras if e.startswith("-") and len(e) > 1]
+        if flags:
+            bad = flags[0]
+            close = difflib.get_close_matches(bad, self.long_flags(), n=3, cutoff=0.6)
+            hint = f" (did you mean {' or '.join(close)}?)" if close else ""
+            text = f"unknown flag {bad}{hint}"
+        else:
+            text = f"unexpected argument{'s' if len(extras) > 1 else ''} {' '.join(extras)}"
+        sys.stderr.write(f"{self.prog}: {text}; see {self.prog} --help\n")
+        raise SystemExit(2)
+
+
+JSON_HELP = "write the summary as JSON to PATH, or to stdout with - (human output then on stderr)"
+
+
+def json_to_stdout(args: argparse.Namespace) -> bool:
+    """Whether --json - sends the JSON to stdout."""
+    return getattr(args, "json", None) == "-"
+
+
+def write_json_output(args: argparse.Namespace, data: Any) -> None:
+    """``data`` as indented JSON to --json PATH, or to stdout for ``--json -`` (the stream
+    ``offboard.cli.dispatch`` kept while the human output goes to stderr). OSError passes."""
+    text = json.dumps(data, indent=2) + "\n"
+    if json_to_stdout(args):
+        stream = getattr(args, "json_stream", None) or sys.stdout
+        stream.write(text)
+        stream.flush()
+    else:
+        Path(args.json).write_text(text, encoding="utf-8")
 
 
 def parse_vec3(text: str) -> Vec3:
@@ -65,6 +187,18 @@ def positive_int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
     if value < 1:
         raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+MAX_COUNT = 100_000_000  # particles, horizon steps: past this no array of them is allocated
+
+
+def count(text: str) -> int:
+    """A positive integer of at most MAX_COUNT (argparse type of --particles, --horizon): a
+    number too large for any array is a usage error here, not a failed allocation later."""
+    value = positive_int(text)
+    if value > MAX_COUNT:
+        raise argparse.ArgumentTypeError(f"expected at most {MAX_COUNT:_}, got {text!r}")
     return value
 
 
@@ -165,8 +299,8 @@ def add_model_arguments(p: argparse.ArgumentParser, controller: bool = True) -> 
     --controller: what every command that builds a controller takes."""
     from offboard.config import CONTROLLERS
 
-    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M (default 20)")
-    p.add_argument("--horizon", type=positive_int, metavar="N_P", help="horizon N_P (default 40)")
+    p.add_argument("--particles", type=count, metavar="M", help="particles M (default 20)")
+    p.add_argument("--horizon", type=count, metavar="N_P", help="horizon N_P (default 40)")
     p.add_argument("--config", metavar="FILE.toml", help="controller configuration file")
     add_profile_argument(p)
     if controller:

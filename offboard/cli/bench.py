@@ -7,17 +7,15 @@ The command-line side: flags, the words on the terminal, the exit code. The work
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
 import sys
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from offboard.bench import PARTICLE_COUNTS, repetitions, time_controller_step
-from offboard.cli.args import UsageError, positive_int
+from offboard.cli.args import UsageError, positive_int, write_json_output
 from offboard.config import CONTROLLERS, Config, with_overrides
 from offboard.platform_info import fingerprint
 
@@ -31,7 +29,7 @@ def make_policy_backend(cfg: Config) -> str:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
 
-    p.add_argument("--json", metavar="PATH", help="write the figures as JSON")
+    p.add_argument("--json", metavar="PATH|-", help="write the figures as JSON (- for stdout)")
     p.add_argument("--quick", action="store_true", help="fewer repetitions (noisier figures)")
     p.add_argument(
         "--particles", metavar="M,M,...", help="particle counts (default 20,100,1000,4000)"
@@ -106,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.json:
         try:
-            Path(args.json).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+            write_json_output(args, out)
         except OSError as exc:
             sys.stderr.write(f"offboard bench: error: cannot write {args.json}: {exc}\n")
             return 1

@@ -7,7 +7,6 @@ The command-line side: flags, the words on the terminal, the exit code. The work
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 from pathlib import Path
@@ -15,17 +14,19 @@ from typing import Any
 
 from offboard import plotting
 from offboard.cli.args import (
+    JSON_HELP,
     UsageError,
     add_model_arguments,
     config_from_args,
     positive_float,
     positive_int,
+    write_json_output,
 )
+from offboard.cli.progress import ProgressBar
 from offboard.compare import (
     DEFAULT_EXECUTOR,
     EXECUTORS,
     Executor,
-    ProgressLine,
     SchedulerUnreachableError,
     format_paired,
     format_table,
@@ -58,7 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="fly seeds first-seed .. first-seed + N - 1 (default 10)",
     )
     p.add_argument("--first-seed", type=int, default=0, metavar="S", help="default 0")
-    p.add_argument("--json", metavar="PATH", help="write the results as JSON")
+    p.add_argument("--json", metavar="PATH|-", help=JSON_HELP)
     p.add_argument("--plot", metavar="DIR", help="write DIR/paths_<scenario>.png (matplotlib)")
     add_executor_arguments(p)
     p.add_argument(
@@ -138,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         sys.stderr.write(f"offboard compare: {plotting.MISSING}: no plots will be written\n")
     executor = executor_from_args(args)
     t0 = time.perf_counter()
-    progress = ProgressLine(sys.stderr, not args.quiet and sys.stderr.isatty())
+    progress = ProgressBar("offboard compare", "flights", args.quiet)
     try:
         comparison = run_comparison(
             cfg, controllers, scenarios, seeds, executor, args.duration, bool(args.plot), progress
@@ -163,7 +164,7 @@ def run(args: argparse.Namespace) -> int:
     }
     try:
         if args.json:
-            Path(args.json).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+            write_json_output(args, out)
         written = plot_paths(Path(args.plot), cfg, scenarios, paths, seeds[0]) if args.plot else []
     except OSError as exc:
         sys.stderr.write(f"offboard compare: error: cannot write output: {exc}\n")

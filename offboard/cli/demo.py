@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from offboard.cli.args import positive_float
-from offboard.cli.fly import add_common_arguments, options_from_args
+from offboard.cli.fly import add_common_arguments, finish_flight, options_from_args
 from offboard.config import PAPER_TARGET_NED_M
 from offboard.controller import make_controller
 from offboard.demo import (
@@ -99,4 +99,5 @@ def run(args: argparse.Namespace) -> int:
         why = plot_flight(result, opts, log_dir / "flight.png")
         out.line(why if why else f"plot: {log_dir / 'flight.png'}")
     out.line(f"vehicle records: {log_dir / 'vehicle.tlog'}, {log_dir / 'truth.csv'}")
+    finish_flight(args, result, own_log_dir=False)  # the stub's records stay for a diagnosis
     return result.exit_code

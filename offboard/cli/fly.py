@@ -12,15 +12,19 @@ from pathlib import Path
 import numpy as np
 
 from offboard.cli.args import (
+    JSON_HELP,
     UsageError,
     add_model_arguments,
     config_from_args,
+    json_to_stdout,
     parse_vec3,
     positive_float,
     thrust_scale_given,
+    write_json_output,
 )
+from offboard.cli.runs import command_line, exchanged_data, note_command, remove_run_folder
 from offboard.config import PAPER_TARGET_NED_M, Config, with_overrides
-from offboard.fly import DEFAULT_URL, FlyOptions, fly
+from offboard.fly import DEFAULT_URL, FlightResult, FlyOptions, fly
 from offboard.interfaces import CommandSource
 from offboard.link.connection import LinkError, normalize_url, signing_key
 
@@ -31,7 +35,7 @@ def add_common_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the controller (default 0)")
     add_model_arguments(p)
     p.add_argument("--log", metavar="DIR", help="log directory (default runs/<timestamp>/)")
-    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--json", metavar="PATH|-", help=JSON_HELP)
     p.add_argument("--land", action="store_true", help="land and disarm at the end")
     p.add_argument(
         "--control-rate",
@@ -55,9 +59,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--target",
         type=parse_vec3,
-        default=PAPER_TARGET_NED_M,
+        required=True,
         metavar="N,E,D",
-        help="target in local NED metres (default the paper's 20,0,-5)",
+        help="target in local NED metres, e.g. 20,0,-5 or -10,5,-3 (required: no flight "
+        "nobody asked for)",
     )
     p.add_argument(
         "--duration",
@@ -131,7 +136,7 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
         seed=args.seed,
         duration_s=getattr(args, "duration", None),
         log_dir=Path(args.log) if args.log else None,
-        json_path=Path(args.json) if args.json else None,
+        json_path=Path(args.json) if args.json and not json_to_stdout(args) else None,
         land=args.land,
         key=key,
         connect_timeout_s=getattr(args, "connect_timeout", 10.0),
@@ -152,4 +157,19 @@ def _excitation_factory(cfg: Config, target: np.ndarray, seed: int) -> CommandSo
 
 def run(args: argparse.Namespace) -> int:
     opts = options_from_args(args)
-    return fly(opts).exit_code
+    result = fly(opts)
+    finish_flight(args, result, own_log_dir=args.log is None)
+    return result.exit_code
+
+
+def finish_flight(args: argparse.Namespace, result: FlightResult, own_log_dir: bool) -> None:
+    """After a flight: the run folder is kept only when the flight exchanged data (one we
+    made ourselves is removed otherwise, else it notes the command line), and --json - prints
+    the summary."""
+    if result.log_dir is not None:
+        if own_log_dir and not exchanged_data(result.summary):
+            remove_run_folder(result.log_dir)
+        else:
+            note_command(result.log_dir, command_line(args))
+    if json_to_stdout(args):
+        write_json_output(args, result.summary)

@@ -9,7 +9,6 @@ one, else from --profile/--config (default the paper's). Exit 0 fitted, 2 usage 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -19,6 +18,7 @@ from offboard.cli.args import (
     add_profile_argument,
     config_from_args,
     positive_float,
+    write_json_output,
 )
 from offboard.config import Config
 from offboard.flight.provenance import RunRecord, RunRecordError, find_run_json
@@ -47,7 +47,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("file", metavar="FLIGHT.tlog", help="the flight to fit")
     p.add_argument("--out", metavar="PROFILE.toml", help="write the identified profile here")
-    p.add_argument("--json", metavar="PATH", help="write the fit (values, std, RMS) as JSON")
+    p.add_argument(
+        "--json", metavar="PATH|-", help="write the fit (values, std, RMS) as JSON (- for stdout)"
+    )
     p.add_argument(
         "--plot",
         action="store_true",
@@ -107,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
                 {"name": n, "profile": _finite(a), "identified": b, "std": s}
                 for n, a, b, s in compare_rows(fit, base)
             ]
-            Path(args.json).write_text(json.dumps(out, indent=2) + "\n", encoding="utf-8")
+            write_json_output(args, out)
     except OSError as exc:
         sys.stderr.write(f"offboard identify: error: cannot write: {exc.strerror or exc}\n")
         return EXIT_IO

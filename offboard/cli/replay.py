@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import sys
 from pathlib import Path
 from typing import Any
@@ -16,12 +15,15 @@ from typing import Any
 import numpy as np
 
 from offboard.cli.args import (
+    JSON_HELP,
     UsageError,
     add_profile_argument,
+    count,
     parse_vec3,
-    positive_int,
     resolve_profile,
+    write_json_output,
 )
+from offboard.cli.progress import ProgressBar
 from offboard.config import CONTROLLERS
 from offboard.flight.provenance import RunRecord, RunRecordError, find_run_json, run_json_applies
 from offboard.flight.summary import summarize_flight
@@ -31,7 +33,6 @@ from offboard.replay import (
     EXIT_MISMATCH,
     EXIT_OK,
     FlightLog,
-    Progress,
     ReplayInputError,
     ReplayOutcome,
     Setup,
@@ -57,7 +58,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="write DIR/replay.csv (and DIR/replay.png); default runs/replay-<name>-<UTC>",
     )
-    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--json", metavar="PATH|-", help=JSON_HELP)
     p.add_argument("--plot", action="store_true", help="write DIR/replay.png (needs matplotlib)")
     p.add_argument(
         "--config",
@@ -68,7 +69,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--seed", type=int, metavar="INT", help="controller seed (default: the flight's, else 0)"
     )
-    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M")
+    p.add_argument("--particles", type=count, metavar="M", help="particles M")
     p.add_argument(
         "--controller",
         choices=CONTROLLERS,
@@ -143,10 +144,6 @@ def _print_scan(args: argparse.Namespace, name: str, report: dict[str, Any]) -> 
             "  largest LOCAL_POSITION_NED gaps: "
             + ", ".join(f"{g['gap_s']:.3f} s at {g['after_s']:.1f} s" for g in sc["position_gaps"]),
         )
-
-
-def _write_json(path: str, report: dict[str, Any]) -> None:
-    Path(path).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -226,14 +223,16 @@ def run(args: argparse.Namespace) -> int:
         )
     for w in warnings[len(scan.summary.warnings) :]:
         _warn(w)
+    bar = ProgressBar("offboard replay", "samples", args.quiet)
     outcome = replay_samples(
         samples,
         setup.cfg,
         target,
         setup.seed,
         only_controlled=ours,
-        progress=Progress("offboard replay"),
+        progress=bar,
     )
+    bar.close()
     if outcome.filter_resets:
         w = (
             f"filter re-initialized {outcome.filter_resets} times (gaps longer than "
@@ -361,7 +360,7 @@ def _print_result(
 def _finish(args: argparse.Namespace, report: dict[str, Any], code: int) -> int:
     if args.json:
         try:
-            _write_json(args.json, report)
+            write_json_output(args, report)
         except OSError as exc:
             sys.stderr.write(
                 f"offboard replay: error: cannot write {args.json}: {exc.strerror or exc}\n"

@@ -7,15 +7,15 @@ The command-line side: flags, the words on the terminal, the exit code. The work
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-from pathlib import Path
 
 from offboard.cli.args import (
+    JSON_HELP,
     add_model_arguments,
     config_from_args,
     parse_vec3,
     positive_float,
+    write_json_output,
 )
 from offboard.config import PAPER_TARGET_NED_M
 from offboard.simulate import simulate, write_csv
@@ -46,7 +46,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="simulated seconds to fly (default 20)",
     )
     add_model_arguments(p)
-    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--json", metavar="PATH|-", help=JSON_HELP)
     p.add_argument("--csv", metavar="PATH", help="write the time series as CSV")
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")  # fmt: skip
 
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     s = result.summary
     try:
         if args.json:
-            Path(args.json).write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
+            write_json_output(args, s)
         if args.csv:
             write_csv(result, args.csv)
     except OSError as exc:

@@ -7,15 +7,21 @@ candidates x scenarios x seeds, flown on the same executors as ``offboard compar
 from __future__ import annotations
 
 import argparse
-import json
 import shlex
 import sys
 import time
 from pathlib import Path
 
-from offboard.cli.args import UsageError, config_from_args, positive_float, positive_int
+from offboard.cli.args import (
+    UsageError,
+    config_from_args,
+    positive_float,
+    positive_int,
+    write_json_output,
+)
 from offboard.cli.compare import add_executor_arguments, executor_from_args, scenario_names
-from offboard.compare import ProgressLine, SchedulerUnreachableError
+from offboard.cli.progress import ProgressBar
+from offboard.compare import SchedulerUnreachableError
 from offboard.sim.scenarios import SCENARIOS
 from offboard.tune import (
     DEFAULT_FIRST_TUNING_SEED,
@@ -67,7 +73,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--search-seed", type=int, default=0, metavar="K", help="default 0")
     p.add_argument("--config", metavar="FILE.toml", help="the configuration to start from")
     p.add_argument("--out", required=True, metavar="PROFILE.toml", help="write the best here")
-    p.add_argument("--json", metavar="PATH", help="write every candidate and its score")
+    p.add_argument(
+        "--json",
+        metavar="PATH|-",
+        help="write every candidate and its score as JSON (- for stdout)",
+    )
     add_executor_arguments(p)
     p.add_argument("--quiet", action="store_true", help="print nothing but errors")
 
@@ -87,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     args.controller = None  # config_from_args must not override; tune sets it
     base = config_from_args(args)
     executor = executor_from_args(args)
-    progress = ProgressLine(sys.stderr, not args.quiet and sys.stderr.isatty())
+    progress = ProgressBar("offboard tune", "flights", args.quiet)
     t0 = time.perf_counter()
     try:
         result = tune(
@@ -119,7 +129,7 @@ def run(args: argparse.Namespace) -> int:
         Path(args.out).write_text(text, encoding="utf-8")
         if args.json:
             data = {**result.as_dict(), "wall_s": round(wall, 1)}
-            Path(args.json).write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+            write_json_output(args, data)
     except OSError as exc:
         sys.stderr.write(f"offboard tune: error: cannot write output: {exc}\n")
         return 1
