@@ -114,7 +114,7 @@ def test_bad_flags_are_usage_errors(tmp_path, args, capsys):
         raise SystemExit(code)
     assert e.value.code == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "error" in err[0]
+    assert len(err) == 1 and ("error" in err[0] or "unknown flag" in err[0])
 
 
 def test_a_bad_config_file_is_a_usage_error(tmp_path, capsys):

@@ -171,9 +171,10 @@ def test_the_stubs_own_record_of_the_flight_replays_too(demo_log, tmp_path):
     assert r["setup_from"] == "run.json"  # matched to the flight by its banner
 
 
-def test_another_seed_is_a_mismatch_with_both_values(demo_log, tmp_path, capsys):
+def test_another_seed_is_a_what_if_with_both_values(demo_log, tmp_path, capsys):
+    """Another seed is a what-if (issue 16): exit 0, the first differing command still shown."""
     code, r = replay_json(tmp_path, demo_log / "offboard.tlog", "--seed", "3")
-    assert code == 1
+    assert code == 0 and r["what_if"] is True and r["what_if_changes"] == ["seed 2 -> 3"]
     fm = r["first_mismatch"]
     assert fm["index"] == 0 and r["commands_matched"] < r["commands_compared"]
     assert (
@@ -183,7 +184,7 @@ def test_another_seed_is_a_mismatch_with_both_values(demo_log, tmp_path, capsys)
     )
     assert fm["computed"] != fm["recorded"]
     err = capsys.readouterr().err
-    assert "replaces the flight's seed 2" in err and "command 0" in err and "differs" in err
+    assert "replaces the flight's seed 2" in err and "error" not in err
 
 
 def test_one_altered_recorded_command_is_found_at_its_index(demo_log, tmp_path):
@@ -245,7 +246,7 @@ def test_without_run_json_the_banner_gives_seed_and_target(demo_log, tmp_path):
 
 def test_replay_with_another_controller_says_so_and_differs(demo_log, tmp_path, capsys):
     code, r = replay_json(tmp_path, demo_log / "offboard.tlog", "--controller", "pid")
-    assert code == 1 and r["controller"] == "pid"
+    assert code == 0 and r["controller"] == "pid" and r["what_if"] is True
     assert r["commands_matched"] < r["commands_compared"]
     assert "--controller pid replaces the flight's improved" in capsys.readouterr().err
 

@@ -131,7 +131,7 @@ class OneLineParser(argparse.ArgumentParser):
         flags = [e.split("=", 1)[0] for e in extras if e.startswith("-") and len(e) > 1]
         if flags:
             bad = flags[0]
-            close = difflib.get_close_matches(bad, self.long_flags(), n=3, cutoff=0.6)
+            close = difflib.get_close_matches(bad, self.long_flags(), n=3, cutoff=0.75)
             hint = f" (did you mean {' or '.join(close)}?)" if close else ""
             text = f"unknown flag {bad}{hint}"
         else:

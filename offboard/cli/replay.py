@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -47,6 +48,15 @@ from offboard.replay import (
     scan_tlog,
     write_csv,
     write_plot,
+)
+from offboard.replay_compare import (
+    ChannelDeviation,
+    PredictedPaths,
+    command_deviation,
+    predict_paths,
+    recorded_setup,
+    setup_changes,
+    what_if_lines,
 )
 
 
@@ -93,6 +103,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--summary-only",
         action="store_true",
         help="only scan: counts, rates, gaps, bad data, span, MAVLink versions",
+    )
+    p.add_argument(
+        "--no-predict",
+        action="store_true",
+        help="a what-if replay (a setup other than the flight's) skips the predicted paths",
     )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
 
@@ -240,6 +255,7 @@ def run(args: argparse.Namespace) -> int:
         )
         warnings.append(w)
         _warn(w)
+    what_if = _what_if(args, run_rec, log, setup, samples, target, outcome, ours)
     out_dir = Path(args.out) if args.out else default_out_dir(path)
     code = EXIT_OK
     try:
@@ -258,12 +274,17 @@ def run(args: argparse.Namespace) -> int:
             plot_note = f"cannot write the plot: {exc.strerror or exc}"
     report.update(_outcome_report(outcome, log, setup, sysid, target, rows_written, out_dir, ours))
     report["position_samples"] = len(samples)
+    report.update(what_if.to_json())
     _print_result(args, path, report, outcome)
+    for line in what_if.lines():
+        _say(args, line)
     if plot_note:
         _say(args, f"plot: {plot_note}")
     elif args.plot:
         _say(args, f"plot: {out_dir / 'replay.png'}")
-    if outcome.first_mismatch is not None and setup.platform_differences:
+    if what_if.changes:
+        pass  # a what-if: the commands are not expected to match, nothing to judge
+    elif outcome.first_mismatch is not None and setup.platform_differences:
         dev = outcome.max_deviation
         _say(
             args,
@@ -280,6 +301,66 @@ def run(args: argparse.Namespace) -> int:
         )
         code = EXIT_MISMATCH
     return _finish(args, report, code)
+
+
+@dataclass
+class WhatIf:
+    """The what-if account of a replay: empty ``changes`` when the setup is the recorded one."""
+
+    changes: list[str]
+    deviation: dict[str, ChannelDeviation]
+    paths: PredictedPaths | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "what_if": bool(self.changes),
+            "what_if_changes": self.changes,
+            "command_deviation": {k: d.to_json() for k, d in self.deviation.items()},
+            "predicted_paths": self.paths.to_json() if self.paths is not None else None,
+        }
+
+    def lines(self) -> list[str]:
+        return what_if_lines(self.changes, self.deviation, self.paths) if self.changes else []
+
+
+def _what_if(
+    args: argparse.Namespace,
+    run_rec: dict[str, Any] | None,
+    log: FlightLog,
+    setup: Setup,
+    samples: list[Any],
+    target: tuple[float, float, float],
+    outcome: ReplayOutcome,
+    ours: bool,
+) -> WhatIf:
+    """Whether the replay changes the recorded setup, the per-channel command deviation, and
+    (for a what-if, unless --no-predict) both setups' predicted paths on the model."""
+    pairs = [
+        (r.computed, r.sample.recorded)
+        for r in outcome.rows
+        if r.computed is not None and r.sample.recorded is not None
+    ]
+    computed = np.array([[c.thrust, *c.rates_frd_rad_s] for c, _ in pairs], dtype=float)
+    recorded = np.array([[c.thrust, *c.rates_frd_rad_s] for _, c in pairs], dtype=float)
+    deviation = command_deviation(computed, recorded)
+    rec = recorded_setup(run_rec, log.banner, setup.own)
+    changes = setup_changes(rec, setup.cfg, setup.seed, target) if ours else []
+    if not changes or getattr(args, "no_predict", False):
+        return WhatIf(changes, deviation)
+    ran = [s for s in samples if s.controlled] or list(samples)
+    start = tuple(float(x) for x in ran[0].obs.pos_ned_m)
+    span = float(ran[-1].obs.t_s - ran[0].obs.t_s)
+    paths = predict_paths(
+        rec.cfg if rec.cfg is not None else setup.cfg,
+        rec.seed if rec.seed is not None else setup.seed,
+        rec.target_ned_m if rec.target_ned_m is not None else target,
+        setup.cfg,
+        setup.seed,
+        target,
+        (start[0], start[1], start[2]),
+        span,
+    )
+    return WhatIf(changes, deviation, paths)
 
 
 def _outcome_report(
@@ -349,6 +430,8 @@ def _print_result(
     )
     if r["own_log"]:
         verdict = "all match" if r["commands_matched"] == r["commands_compared"] else "MISMATCH"
+        if r.get("what_if"):
+            verdict = "a what-if: not expected to match"
         _say(
             args,
             f"commands: {r['commands_matched']} of {r['commands_compared']} recomputed "
