@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import textwrap
 import time
 from pathlib import Path
 from typing import Any
@@ -29,7 +30,6 @@ from offboard.compare import (
     Executor,
     SchedulerUnreachableError,
     format_paired,
-    format_table,
     plot_paths,
     run_comparison,
 )
@@ -128,6 +128,47 @@ def scenario_names(text: str) -> list[str]:
     return _names(text, SCENARIOS, "scenarios")
 
 
+NOT_REACHED = "not reached"
+LEGEND = (
+    "reached: seeds that came within 0.5 m of the target and stayed 1 s, of all seeds; "
+    "t_mean / t_worst: mean and longest time to target over the seeds that reached, s "
+    f"('{NOT_REACHED}': no seed did; t_worst is '{NOT_REACHED}' when any seed did not); "
+    "rms_path: RMS distance from the reference curve, m; final: final distance to the "
+    "target, m; thr_max: largest thrust command of any seed, 0..1; sat: fraction of commands "
+    "at a limit; TV/s: total variation of the commands per second; ms: controller step, ms "
+    "(rms_path, final, sat, TV/s and ms: means over the seeds)"
+)
+
+
+def format_table(
+    results: dict[str, dict[str, Any]], per_seed: dict[str, dict[str, list[dict[str, Any]]]]
+) -> str:
+    """One row per scenario and controller, then the legend. Times to target are over the
+    seeds that reached; a controller that never reached shows 'not reached', not the
+    scenario's duration."""
+    head = (
+        f"{'scenario':9s} {'controller':10s} {'reached':>7s} {'t_mean':>11s} {'t_worst':>11s} "
+        f"{'rms_path':>8s} {'final':>7s} {'thr_max':>7s} {'sat':>6s} {'TV/s':>7s} {'ms':>6s}"
+    )
+    lines = [head]
+    scen = next(iter(results.values())).keys() if results else []
+    for name in scen:
+        for c, by_s in results.items():
+            r = by_s[name]
+            flights = per_seed.get(c, {}).get(name, [])
+            times = [float(f["time_to_target_s"]) for f in flights if f["reached"]]
+            n = len(flights)
+            t_mean = f"{sum(times) / len(times):.2f}" if times else NOT_REACHED
+            t_worst = f"{max(times):.2f}" if times and len(times) == n else NOT_REACHED
+            lines.append(
+                f"{name:9s} {c:10s} {f'{len(times)}/{n}':>7s} {t_mean:>11s} {t_worst:>11s} "
+                f"{r['rms_path_error_m']['mean']:8.3f} {r['final_distance_m']['mean']:7.3f} "
+                f"{r['max_thrust']['worst']:7.3f} {r['saturated_fraction']['mean']:6.3f} "
+                f"{r['input_total_variation']['mean']:7.2f} {r['controller_step_ms']['mean']:6.2f}"
+            )
+    return "\n".join([*lines, *textwrap.wrap(LEGEND, 100)])
+
+
 def run(args: argparse.Namespace) -> int:
 
     controllers = _names(args.controllers, CONTROLLERS, "controllers")
@@ -172,7 +213,7 @@ def run(args: argparse.Namespace) -> int:
     if not args.quiet:
         print(f"{len(seeds)} seeds ({seeds[0]}..{seeds[-1]}), M={cfg.filter.particles}, "
               f"N_P={cfg.planner.horizon}, {out['wall_s']} s on {executor.describe()}")  # fmt: skip
-        print(format_table(results))
+        print(format_table(results, comparison.per_seed))
         print(format_paired(comparison.paired))
         for path in written:
             print(f"wrote {path}")

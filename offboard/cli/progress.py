@@ -8,6 +8,7 @@ written at all, so logs and ``--json -`` output stay clean. The object is the
 
 from __future__ import annotations
 
+import shutil
 import sys
 from typing import Any, TextIO
 
@@ -33,10 +34,12 @@ class ProgressBar:
 
             self._bar = tqdm(
                 total=total,
+                initial=done,
                 desc=self.label,
                 unit=f" {self.unit}",
                 file=self.stream,
-                dynamic_ncols=True,
+                # a terminal that reports no size (0 x 0) gets 80 columns, not an empty bar
+                ncols=shutil.get_terminal_size().columns,
                 mininterval=0.2,
                 leave=True,
             )
