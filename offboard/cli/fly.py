@@ -168,7 +168,8 @@ def finish_flight(args: argparse.Namespace, result: FlightResult, own_log_dir: b
     the summary."""
     if result.log_dir is not None:
         if own_log_dir and not exchanged_data(result.summary):
-            remove_run_folder(result.log_dir)
+            if remove_run_folder(result.log_dir) and not args.quiet:
+                print(f"no vehicle answered: run folder {result.log_dir} removed")
         else:
             note_command(result.log_dir, command_line(args))
     if json_to_stdout(args):
