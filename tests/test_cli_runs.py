@@ -118,3 +118,22 @@ def test_any_run_json_is_listed_without_a_traceback(tmp_path_factory, text):
     e = read_entry(folder)
     assert isinstance(e.outcome, str) and e.folder == str(folder)
     assert isinstance(e.started_utc, str) and isinstance(e.command, str)
+
+
+def test_a_demo_with_json_dash_prints_only_json_and_is_listed(tmp_path):
+    log = tmp_path / "runs" / "demo"
+    p = subprocess.run(
+        [PY, "-m", "offboard", "demo", "--seed", "1", "--duration", "2", "--log", str(log),
+         "--json", "-"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=240,
+        env={**os.environ, "MAVLINK20": "1"},
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr[-2000:]
+    summary = json.loads(p.stdout)  # stdout holds the JSON alone
+    assert summary["log_dir"] == str(log) and summary["steps"] > 50
+    assert "waiting for a vehicle" in p.stderr  # the human output went to stderr
+    run = json.loads((log / "run.json").read_text())
+    assert run["command"].startswith("offboard demo --seed 1")
+    [entry] = list_runs(tmp_path / "runs")
+    assert entry.command == run["command"] and entry.vehicle == "PX4 sys 1"
+    assert entry.outcome.startswith("exit 0: ")
