@@ -36,11 +36,11 @@ def test_negative_vectors_are_flag_values(command, argv, expected):
     assert args.target == expected
 
 
-def test_negative_start_and_seed_of_simulate():
-    _, args = parse(["simulate", "--start", "-1,-2,-3", "--seed", "-1", "--target", "-4,0,-1"])
+def test_negative_start_of_simulate():
+    _, args = parse(["simulate", "--start", "-1,-2,-3", "--seed", "7", "--target", "-4,0,-1"])
     assert args.start == (-1.0, -2.0, -3.0)
     assert args.target == (-4.0, 0.0, -1.0)
-    assert args.seed == -1
+    assert args.seed == 7
 
 
 def test_a_negative_value_after_a_switch_is_not_joined():
@@ -82,10 +82,22 @@ def test_bad_values_are_one_line_usage_errors(argv, capsys):
     assert err.count("\n") == 1 and "error" in err and "Traceback" not in err
 
 
-def test_fly_seed_minus_one_is_a_usage_error(capsys):
-    assert main(["fly", "--target", "1,2,3", "--seed", "-1"]) == 2
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["fly", "--target", "1,2,3", "--seed", "-1"],
+        ["demo", "--seed", "-1"],
+        ["simulate", "--seed", "-1"],
+        ["replay", "x.tlog", "--seed", "-1"],
+        ["compare", "--first-seed", "-1"],
+    ],
+)
+def test_a_negative_seed_is_a_usage_error(argv, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(argv)
+    assert exc.value.code == 2
     err = capsys.readouterr().err
-    assert err == "offboard fly: error: --seed must be a non-negative integer, got -1\n"
+    assert err.count("\n") == 1 and "expected a non-negative integer, got '-1'" in err
 
 
 def test_a_mistyped_flag_names_the_closest_and_the_subcommand_help(capsys):

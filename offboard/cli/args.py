@@ -190,6 +190,18 @@ def positive_int(text: str) -> int:
     return value
 
 
+def seed(text: str) -> int:
+    """A seed: a non-negative integer of any size (argparse type; numpy's SeedSequence
+    refuses negative ones)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}")
+    return value
+
+
 MAX_COUNT = 100_000_000  # particles, horizon steps: past this no array of them is allocated
 
 

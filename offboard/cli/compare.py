@@ -21,6 +21,7 @@ from offboard.cli.args import (
     config_from_args,
     positive_float,
     positive_int,
+    seed,
     write_json_output,
 )
 from offboard.cli.progress import ProgressBar
@@ -58,7 +59,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N",
         help="fly seeds first-seed .. first-seed + N - 1 (default 10)",
     )
-    p.add_argument("--first-seed", type=int, default=0, metavar="S", help="default 0")
+    p.add_argument("--first-seed", type=seed, default=0, metavar="S", help="default 0")
     p.add_argument("--json", metavar="PATH|-", help=JSON_HELP)
     p.add_argument("--plot", metavar="DIR", help="write DIR/paths_<scenario>.png (matplotlib)")
     add_executor_arguments(p)

@@ -19,6 +19,7 @@ from offboard.cli.args import (
     json_to_stdout,
     parse_vec3,
     positive_float,
+    seed,
     thrust_scale_given,
     write_json_output,
 )
@@ -32,7 +33,7 @@ from offboard.link.connection import LinkError, normalize_url, signing_key
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Flags that fly and demo share."""
 
-    p.add_argument("--seed", type=int, default=0, help="seed of the controller (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the controller (default 0)")
     add_model_arguments(p)
     p.add_argument("--log", metavar="DIR", help="log directory (default runs/<timestamp>/)")
     p.add_argument("--json", metavar="PATH|-", help=JSON_HELP)

@@ -22,6 +22,7 @@ from offboard.cli.args import (
     count,
     parse_vec3,
     resolve_profile,
+    seed,
     write_json_output,
 )
 from offboard.cli.progress import ProgressBar
@@ -77,7 +78,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_profile_argument(p)
     p.add_argument(
-        "--seed", type=int, metavar="INT", help="controller seed (default: the flight's, else 0)"
+        "--seed", type=seed, metavar="INT", help="controller seed (default: the flight's, else 0)"
     )
     p.add_argument("--particles", type=count, metavar="M", help="particles M")
     p.add_argument(

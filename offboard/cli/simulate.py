@@ -15,6 +15,7 @@ from offboard.cli.args import (
     config_from_args,
     parse_vec3,
     positive_float,
+    seed,
     write_json_output,
 )
 from offboard.config import PAPER_TARGET_NED_M
@@ -37,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N,E,D",
         help="start position in local NED metres (default: the origin)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of truth and controller (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of truth and controller (default 0)")
     p.add_argument(
         "--duration",
         type=positive_float,
