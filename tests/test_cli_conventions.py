@@ -188,12 +188,13 @@ _TOKENS = st.sampled_from(
 )  # fmt: skip
 
 
-@settings(max_examples=300, deadline=None)
-@given(st.lists(_TOKENS | st.text(max_size=12), max_size=8))
-def test_no_argv_gives_a_traceback(tokens):
-    """Parsing any argv of simulate ends in flags or a usage error (SystemExit 2), nothing
+@settings(max_examples=400, deadline=None)
+@given(st.sampled_from(list(COMMANDS)), st.lists(_TOKENS | st.text(max_size=12), max_size=8))
+def test_no_argv_gives_a_traceback(command, tokens):
+    """Parsing any argv of any command ends in flags or a usage error (SystemExit 2), nothing
     else."""
     try:
-        parse(["simulate", *tokens])
+        parse([command, *tokens])
     except SystemExit as exc:
-        assert exc.code == 2
+        help_asked = any(t in ("-h", "--help") or t.startswith("--h") for t in tokens)
+        assert exc.code == 2 or (exc.code == 0 and help_asked)
