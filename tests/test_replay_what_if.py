@@ -136,21 +136,23 @@ def test_a_changed_recorded_command_with_the_recorded_setup_is_still_a_mismatch(
     from pymavlink.dialects.v20 import ardupilotmega as d2
 
     from offboard.link import convert, tlog_scan
+    from offboard.replay import decode_messages, flight_samples
 
     ix = tlog_scan.scan_bytes(TLOG.read_bytes())
     own = (convert.OWN_SYSTEM_ID, convert.OWN_COMPONENT_ID)
+    samples = flight_samples(decode_messages(ix, 1, own), 1, own).samples
+    target_ms = convert.time_boot_ms([s for s in samples if s.controlled][50].obs.t_s)
     rx, tx = d2.MAVLink(None), d2.MAVLink(None, srcSystem=own[0], srcComponent=own[1])
-    out, seen = bytearray(), 0
+    out, done = bytearray(), False
     for k in range(ix.count):
         pkt = ix.packet(k)
-        if ix.msgid[k] == tlog_scan.MSG_SET_ATTITUDE_TARGET and ix.sysid[k] == own[0]:
+        if not done and ix.msgid[k] == tlog_scan.MSG_SET_ATTITUDE_TARGET and ix.sysid[k] == own[0]:
             m = rx.decode(bytearray(pkt))
-            if m.type_mask == convert.TYPE_MASK_RATES:
-                seen += 1
-                if seen == 50:
-                    m.thrust = min(1.0, m.thrust + 0.125)
-                    pkt = bytes(m.pack(tx))
+            if m.time_boot_ms == target_ms and m.type_mask == convert.TYPE_MASK_RATES:
+                m.thrust = min(1.0, m.thrust + 0.125)
+                pkt, done = bytes(m.pack(tx)), True
         out += int(ix.t_us[k]).to_bytes(8, "big") + pkt
+    assert done
     altered = tmp_path / "flight" / "offboard.tlog"
     altered.parent.mkdir()
     altered.write_bytes(bytes(out))
@@ -158,5 +160,6 @@ def test_a_changed_recorded_command_with_the_recorded_setup_is_still_a_mismatch(
     code, r = replay(tmp_path, "--quiet", tlog=altered)
     assert code == 1 and r["what_if"] is False
     assert r["commands_matched"] == r["commands_compared"] - 1
+    assert r["first_mismatch"]["index"] == 50
     assert r["command_deviation"]["thrust"]["max"] == pytest.approx(0.125, abs=1e-6)
     assert "differs" in capsys.readouterr().err
