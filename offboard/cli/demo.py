@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from offboard.cli.args import positive_float
-from offboard.cli.fly import add_common_arguments, options_from_args
+from offboard.cli.fly import add_common_arguments, finish_flight, options_from_args
 from offboard.config import PAPER_TARGET_NED_M
 from offboard.controller import make_controller
 from offboard.demo import (
@@ -102,4 +102,5 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         out.line(plot_run_folder(log_dir))
     out.line(f"vehicle records: {log_dir / 'vehicle.tlog'}, {log_dir / 'truth.csv'}")
+    finish_flight(args, result, own_log_dir=False)  # the stub's records stay for a diagnosis
     return result.exit_code

@@ -12,15 +12,20 @@ from pathlib import Path
 import numpy as np
 
 from offboard.cli.args import (
+    JSON_HELP,
     UsageError,
     add_model_arguments,
     config_from_args,
+    json_to_stdout,
     parse_vec3,
     positive_float,
+    seed,
     thrust_scale_given,
+    write_json_output,
 )
+from offboard.cli.runs import command_line, exchanged_data, note_command, remove_run_folder
 from offboard.config import PAPER_TARGET_NED_M, Config, with_overrides
-from offboard.fly import DEFAULT_URL, FlyOptions, fly
+from offboard.fly import DEFAULT_URL, FlightResult, FlyOptions, fly
 from offboard.interfaces import CommandSource
 from offboard.link.connection import LinkError, normalize_url, signing_key
 from offboard.plots.output import plot_run_folder
@@ -29,10 +34,10 @@ from offboard.plots.output import plot_run_folder
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
     """Flags that fly and demo share."""
 
-    p.add_argument("--seed", type=int, default=0, help="seed of the controller (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the controller (default 0)")
     add_model_arguments(p)
     p.add_argument("--log", metavar="DIR", help="log directory (default runs/<timestamp>/)")
-    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--json", metavar="PATH|-", help=JSON_HELP)
     p.add_argument("--land", action="store_true", help="land and disarm at the end")
     p.add_argument(
         "--control-rate",
@@ -56,9 +61,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--target",
         type=parse_vec3,
-        default=PAPER_TARGET_NED_M,
+        required=True,
         metavar="N,E,D",
-        help="target in local NED metres (default the paper's 20,0,-5)",
+        help="target in local NED metres, e.g. 20,0,-5 or -10,5,-3 (required: no flight "
+        "nobody asked for)",
     )
     p.add_argument(
         "--duration",
@@ -138,7 +144,7 @@ def options_from_args(args: argparse.Namespace) -> FlyOptions:
         seed=args.seed,
         duration_s=getattr(args, "duration", None),
         log_dir=Path(args.log) if args.log else None,
-        json_path=Path(args.json) if args.json else None,
+        json_path=Path(args.json) if args.json and not json_to_stdout(args) else None,
         land=args.land,
         key=key,
         connect_timeout_s=getattr(args, "connect_timeout", 10.0),
@@ -160,8 +166,23 @@ def _excitation_factory(cfg: Config, target: np.ndarray, seed: int) -> CommandSo
 def run(args: argparse.Namespace) -> int:
     opts = options_from_args(args)
     result = fly(opts)
-    if getattr(args, "plot", False) and result.log_dir is not None:
+    finish_flight(args, result, own_log_dir=args.log is None)
+    if getattr(args, "plot", False) and result.log_dir is not None and result.log_dir.exists():
         note = plot_run_folder(result.log_dir)
         if not args.quiet:
             print(note)
     return result.exit_code
+
+
+def finish_flight(args: argparse.Namespace, result: FlightResult, own_log_dir: bool) -> None:
+    """After a flight: the run folder is kept only when the flight exchanged data (one we
+    made ourselves is removed otherwise, else it notes the command line), and --json - prints
+    the summary."""
+    if result.log_dir is not None:
+        if own_log_dir and not exchanged_data(result.summary):
+            if remove_run_folder(result.log_dir) and not args.quiet:
+                print(f"no vehicle answered: run folder {result.log_dir} removed")
+        else:
+            note_command(result.log_dir, command_line(args))
+    if json_to_stdout(args):
+        write_json_output(args, result.summary)

@@ -8,20 +8,24 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from offboard.cli.args import (
+    JSON_HELP,
     UsageError,
     add_profile_argument,
+    count,
     parse_vec3,
-    positive_int,
     resolve_profile,
+    seed,
+    write_json_output,
 )
+from offboard.cli.progress import ProgressBar
 from offboard.config import CONTROLLERS
 from offboard.flight.provenance import RunRecord, RunRecordError, find_run_json, run_json_applies
 from offboard.flight.summary import summarize_flight
@@ -32,7 +36,6 @@ from offboard.replay import (
     EXIT_MISMATCH,
     EXIT_OK,
     FlightLog,
-    Progress,
     ReplayInputError,
     ReplayOutcome,
     Setup,
@@ -47,6 +50,15 @@ from offboard.replay import (
     scan_tlog,
     write_csv,
 )
+from offboard.replay_compare import (
+    ChannelDeviation,
+    PredictedPaths,
+    command_deviation,
+    predict_paths,
+    recorded_setup,
+    setup_changes,
+    what_if_lines,
+)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -57,7 +69,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="DIR",
         help="write DIR/replay.csv (and the --plot PNGs); default runs/replay-<name>-<UTC>",
     )
-    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--json", metavar="PATH|-", help=JSON_HELP)
     p.add_argument(
         "--plot",
         action="store_true",
@@ -70,9 +82,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     add_profile_argument(p)
     p.add_argument(
-        "--seed", type=int, metavar="INT", help="controller seed (default: the flight's, else 0)"
+        "--seed", type=seed, metavar="INT", help="controller seed (default: the flight's, else 0)"
     )
-    p.add_argument("--particles", type=positive_int, metavar="M", help="particles M")
+    p.add_argument("--particles", type=count, metavar="M", help="particles M")
     p.add_argument(
         "--controller",
         choices=CONTROLLERS,
@@ -96,6 +108,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--summary-only",
         action="store_true",
         help="only scan: counts, rates, gaps, bad data, span, MAVLink versions",
+    )
+    p.add_argument(
+        "--no-predict",
+        action="store_true",
+        help="a what-if replay (a setup other than the flight's) skips the predicted paths",
     )
     p.add_argument("--quiet", action="store_true", help="print nothing but errors and warnings")
 
@@ -147,10 +164,6 @@ def _print_scan(args: argparse.Namespace, name: str, report: dict[str, Any]) -> 
             "  largest LOCAL_POSITION_NED gaps: "
             + ", ".join(f"{g['gap_s']:.3f} s at {g['after_s']:.1f} s" for g in sc["position_gaps"]),
         )
-
-
-def _write_json(path: str, report: dict[str, Any]) -> None:
-    Path(path).write_text(json.dumps(report, indent=2) + "\n", encoding="utf-8")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -230,14 +243,16 @@ def run(args: argparse.Namespace) -> int:
         )
     for w in warnings[len(scan.summary.warnings) :]:
         _warn(w)
+    bar = ProgressBar("offboard replay", "samples", args.quiet)
     outcome = replay_samples(
         samples,
         setup.cfg,
         target,
         setup.seed,
         only_controlled=ours,
-        progress=Progress("offboard replay"),
+        progress=bar,
     )
+    bar.close()
     if outcome.filter_resets:
         w = (
             f"filter re-initialized {outcome.filter_resets} times (gaps longer than "
@@ -245,6 +260,7 @@ def run(args: argparse.Namespace) -> int:
         )
         warnings.append(w)
         _warn(w)
+    what_if = _what_if(args, run_rec, log, setup, samples, target, outcome, ours)
     out_dir = Path(args.out) if args.out else default_out_dir(path)
     code = EXIT_OK
     try:
@@ -258,10 +274,15 @@ def run(args: argparse.Namespace) -> int:
     plot_note = plot_replay(out_dir, outcome.rows, target, setup.cfg, path) if args.plot else None
     report.update(_outcome_report(outcome, log, setup, sysid, target, rows_written, out_dir, ours))
     report["position_samples"] = len(samples)
+    report.update(what_if.to_json())
     _print_result(args, path, report, outcome)
+    for line in what_if.lines():
+        _say(args, line)
     if plot_note:
         _say(args, plot_note)
-    if outcome.first_mismatch is not None and setup.platform_differences:
+    if what_if.changes:
+        pass  # a what-if: the commands are not expected to match, nothing to judge
+    elif outcome.first_mismatch is not None and setup.platform_differences:
         dev = outcome.max_deviation
         _say(
             args,
@@ -278,6 +299,66 @@ def run(args: argparse.Namespace) -> int:
         )
         code = EXIT_MISMATCH
     return _finish(args, report, code)
+
+
+@dataclass
+class WhatIf:
+    """The what-if account of a replay: empty ``changes`` when the setup is the recorded one."""
+
+    changes: list[str]
+    deviation: dict[str, ChannelDeviation]
+    paths: PredictedPaths | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "what_if": bool(self.changes),
+            "what_if_changes": self.changes,
+            "command_deviation": {k: d.to_json() for k, d in self.deviation.items()},
+            "predicted_paths": self.paths.to_json() if self.paths is not None else None,
+        }
+
+    def lines(self) -> list[str]:
+        return what_if_lines(self.changes, self.deviation, self.paths) if self.changes else []
+
+
+def _what_if(
+    args: argparse.Namespace,
+    run_rec: dict[str, Any] | None,
+    log: FlightLog,
+    setup: Setup,
+    samples: list[Any],
+    target: tuple[float, float, float],
+    outcome: ReplayOutcome,
+    ours: bool,
+) -> WhatIf:
+    """Whether the replay changes the recorded setup, the per-channel command deviation, and
+    (for a what-if, unless --no-predict) both setups' predicted paths on the model."""
+    pairs = [
+        (r.computed, r.sample.recorded)
+        for r in outcome.rows
+        if r.computed is not None and r.sample.recorded is not None
+    ]
+    computed = np.array([[c.thrust, *c.rates_frd_rad_s] for c, _ in pairs], dtype=float)
+    recorded = np.array([[c.thrust, *c.rates_frd_rad_s] for _, c in pairs], dtype=float)
+    deviation = command_deviation(computed, recorded)
+    rec = recorded_setup(run_rec, log.banner, setup.own)
+    changes = setup_changes(rec, setup.cfg, setup.seed, target) if ours else []
+    if not changes or getattr(args, "no_predict", False):
+        return WhatIf(changes, deviation)
+    ran = [s for s in samples if s.controlled] or list(samples)
+    start = tuple(float(x) for x in ran[0].obs.pos_ned_m)
+    span = float(ran[-1].obs.t_s - ran[0].obs.t_s)
+    paths = predict_paths(
+        rec.cfg if rec.cfg is not None else setup.cfg,
+        rec.seed if rec.seed is not None else setup.seed,
+        rec.target_ned_m if rec.target_ned_m is not None else target,
+        setup.cfg,
+        setup.seed,
+        target,
+        (start[0], start[1], start[2]),
+        span,
+    )
+    return WhatIf(changes, deviation, paths)
 
 
 def _outcome_report(
@@ -347,6 +428,8 @@ def _print_result(
     )
     if r["own_log"]:
         verdict = "all match" if r["commands_matched"] == r["commands_compared"] else "MISMATCH"
+        if r.get("what_if"):
+            verdict = "a what-if: not expected to match"
         _say(
             args,
             f"commands: {r['commands_matched']} of {r['commands_compared']} recomputed "
@@ -358,7 +441,7 @@ def _print_result(
 def _finish(args: argparse.Namespace, report: dict[str, Any], code: int) -> int:
     if args.json:
         try:
-            _write_json(args.json, report)
+            write_json_output(args, report)
         except OSError as exc:
             sys.stderr.write(
                 f"offboard replay: error: cannot write {args.json}: {exc.strerror or exc}\n"

@@ -8,16 +8,18 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
 from offboard.cli.args import (
+    JSON_HELP,
     UsageError,
     add_model_arguments,
     config_from_args,
     parse_vec3,
     positive_float,
+    seed,
+    write_json_output,
 )
 from offboard.config import PAPER_TARGET_NED_M
 from offboard.plots.output import plot_simulation
@@ -40,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="N,E,D",
         help="start position in local NED metres (default: the origin)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of truth and controller (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of truth and controller (default 0)")
     p.add_argument(
         "--duration",
         type=positive_float,
@@ -63,7 +65,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="--model paper-linear: the readings of the paper's open choices "
         "(offboard.control.paper_literal.PaperLiteralConfig fields)",
     )
-    p.add_argument("--json", metavar="PATH", help="write the summary as JSON")
+    p.add_argument("--json", metavar="PATH|-", help=JSON_HELP)
     p.add_argument("--csv", metavar="PATH", help="write the time series as CSV")
     p.add_argument(
         "--plot",
@@ -83,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     s = result.summary
     try:
         if args.json:
-            Path(args.json).write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
+            write_json_output(args, s)
         if args.csv:
             write_csv(result, args.csv)
     except OSError as exc:
@@ -140,7 +142,7 @@ def run_paper_linear(args: argparse.Namespace) -> int:
     s = r.summary
     try:
         if args.json:
-            Path(args.json).write_text(json.dumps(s, indent=2) + "\n", encoding="utf-8")
+            write_json_output(args, s)
         if args.csv:
             write_literal_csv(r, args.csv)
     except OSError as exc:
