@@ -68,20 +68,44 @@ def mix_prioritized(wrench_cmd: np.ndarray, p: VehicleParams) -> np.ndarray:
     a_inv = p.allocation_inv
     w = np.asarray(wrench_cmd, dtype=float)
     direct = a_inv @ w
-    if direct.min() >= 0.0 and direct.max() <= s2_max:
+    if all(0.0 <= v <= s2_max for v in direct.tolist()):  # False for NaN, as min()/max()
         return direct
-    thrust = float(np.clip(w[0], 0.0, 4.0 * p.thrust_coeff_n_s2 * s2_max))
-    base = a_inv[:, 0] * thrust
-    rp = a_inv[:, 1:3] @ w[1:3]
+    # On Python floats from here (the same operations as numpy's elementwise ones); the one
+    # product of more than one term stays numpy's (its BLAS sums with fused multiply-adds).
+    thrust = _np_clip(float(w[0]), 0.0, 4.0 * p.thrust_coeff_n_s2 * s2_max)
+    a0, a3 = _columns(p)
+    base = [a * thrust for a in a0]
+    rp = (a_inv[:, 1:3] @ w[1:3]).tolist()
     scale_rp = _fit_scale(base, rp, s2_max)
-    base_rp = base + scale_rp * rp
-    yaw = a_inv[:, 3] * w[3]
+    base_rp = [b + scale_rp * d for b, d in zip(base, rp, strict=True)]
+    wy = float(w[3])
+    yaw = [a * wy for a in a3]
     scale_yaw = _fit_scale(base_rp, yaw, s2_max)
-    s2 = base_rp + scale_yaw * yaw
-    return np.clip(s2, 0.0, s2_max)
+    return np.array(
+        [_np_clip(b + scale_yaw * d, 0.0, s2_max) for b, d in zip(base_rp, yaw, strict=True)]
+    )
 
 
-def _fit_scale(base: np.ndarray, delta: np.ndarray, upper: float) -> float:
+_COLUMNS: dict[VehicleParams, tuple[list[float], list[float]]] = {}
+
+
+def _columns(p: VehicleParams) -> tuple[list[float], list[float]]:
+    """Columns 0 (thrust) and 3 (yaw) of A^-1 as Python floats, per vehicle."""
+    cols = _COLUMNS.get(p)
+    if cols is None:
+        a_inv = np.asarray(p.allocation_inv, dtype=float)
+        cols = _COLUMNS[p] = (a_inv[:, 0].tolist(), a_inv[:, 3].tolist())
+    return cols
+
+
+def _np_clip(x: float, lo: float, hi: float) -> float:
+    """np.clip(x, lo, hi) of one float, bit for bit: NaN kept, and numpy's max(a, b) is
+    (a > b ? a : b), so a tie (-0.0 against 0.0) gives b."""
+    m = x if (x != x or x > lo) else lo
+    return m if (m != m or m < hi) else hi
+
+
+def _fit_scale(base: list[float], delta: list[float], upper: float) -> float:
     """Largest lam in [0, 1] with base + lam*delta inside [0, upper] (base assumed inside)."""
     lam = 1.0
     for b, d in zip(base, delta, strict=True):
@@ -181,12 +205,32 @@ class Plant:
         air-relative velocity) and eq. 4 (rotation) of offboard.model.dynamics, written on
         scalars for speed; tests/test_stub_physics.py checks them against the model's functions.
         """
+        return np.array(
+            self._derivative(
+                s.tolist(),
+                rotor_cmd.tolist(),
+                dist.wind_ned_m_s.tolist(),
+                dist.accel_ned_m_s2.tolist(),
+                dist.ang_accel_frd_rad_s2.tolist(),
+            )
+        )
+
+    def _derivative(
+        self,
+        s: list[float],
+        rotor_cmd: list[float],
+        wind: list[float],
+        accel: list[float],
+        ang_accel: list[float],
+    ) -> list[float]:
+        """``derivative`` on Python floats (the RK4 stages stay off numpy: a 17-element array
+        costs more in call overhead than its arithmetic); the same operations in the same
+        order, so the same numbers."""
         c = self._c
-        _, _, _, vn, ve, vd, w, x, y, z, p_, q_, r_, s1, s2, s3, s4 = s.tolist()
-        wn, we, wd = dist.wind_ned_m_s.tolist()
-        sq = (s1 * s1, s2 * s2, s3 * s3, s4 * s4)
+        _, _, _, vn, ve, vd, w, x, y, z, p_, q_, r_, s1, s2, s3, s4 = s
+        wn, we, wd = wind
+        q1, q2, q3, q4 = s1 * s1, s2 * s2, s3 * s3, s4 * s4
         (a00, a01, a02, a03), (a10, a11, a12, a13), (a20, a21, a22, a23), (a30, a31, a32, a33) = c.a
-        q1, q2, q3, q4 = sq
         f = a00 * q1 + a01 * q2 + a02 * q3 + a03 * q4
         tx = a10 * q1 + a11 * q2 + a12 * q3 + a13 * q4
         ty = a20 * q1 + a21 * q2 + a22 * q3 + a23 * q4
@@ -203,31 +247,29 @@ class Plant:
         dp = (tx - (jz - jy) * q_ * r_ - c.ke[0] * p_) / jx
         dq = (ty - (jx - jz) * r_ * p_ - c.ke[1] * q_) / jy
         dr = (tz - (jy - jx) * p_ * q_ - c.ke[2] * r_) / jz
-        na, nb, nc = dist.accel_ned_m_s2.tolist()
-        ra, rb, rc = dist.ang_accel_frd_rad_s2.tolist()
+        na, nb, nc = accel
+        ra, rb, rc = ang_accel
         inv_tm = c.inv_tau_m
-        c1, c2, c3, c4 = rotor_cmd.tolist()
-        return np.array(
-            [
-                vn,
-                ve,
-                vd,
-                an + na,
-                ae + nb,
-                ad + nc,
-                0.5 * (-x * p_ - y * q_ - z * r_),
-                0.5 * (w * p_ + y * r_ - z * q_),
-                0.5 * (w * q_ - x * r_ + z * p_),
-                0.5 * (w * r_ + x * q_ - y * p_),
-                dp + ra,
-                dq + rb,
-                dr + rc,
-                (c1 - s1) * inv_tm,
-                (c2 - s2) * inv_tm,
-                (c3 - s3) * inv_tm,
-                (c4 - s4) * inv_tm,
-            ]
-        )
+        c1, c2, c3, c4 = rotor_cmd
+        return [
+            vn,
+            ve,
+            vd,
+            an + na,
+            ae + nb,
+            ad + nc,
+            0.5 * (-x * p_ - y * q_ - z * r_),
+            0.5 * (w * p_ + y * r_ - z * q_),
+            0.5 * (w * q_ - x * r_ + z * p_),
+            0.5 * (w * r_ + x * q_ - y * p_),
+            dp + ra,
+            dq + rb,
+            dr + rc,
+            (c1 - s1) * inv_tm,
+            (c2 - s2) * inv_tm,
+            (c3 - s3) * inv_tm,
+            (c4 - s4) * inv_tm,
+        ]
 
     def accel_ned_m_s2(self, dist: Disturbance | None = None) -> np.ndarray:
         """Translational acceleration (3,) m/s^2 now (eq. 3), without process noise."""
@@ -236,16 +278,33 @@ class Plant:
         return self.derivative(self.s, self.s[ROTOR], nd)[VEL]
 
     def step(self, dt_s: float, rotor_cmd: np.ndarray, dist: Disturbance) -> None:
-        """Advance by dt_s with one classical RK4 step, then apply ground contact."""
+        """Advance by dt_s with one classical RK4 step, then apply ground contact.
+
+        The stages run on Python floats with numpy's elementwise order (s0 + (h k) per
+        component, k1 + 2 k2 + 2 k3 + k4 left to right), the quaternion norm is numpy's
+        (sqrt of its dot): bit for bit the numpy formulation, at a third of its cost."""
         s_max = self.p.max_rotor_speed_rad_s
-        cmd = np.array([min(max(v, 0.0), s_max) for v in np.asarray(rotor_cmd).tolist()])
+        cmd = [min(max(v, 0.0), s_max) for v in np.asarray(rotor_cmd).tolist()]
+        wind = dist.wind_ned_m_s.tolist()
+        accel = dist.accel_ned_m_s2.tolist()
+        ang = dist.ang_accel_frd_rad_s2.tolist()
+        f = self._derivative
         s0 = self.s
-        k1 = self.derivative(s0, cmd, dist)
-        k2 = self.derivative(s0 + 0.5 * dt_s * k1, cmd, dist)
-        k3 = self.derivative(s0 + 0.5 * dt_s * k2, cmd, dist)
-        k4 = self.derivative(s0 + dt_s * k3, cmd, dist)
-        s1 = s0 + (dt_s / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        s1[QUAT] /= np.linalg.norm(s1[QUAT])
+        x0 = s0.tolist()
+        h2 = 0.5 * dt_s
+        k1 = f(x0, cmd, wind, accel, ang)
+        k2 = f([a + h2 * b for a, b in zip(x0, k1, strict=True)], cmd, wind, accel, ang)
+        k3 = f([a + h2 * b for a, b in zip(x0, k2, strict=True)], cmd, wind, accel, ang)
+        k4 = f([a + dt_s * b for a, b in zip(x0, k3, strict=True)], cmd, wind, accel, ang)
+        h6 = dt_s / 6.0
+        s1 = np.array(
+            [
+                a + h6 * (((b + 2.0 * c) + 2.0 * d) + e)
+                for a, b, c, d, e in zip(x0, k1, k2, k3, k4, strict=True)
+            ]
+        )
+        q = s1[QUAT]
+        q /= math.sqrt(q.dot(q))  # np.linalg.norm's value
         s1[ROTOR] = [min(max(v, 0.0), s_max) for v in s1[ROTOR].tolist()]
         if not math.isfinite(float(s1.sum())):  # never expected; keep the plant alive regardless
             s1 = s0.copy()

@@ -26,7 +26,7 @@ from sitl_stub import autopilot as ap
 from sitl_stub.ardupilot import ArduCopter, CopterParams
 from sitl_stub.flight import PositionController, RatePID, attitude_rates
 from sitl_stub.params import param_name
-from sitl_stub.physics import Plant, mix_prioritized
+from sitl_stub.physics import Plant, _euler, mix_prioritized
 from sitl_stub.sensors import Environment, Sensors
 
 SYSTEM_ID = 1
@@ -249,9 +249,8 @@ class Vehicle:
 
     def _update_autopilot(self) -> None:
         pl = self.plant
-        self.autopilot.update(
-            self.t_us, pl.on_ground, pl.pos_ned_m, float(pl.euler_rad[2]), pl.vel_ned_m_s
-        )
+        yaw = _euler(*pl.s[6:10].tolist())[2]  # float(pl.euler_rad[2]), without the array
+        self.autopilot.update(self.t_us, pl.on_ground, pl.pos_ned_m, yaw, pl.vel_ned_m_s)
 
     def _control(self) -> None:
         """Inner loops for the autopilot's demand -> rotor speed command."""
@@ -657,6 +656,7 @@ class Streams:
         self.intervals: dict[int, int | None] = dict(defaults)
         self.min_interval_us = min_interval_us
         self.next_due: dict[int, int] = {m: 0 for m in defaults}
+        self._earliest_us = 0  # no stream is due before this (due() runs every physics step)
 
     def set(
         self, mid: int, interval_us: float, now_us: int, defaults: dict[int, int | None]
@@ -677,17 +677,26 @@ class Streams:
         if iv is not None:
             # the next multiple of iv after now (a frame due now has gone out already)
             self.next_due[mid] = (now_us // iv + 1) * iv
+        self._earliest_us = 0
         return ap.ACCEPTED
 
     def due(self, now_us: int) -> list[int]:
+        if now_us < self._earliest_us:
+            return []
         out = []
+        earliest = None
         for mid in STREAM_ORDER:
             iv = self.intervals.get(mid)
-            if iv is None or now_us < self.next_due[mid]:
+            if iv is None:
                 continue
-            out.append(mid)
-            nxt = self.next_due[mid] + iv
-            self.next_due[mid] = nxt if nxt > now_us else (now_us // iv + 1) * iv
+            if now_us >= self.next_due[mid]:
+                out.append(mid)
+                nxt = self.next_due[mid] + iv
+                self.next_due[mid] = nxt if nxt > now_us else (now_us // iv + 1) * iv
+            if earliest is None or self.next_due[mid] < earliest:
+                earliest = self.next_due[mid]
+        # streams outside STREAM_ORDER are never due: only the ordered ones bound the wait
+        self._earliest_us = now_us + 1 if earliest is None else earliest
         return out
 
 
