@@ -127,22 +127,25 @@ def observation(lpn: Any, attitude: Any | None, max_attitude_age_s: float = 0.2)
     """
     t_s = lpn.time_boot_ms / 1000.0
     pos = _vec(lpn.x, lpn.y, lpn.z)
-    vel = _vec(lpn.vx, lpn.vy, lpn.vz)
+    vel = (float(lpn.vx), float(lpn.vy), float(lpn.vz))
     euler = rates = None
     if attitude is not None and abs(attitude.time_boot_ms / 1000.0 - t_s) <= max_attitude_age_s:
-        euler = _vec(attitude.roll, attitude.pitch, attitude.yaw)
-        rates = _vec(attitude.rollspeed, attitude.pitchspeed, attitude.yawspeed)
-        if not np.all(np.isfinite(euler)):
-            euler = None
-        if not np.all(np.isfinite(rates)):
-            rates = None
+        # finiteness on the floats first: three np.isfinite calls cost more than the sample
+        e = (float(attitude.roll), float(attitude.pitch), float(attitude.yaw))
+        r = (float(attitude.rollspeed), float(attitude.pitchspeed), float(attitude.yawspeed))
+        euler = np.array(e) if _finite(e) else None
+        rates = np.array(r) if _finite(r) else None
     return Observation(
         t_s=t_s,
         pos_ned_m=pos,
         euler_rad=euler,
         rates_frd_rad_s=rates,
-        vel_ned_m_s=vel if np.all(np.isfinite(vel)) else None,
+        vel_ned_m_s=np.array(vel) if _finite(vel) else None,
     )
+
+
+def _finite(values: tuple[float, ...]) -> bool:
+    return all(math.isfinite(v) for v in values)
 
 
 # --- command -> SET_ATTITUDE_TARGET ------------------------------------------------------------
