@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
+import pytest
+from cli_helpers import offboard
 
-def test_bench_json_contract(tmp_path: Path) -> None:
+
+def test_bench_json_contract(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "b.json"
-    r = subprocess.run(
-        [sys.executable, "-m", "offboard", "bench", "--quick", "--particles", "20,100",
-         "--json", str(out)],
-        capture_output=True, text=True, timeout=300,
-    )  # fmt: skip
+    r = offboard(capsys, "bench", "--quick", "--particles", "20,100", "--json", str(out))
     assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
     assert set(doc["controller_step_ms"]) == {"20", "100"}
@@ -26,9 +23,6 @@ def test_bench_json_contract(tmp_path: Path) -> None:
     assert "M=   20" in r.stdout
 
 
-def test_bench_bad_particles_is_a_usage_error() -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "offboard", "bench", "--particles", "twenty"],
-        capture_output=True, text=True, timeout=60,
-    )  # fmt: skip
+def test_bench_bad_particles_is_a_usage_error(capsys: pytest.CaptureFixture[str]) -> None:
+    r = offboard(capsys, "bench", "--particles", "twenty")
     assert r.returncode == 2 and len(r.stderr.strip().splitlines()) == 1

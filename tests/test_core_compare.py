@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_helpers import offboard
 
 from offboard.compare import aggregate, reference_of
 from offboard.config import Config, with_overrides
@@ -201,8 +202,9 @@ def test_compare_json_contract_and_jobs_do_not_change_the_figures(tmp_path: Path
         ("--seeds", "0", "--seeds"),
     ],
 )
-def test_compare_bad_names_are_one_line_errors(flag: str, value: str, needle: str) -> None:
-    r = subprocess.run([sys.executable, "-m", "offboard", "compare", flag, value],
-                       capture_output=True, text=True, timeout=60)  # fmt: skip
+def test_compare_bad_names_are_one_line_errors(
+    flag: str, value: str, needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    r = offboard(capsys, "compare", flag, value)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr

@@ -4,12 +4,11 @@ from __future__ import annotations
 
 import csv
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_helpers import offboard
 
 from offboard.config import Config, with_overrides
 from offboard.simulate import simulate
@@ -74,16 +73,12 @@ def test_simulate_is_deterministic_for_a_seed() -> None:
     assert not np.array_equal(a.commands, c.commands)
 
 
-def _run(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run(
-        [sys.executable, "-m", "offboard", *args], capture_output=True, text=True, timeout=300
-    )
-
-
-def test_simulate_command_writes_the_json_contract_and_csv(tmp_path: Path) -> None:
+def test_simulate_command_writes_the_json_contract_and_csv(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     j, c = tmp_path / "s.json", tmp_path / "s.csv"
-    r = _run("simulate", "--duration", "1", "--seed", "5", "--particles", "30", "--horizon", "10",
-             "--json", str(j), "--csv", str(c), "--quiet")  # fmt: skip
+    r = offboard(capsys, "simulate", "--duration", "1", "--seed", "5", "--particles", "30",
+                 "--horizon", "10", "--json", str(j), "--csv", str(c), "--quiet")  # fmt: skip
     assert r.returncode == 0, r.stderr
     s = json.loads(j.read_text())
     for key in ("reached", "time_to_target_s", "final_distance_m", "max_thrust", "min_thrust",
@@ -118,22 +113,26 @@ def test_simulate_command_writes_the_json_contract_and_csv(tmp_path: Path) -> No
         ["simulate", "--controller", "magic"],
     ],
 )
-def test_bad_flags_are_one_line_usage_errors(args: list[str]) -> None:
-    r = _run(*args)
+def test_bad_flags_are_one_line_usage_errors(
+    args: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    r = offboard(capsys, *args)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
 
 
-def test_bad_config_file_is_one_line_error_naming_the_key(tmp_path: Path) -> None:
+def test_bad_config_file_is_one_line_error_naming_the_key(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     f = tmp_path / "c.toml"
     f.write_text("[planner]\nhorizn = 3\n")
-    r = _run("simulate", "--config", str(f))
+    r = offboard(capsys, "simulate", "--config", str(f))
     assert r.returncode == 2 and "planner.horizn" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
     f.write_text("this is = = not toml")
-    r = _run("simulate", "--config", str(f))
+    r = offboard(capsys, "simulate", "--config", str(f))
     assert r.returncode == 2 and "not valid TOML" in r.stderr
-    r = _run("simulate", "--config", str(tmp_path / "missing.toml"))
+    r = offboard(capsys, "simulate", "--config", str(tmp_path / "missing.toml"))
     assert r.returncode == 2 and "not found" in r.stderr
 
 

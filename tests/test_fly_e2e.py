@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from cli_helpers import offboard
 
 os.environ["MAVLINK20"] = "1"
 
@@ -458,10 +459,8 @@ def test_no_vehicle_is_a_connect_timeout(tmp_path):
         ["demo", "--duration", "0"],
     ],
 )
-def test_bad_flags_are_one_line_usage_errors(args):
-    out = subprocess.run(
-        [PY, "-m", "offboard", *args], capture_output=True, text=True, timeout=120, env=ENV
-    )
+def test_bad_flags_are_one_line_usage_errors(args, capsys):
+    out = offboard(capsys, *args)  # in this process: the parsers refuse before any I/O
     assert out.returncode == 2, out.stderr
     assert len(out.stderr.strip().splitlines()) == 1, out.stderr
     assert "error" in out.stderr and "Traceback" not in out.stderr

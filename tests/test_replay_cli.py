@@ -6,11 +6,10 @@ import csv
 import json
 import os
 import struct
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from cli_helpers import offboard
 from test_replay_build import (
     ARDUPILOT,
     KEY,
@@ -56,7 +55,7 @@ def rows(tmp_path: Path) -> list[dict[str, str]]:
 
 
 @pytest.mark.parametrize("kind", ["empty", "missing", "text", "random", "directory"])
-def test_bad_input_is_one_line_exit_2(tmp_path, kind):
+def test_bad_input_is_one_line_exit_2(tmp_path, kind, capsys):
     path = tmp_path / "x.tlog"
     if kind == "empty":
         path.write_bytes(b"")
@@ -67,21 +66,7 @@ def test_bad_input_is_one_line_exit_2(tmp_path, kind):
     elif kind == "directory":
         path.mkdir()
     for extra in ([], ["--summary-only"]):
-        p = subprocess.run(
-            [
-                sys.executable,
-                "-m",
-                "offboard",
-                "replay",
-                str(path),
-                "--out",
-                str(tmp_path / "o"),
-                *extra,
-            ],
-            capture_output=True,
-            text=True,
-            timeout=60,
-        )
+        p = offboard(capsys, "replay", str(path), "--out", str(tmp_path / "o"), *extra)
         assert p.returncode == 2, (kind, p.stderr)
         lines = p.stderr.strip().splitlines()
         assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr

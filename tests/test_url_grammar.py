@@ -8,9 +8,8 @@ serial: the stub speaks UDP only). Both command lines turn a bad URL into one li
 from __future__ import annotations
 
 import builtins
-import subprocess
-import sys
 
+import cli_helpers
 import pytest
 
 from offboard.link.connection import SERIAL_HINT, Connection, LinkError, normalize_url
@@ -93,15 +92,17 @@ def test_bad_urls_are_refused_by_both_with_one_line(url: str) -> None:
 
 
 @pytest.mark.parametrize("url", ["nonsense", "udpin:0.0.0.0:99999", "tcp:127.0.0.1:5760"])
-def test_both_command_lines_print_one_line_and_exit_2(url: str) -> None:
+def test_both_command_lines_print_one_line_and_exit_2(
+    url: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     programs = (
-        [sys.executable, "-m", "sitl_stub", "--connect", url, "--duration", "0.1"],
-        [sys.executable, "-m", "offboard", "fly", "--connect", url, "--target", "1,0,-1"],
+        (cli_helpers.sitl_stub, ["--connect", url, "--duration", "0.1"]),
+        (cli_helpers.offboard, ["fly", "--connect", url, "--target", "1,0,-1"]),
     )
-    for argv in programs:
-        if "tcp:" in url and "sitl_stub" not in argv:
+    for run, argv in programs:
+        if "tcp:" in url and run is cli_helpers.offboard:
             continue  # fly opens TCP: not a usage error
-        r = subprocess.run(argv, capture_output=True, text=True, timeout=60)
+        r = run(capsys, *argv)
         assert r.returncode == 2, (argv, r.stderr)
         lines = r.stderr.strip().splitlines()
         assert len(lines) == 1 and "error" in lines[0], r.stderr
