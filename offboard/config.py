@@ -1,7 +1,8 @@
 """Configuration: frozen dataclasses with the paper's values as defaults, loadable from TOML.
 
 A TOML file mirrors the dataclasses: top-level ``dt_s``, ``controller`` and ``backend``, and the
-tables ``[vehicle]``, ``[noise]``, ``[filter]``, ``[planner]``, ``[improved]`` and ``[pid]``. Any
+tables ``[vehicle]``, ``[noise]``, ``[filter]``, ``[planner]``, ``[improved]``, ``[pid]``, ``[link]``
+and ``[latency]``. Any
 key may be left out (the default stays); an unknown key is an error that names it.
 """
 
@@ -24,6 +25,8 @@ Vec6 = tuple[float, float, float, float, float, float]
 RESAMPLING_SCHEMES = ("systematic", "stratified", "multinomial")
 CONTROLLERS = ("paper", "improved", "pid")
 BACKENDS = ("numba", "numpy")
+LATENCY_MODES = ("off", "fixed", "measured")
+"""How the controller treats the latency from a sample to the command that answers it acting."""
 """Array backends of the particle step: the compiled kernel, or the numpy reference."""
 PAPER_TARGET_NED_M = (20.0, 0.0, -5.0)
 """The paper's target (20, 0, 5) z-up, in local NED m."""
@@ -149,6 +152,25 @@ class LinkParams:
 
 
 @dataclass(frozen=True)
+class LatencyParams:
+    """The latency from a telemetry sample's time (time_boot_ms) to the moment the command
+    answering it acts on the vehicle: downlink, our step, uplink and the autopilot's own delay
+    (docs/controllers.md, "Latency"). The controller predicts its estimate over this latency
+    with the commands already sent, and the filter applies each command that much later.
+
+    mode: "off" (none modelled), "fixed" (latency_s), "measured" (estimated in flight from the
+    body-rate response to the commands sent, latency_s its prior until window_s of data).
+    Estimates below min_s count as no latency, so a link without latency flies as with "off".
+    """
+
+    mode: str = "measured"
+    latency_s: float = 0.0  # s, the fixed value or the measured mode's prior
+    max_s: float = 0.3  # s, the longest latency considered
+    min_s: float = 0.03  # s, shorter estimates are treated as 0
+    window_s: float = 2.0  # s, forgetting time constant of the measured estimate
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything the controller and the headless simulation need."""
 
@@ -164,9 +186,11 @@ class Config:
     improved: ImprovedParams = field(default_factory=ImprovedParams)
     pid: PidParams = field(default_factory=PidParams)
     link: LinkParams = field(default_factory=LinkParams)
+    latency: LatencyParams = field(default_factory=LatencyParams)
 
     def __post_init__(self) -> None:
         _check_positive("dt_s", self.dt_s)
+        _check_latency(self.latency)
         rate = self.link.telemetry_rate_hz
         if not (math.isfinite(rate) and rate >= 0):
             raise ConfigError(
@@ -249,6 +273,25 @@ class Config:
         ):
             if not all(math.isfinite(v) and v > 0 for v in triple):
                 raise ConfigError(f"{name} must be positive numbers, got {triple}")
+
+
+def _check_latency(lat: LatencyParams) -> None:
+    if lat.mode not in LATENCY_MODES:
+        raise ConfigError(
+            f"latency.mode must be one of {', '.join(LATENCY_MODES)}, got {lat.mode!r}"
+        )
+    for name in ("latency_s", "min_s"):
+        value = getattr(lat, name)
+        if not (math.isfinite(value) and value >= 0):
+            raise ConfigError(f"latency.{name} must be a non-negative number (s), got {value}")
+    _check_positive("latency.max_s", lat.max_s)
+    _check_positive("latency.window_s", lat.window_s)
+    if lat.max_s > 2.0:
+        raise ConfigError(f"latency.max_s must be at most 2 s, got {lat.max_s}")
+    if lat.latency_s > lat.max_s:
+        raise ConfigError(
+            f"latency.latency_s ({lat.latency_s}) must not exceed latency.max_s ({lat.max_s})"
+        )
 
 
 def _check_pid(pid: PidParams) -> None:

@@ -22,7 +22,10 @@ from offboard.control.plan import PlanView
 from offboard.control.policy import Belief, Policy, make_policy
 from offboard.control.reference import Reference
 from offboard.estimation.disturbance import DisturbanceObserver
+from offboard.estimation.latency import CommandHistory, LatencyEstimator
+from offboard.model import dynamics
 from offboard.estimation.particle_filter import ParticleFilter
+from offboard.estimation.resampling import normalized_weights
 from offboard.interfaces import Command, Observation
 from offboard.platform_info import pin_blas_threads
 
@@ -31,9 +34,15 @@ class OffboardController:
     """Particle filter (sec. III) + the policy cfg.controller names, on MAVLink-shaped
     observations and commands; implements ``offboard.interfaces.Controller``.
 
-    Counters: ``rejected_observations`` (non-finite or not newer than the last), ``nan_commands``
-    (non-finite inputs replaced by hover), ``filter_resets`` (gaps longer than max_gap_s),
-    ``steps`` (observations the policy acted on).
+    Counters: ``rejected_observations`` (non-finite or not newer than the last, which drops a
+    duplicated sample), ``nan_commands`` (non-finite inputs replaced by hover), ``filter_resets``
+    (gaps longer than max_gap_s), ``steps`` (observations the policy acted on).
+
+    Latency (cfg.latency, docs/controllers.md): a command answering the sample of time t acts on
+    the vehicle from t + L. The filter applies each command L after its sample's time, and the
+    policy plans from the filter's particles predicted to t + L through the commands already
+    sent (the model's batched Stepper, no noise drawn). ``latency_s`` is the L modelled at the
+    last step (0: none, the paper's loop exactly).
     """
 
     def __init__(self, cfg: Config, target_ned_m: np.ndarray, rng: np.random.Generator) -> None:
@@ -51,6 +60,11 @@ class OffboardController:
         self._hover = np.array([v.hover_thrust, 0.0, 0.0, 0.0])
         self._lo, self._hi = v.input_limits
         self.u_prev = self._hover.copy()
+        lat = cfg.latency
+        self.history = CommandHistory(self._hover, lat.max_s + cfg.filter.max_gap_s)
+        self.latency = LatencyEstimator(lat, cfg.dt_s, v.rate_time_constant_s)
+        self.latency_s = 0.0
+        self._ahead = dynamics.Stepper(v, cfg.dt_s, self.backend)
         self.last_plan: PlanView | None = None
         self.last_command: Command | None = None
         self.steps = 0
@@ -71,23 +85,30 @@ class OffboardController:
                 if self.last_command is not None
                 else self.hover_command(obs.t_s if math.isfinite(obs.t_s) else 0.0)
             )
-        belief = self._filter_step(obs, t_last)
+        self.latency.observe(obs.t_s, obs.rates_frd_rad_s, self.history)
+        delay = self.latency_s  # the L the commands flown so far were sent under
+        belief = self._filter_step(obs, t_last, delay)
+        self.latency_s = self.latency.latency_s
+        if self.latency_s > 0.0:
+            belief = self._ahead_of(belief, obs.t_s, self.latency_s)
         reference = Reference.for_planner(obs.pos_ned_m, self.target_ned_m, self.cfg.planner)
-        decision = self.policy.act(belief, reference, obs.t_s)
+        decision = self.policy.act(belief, reference, obs.t_s + self.latency_s)
         u = decision.u
         if not np.all(np.isfinite(u)):
             self.nan_commands += 1
             u = self._hover.copy()
         u = np.minimum(np.maximum(u, self._lo), self._hi)
         self.u_prev = u
+        self.history.add(obs.t_s, u)
         self.last_plan = decision.plan
         self.steps += 1
         cmd = Command(obs.t_s, float(u[0]), u[1:].copy())
         self.last_command = cmd
         return cmd
 
-    def _filter_step(self, obs: Observation, t_last: float | None) -> Belief:
-        """Fold a valid, newer observation into the filter and the disturbance observer."""
+    def _filter_step(self, obs: Observation, t_last: float | None, delay_s: float) -> Belief:
+        """Fold a valid, newer observation into the filter and the disturbance observer; the
+        commands act delay_s after their sample's time (0: the last command since t_last)."""
         pf = self.filter
         dist = self.disturbance
         v_prior = None
@@ -99,7 +120,12 @@ class OffboardController:
             if dist is not None:
                 dist.reset()
         else:
-            pf.predict(self.u_prev, obs.t_s - t_last, None if dist is None else dist.accel_ned_m_s2)
+            push = None if dist is None else dist.accel_ned_m_s2
+            if delay_s <= 0.0:
+                pf.predict(self.u_prev, obs.t_s - t_last, push)
+            else:
+                for u, h in self.history.segments(t_last, obs.t_s, delay_s):
+                    pf.predict(u, h, push)
             reinits = pf.reinit_count
             if dist is not None:
                 v_prior = pf.estimate()[3:6]
@@ -110,6 +136,29 @@ class OffboardController:
         if dist is not None and v_prior is not None:
             dist.update(v_prior, mean[3:6])
         return Belief(pf.particles, pf.logw, mean, self.u_prev, self.disturbance_estimate)
+
+    def _ahead_of(self, belief: Belief, t_s: float, latency_s: float) -> Belief:
+        """The belief's particles predicted from t_s to t_s + latency_s under the commands sent
+        that act then (noise-free steps of dt_s, the disturbance estimate pushing)."""
+        xt = np.ascontiguousarray(belief.particles.T)
+        m = xt.shape[1]
+        d = belief.disturbance_ned_m_s2
+        push = None
+        if np.any(d):
+            push = np.zeros((6, 1))
+            push[:3, 0] = d
+        dt = self.cfg.dt_s
+        n = int(round(latency_s / dt))
+        for k in range(n):
+            u = self.history.at(t_s + k * dt - latency_s + 1e-9)
+            ut = np.ascontiguousarray(np.broadcast_to(u[:, None], (4, m)))
+            xt = self._ahead(xt, ut, push)
+        particles = np.ascontiguousarray(xt.T)
+        w = normalized_weights(belief.logw)
+        mean = w @ particles
+        ang = particles[:, dynamics.ATT]
+        mean[dynamics.ATT] = np.arctan2(w @ np.sin(ang), w @ np.cos(ang))
+        return Belief(particles, belief.logw, mean, belief.u_prev, belief.disturbance_ned_m_s2)
 
     def estimate(self) -> np.ndarray:
         """Weighted mean state (12,) of the filter."""

@@ -1,0 +1,169 @@
+"""The latency of the control loop, measured from the vehicle's response, and the commands in
+flight: which command acts on the vehicle at a given vehicle time.
+
+A command answering the sample of vehicle time t_s acts on the vehicle from about t_s + L,
+L = downlink + our step + uplink + the autopilot's own delay. Neither clock alone shows L (both
+directions can be late by the same amount), but the vehicle's response does: its body rates
+follow the commanded rates through the rate loop (first order, time constant tau) L after the
+command's time. ``LatencyEstimator`` keeps, for each candidate L on a grid of step_s, a
+forgetting sum of the one-step prediction errors of the measured roll and pitch rates under
+the commands delayed by that L; the estimate is the candidate with the smallest sum.
+
+Everything runs on the samples' vehicle times (time_boot_ms), no wall clock and no randomness,
+so a replay of a flight gives the same estimates.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+
+import numpy as np
+
+from offboard.config import LatencyParams
+
+MAX_SAMPLE_GAP_S = 0.2
+"""A longer gap between two samples is not used to measure (the rate loop has settled)."""
+
+
+THRUST_LINEAR = (0.1, 0.9)
+"""Samples are used while the latest command's thrust is within these bounds (normalized)."""
+CONTRAST = 0.1
+"""A longer latency is taken only when its error sum is more than this fraction below the
+errors of every shorter one."""
+HYSTERESIS = 0.02
+"""The estimate moves to a longer latency only when its error sum is this fraction lower."""
+
+
+class CommandHistory:
+    """Commands sent, by the vehicle time of the sample each answers (s), and what acted before.
+
+    ``at(t_s)``: the command (4,) with the latest stamp <= t_s (the initial one before all).
+    ``keep_s``: how far back commands are kept (older ones are dropped, except the latest of
+    them, which still acts until the next).
+    """
+
+    def __init__(self, initial: np.ndarray, keep_s: float) -> None:
+        self.keep_s = keep_s
+        self._t: list[float] = []
+        self._u: list[np.ndarray] = []
+        self._initial = np.array(initial, dtype=float)
+
+    def add(self, t_s: float, u: np.ndarray) -> None:
+        if self._t and t_s <= self._t[-1]:
+            self._u[-1] = np.array(u, dtype=float)  # a second command for the same sample
+            return
+        self._t.append(t_s)
+        self._u.append(np.array(u, dtype=float))
+        cut = bisect.bisect_left(self._t, t_s - self.keep_s) - 1
+        if cut > 0:
+            self._initial = self._u[cut - 1]
+            del self._t[:cut]
+            del self._u[:cut]
+
+    def at(self, t_s: float) -> np.ndarray:
+        i = bisect.bisect_right(self._t, t_s)
+        return self._u[i - 1] if i > 0 else self._initial
+
+    def changes(self, t0_s: float, t1_s: float) -> list[float]:
+        """Stamps within (t0_s, t1_s): where the command in effect changes."""
+        lo = bisect.bisect_right(self._t, t0_s)
+        hi = bisect.bisect_left(self._t, t1_s)
+        return self._t[lo:hi]
+
+    def segments(self, t0_s: float, t1_s: float, delay_s: float) -> list[tuple[np.ndarray, float]]:
+        """The commands acting on the vehicle over [t0_s, t1_s) when each acts delay_s after its
+        stamp: (command (4,), duration s) in time order."""
+        out: list[tuple[np.ndarray, float]] = []
+        t = t0_s
+        for c in self.changes(t0_s - delay_s, t1_s - delay_s):
+            edge = c + delay_s
+            if edge > t:
+                out.append((self.at(t - delay_s), edge - t))
+                t = edge
+        if t1_s > t:
+            out.append((self.at(t - delay_s), t1_s - t))
+        return out
+
+
+class LatencyEstimator:
+    """The loop latency L (s) on a grid of step_s up to params.max_s, from the body rates.
+
+    ``observe(t_s, rates, history)`` folds one sample in; ``latency_s`` is the current estimate
+    (params.latency_s until window_s of usable samples have been seen, and for mode "fixed").
+    ``rate_time_constant_s``: the model's rate loop tau (s).
+    """
+
+    def __init__(self, params: LatencyParams, step_s: float, rate_time_constant_s: float) -> None:
+        self.params = params
+        self.step_s = step_s
+        self.tau_s = rate_time_constant_s
+        n = int(math.floor(params.max_s / step_s + 1e-9)) + 1
+        self.candidates_s = step_s * np.arange(n)
+        self._sum = np.zeros(n)
+        self._seen_s = 0.0
+        self._prev: tuple[float, np.ndarray] | None = None
+        self._best = self._quantized(params.latency_s)
+        self.samples = 0  # samples used to measure
+
+    def _quantized(self, latency_s: float) -> int:
+        return int(round(min(max(latency_s, 0.0), self.params.max_s) / self.step_s))
+
+    @property
+    def raw_latency_s(self) -> float:
+        """The best candidate (s), before min_s is applied."""
+        return float(self.candidates_s[self._best])
+
+    @property
+    def latency_s(self) -> float:
+        """The latency to model (s): 0 below params.min_s."""
+        if self.params.mode == "off":
+            return 0.0
+        value = self.raw_latency_s if self.params.mode == "measured" else self.params.latency_s
+        if self.params.mode == "fixed":
+            value = float(self.candidates_s[self._quantized(value)])
+        return value if value >= self.params.min_s else 0.0
+
+    def observe(
+        self, t_s: float, rates_frd_rad_s: np.ndarray | None, history: CommandHistory
+    ) -> None:
+        """One sample of vehicle time t_s with its measured body rates (3,) rad/s, or None."""
+        if self.params.mode != "measured" or rates_frd_rad_s is None:
+            return
+        rates = np.asarray(rates_frd_rad_s, dtype=float)
+        prev = self._prev
+        if prev is not None and np.array_equal(prev[1], rates):
+            return  # the same ATTITUDE paired again: no new measurement of the rates
+        self._prev = (t_s, rates.copy())
+        if prev is None:
+            return
+        dt = t_s - prev[0]
+        if not 0.0 < dt <= MAX_SAMPLE_GAP_S:
+            return
+        thrust = history.at(t_s)[0]
+        if not THRUST_LINEAR[0] <= thrust <= THRUST_LINEAR[1]:
+            return  # near a thrust limit the rotors saturate and the rates lag for that reason
+        a = math.exp(-dt / self.tau_s)
+        # The commanded roll and pitch rates in effect over (t_prev, t] under each candidate L,
+        # averaged over the interval as the rate loop sees them (piecewise constant).
+        cmd = np.empty((self.candidates_s.size, 2))
+        for j, delay in enumerate(self.candidates_s):
+            acc = np.zeros(2)
+            for u, h in history.segments(prev[0], t_s, float(delay)):
+                acc += u[1:3] * h
+            cmd[j] = acc / dt
+        pred = a * prev[1][:2] + (1.0 - a) * cmd
+        err = np.sum((rates[:2] - pred) ** 2, axis=1)
+        forget = math.exp(-dt / self.params.window_s)
+        self._sum = self._sum * forget + err
+        self._seen_s += dt
+        self.samples += 1
+        if self._seen_s < self.params.window_s:
+            return
+        # The shortest latency that explains the rates about as well as the best: where the
+        # commands hardly vary (a rate limit held, a hover) the sums are flat and this is 0.
+        s = self._sum
+        good = np.flatnonzero(s <= (1.0 + CONTRAST) * s.min())
+        best = int(good[0])
+        if s[best] < (1.0 - HYSTERESIS) * s[self._best] or best < self._best:
+            self._best = best
