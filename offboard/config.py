@@ -1,9 +1,9 @@
 """Configuration: frozen dataclasses with the paper's values as defaults, loadable from TOML.
 
 A TOML file mirrors the dataclasses: top-level ``dt_s``, ``controller`` and ``backend``, and the
-tables ``[vehicle]``, ``[noise]``, ``[filter]``, ``[planner]``, ``[improved]``, ``[pid]``, ``[link]``
-and ``[latency]``. Any
-key may be left out (the default stays); an unknown key is an error that names it.
+tables ``[vehicle]``, ``[noise]``, ``[filter]``, ``[planner]``, ``[improved]``, ``[pid]``,
+``[link]`` and ``[latency]``. Any key may be left out (the default stays); an unknown key is an
+error that names it.
 """
 
 from __future__ import annotations

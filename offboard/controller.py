@@ -23,10 +23,10 @@ from offboard.control.policy import Belief, Policy, make_policy
 from offboard.control.reference import Reference
 from offboard.estimation.disturbance import DisturbanceObserver
 from offboard.estimation.latency import CommandHistory, LatencyEstimator
-from offboard.model import dynamics
 from offboard.estimation.particle_filter import ParticleFilter
 from offboard.estimation.resampling import normalized_weights
 from offboard.interfaces import Command, Observation
+from offboard.model import dynamics
 from offboard.platform_info import pin_blas_threads
 
 
@@ -148,7 +148,7 @@ class OffboardController:
             push = np.zeros((6, 1))
             push[:3, 0] = d
         dt = self.cfg.dt_s
-        n = int(round(latency_s / dt))
+        n = round(latency_s / dt)
         for k in range(n):
             u = self.history.at(t_s + k * dt - latency_s + 1e-9)
             ut = np.ascontiguousarray(np.broadcast_to(u[:, None], (4, m)))

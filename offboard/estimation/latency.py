@@ -98,7 +98,7 @@ class LatencyEstimator:
         self.params = params
         self.step_s = step_s
         self.tau_s = rate_time_constant_s
-        n = int(math.floor(params.max_s / step_s + 1e-9)) + 1
+        n = math.floor(params.max_s / step_s + 1e-9) + 1
         self.candidates_s = step_s * np.arange(n)
         self._sum = np.zeros(n)
         self._seen_s = 0.0
@@ -107,7 +107,7 @@ class LatencyEstimator:
         self.samples = 0  # samples used to measure
 
     def _quantized(self, latency_s: float) -> int:
-        return int(round(min(max(latency_s, 0.0), self.params.max_s) / self.step_s))
+        return round(min(max(latency_s, 0.0), self.params.max_s) / self.step_s)
 
     @property
     def raw_latency_s(self) -> float:
