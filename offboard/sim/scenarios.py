@@ -47,6 +47,14 @@ SCENARIOS: dict[str, Scenario] = {
             world=World(telemetry_loss=0.2, latency_s=0.03),
         ),
         Scenario(
+            "envelope",
+            "the fault envelope of sitl-stub --drop 0.3 --latency-ms 100 --duplicate 0.1 (issue "
+            "12): 30 % of samples lost and 200 ms from a sample to the command answering it "
+            "acting (100 ms each way); duplicates are not newer, so the controller drops them",
+            duration_s=25.0,
+            world=World(telemetry_loss=0.3, latency_s=0.2),
+        ),
+        Scenario(
             "far",
             "origin to (40, 24, -18) NED m: 50 m away in 3-D, climbing 18 m",
             target_ned_m=(40.0, 24.0, -18.0),
