@@ -33,7 +33,7 @@ from offboard.flight.outcome import (
 )
 from offboard.flight.provenance import RUN_JSON, RunRecord, write_json
 from offboard.flight.step import step_on_wire
-from offboard.flight.summary import summarize_flight
+from offboard.flight.summary import latency_figures, summarize_flight
 from offboard.interfaces import CommandSource, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError
@@ -89,6 +89,11 @@ class FlightRecord:
     # The controller's disturbance estimate, down component m/s^2 (NED), per controlled sample.
     disturbance_down_m_s2: list[float] = field(default_factory=list)
     tilt_cos: list[float] = field(default_factory=list)  # cos(roll) cos(pitch) per sample
+    # Per controlled sample: received (monotonic s), the newest vehicle time seen by then (s),
+    # the controller's modelled sample-to-command latency (s): summary.latency_figures.
+    received_s: list[float] = field(default_factory=list)
+    vehicle_now_t_s: list[float] = field(default_factory=list)
+    command_latency_s: list[float] = field(default_factory=list)
 
 
 def sample_rate_hz(t_s: list[float]) -> float | None:
@@ -224,6 +229,7 @@ def summarize(
         "keepalive_resends": session.counters.keepalive_resends,
         "stale_hovers": session.counters.stale_hovers,
         "bad_packets": session.counters.bad_packets,
+        **latency_figures(rec.t_s, rec.received_s, rec.vehicle_now_t_s, rec.command_latency_s),
     }
     return summarize_flight(
         rec.t_s,
@@ -461,6 +467,7 @@ def _loop(
         newest: Observation | None = None
         arrived = 0.0
         newest_in_control = False
+        received = 0.0
         for _ in range(MAX_BATCH):
             msg = conn.receive()
             if msg is None:
@@ -475,11 +482,14 @@ def _loop(
                 # Whether a sample is controlled is decided as it arrives (a HEARTBEAT later in
                 # the same pass must not change it), which is the rule replay applies.
                 newest, arrived, newest_in_control = obs, perf(), session.controlling
+                received = time.monotonic()
         now = mono()
         controlled = newest is not None and newest_in_control and session.controlling
         if newest is not None:
             if controlled:
                 _control(session, controller, newest, rec, max_rate, now)
+                rec.received_s.append(received)
+                rec.vehicle_now_t_s.append(_vehicle_now_t_s(session, newest.t_s))
                 t0 = session.offboard_t_s if session.offboard_t_s is not None else newest.t_s
                 if opts.duration_s is not None and newest.t_s - t0 >= opts.duration_s - 1e-9:
                     session.stop(now)
@@ -536,12 +546,20 @@ def _control(
     rec.pos_ned_m.append(obs.pos_ned_m)
     rec.thrust.append(step.command.thrust)
     rec.step_ms.append(step.step_ms)
+    rec.command_latency_s.append(float(getattr(controller, "latency_s", 0.0)))
     dist = getattr(controller, "disturbance_estimate", None)
     rec.disturbance_down_m_s2.append(float(np.asarray(dist)[2]) if dist is not None else 0.0)
     e = obs.euler_rad
     rec.tilt_cos.append(float(np.cos(e[0]) * np.cos(e[1])) if e is not None else float("nan"))
     if step.nonfinite:
         rec.nan_commands += 1
+
+
+def _vehicle_now_t_s(session: Session, sample_t_s: float) -> float:
+    """The newest vehicle time (s) the link has shown: the sample's or the latest ATTITUDE's."""
+    att = session.telemetry.attitude
+    t_att = float(att.time_boot_ms) / 1000.0 if att is not None else sample_t_s
+    return max(sample_t_s, t_att)
 
 
 def _progress(

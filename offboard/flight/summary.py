@@ -108,3 +108,45 @@ def summarize_flight(
         horizon=cfg.planner.horizon,
         extra=dict(extra or {}),
     )
+
+
+def latency_figures(
+    sample_t_s: np.ndarray | Sequence[float],
+    received_s: np.ndarray | Sequence[float],
+    vehicle_now_t_s: np.ndarray | Sequence[float],
+    modelled_latency_s: np.ndarray | Sequence[float],
+) -> dict[str, Any]:
+    """The latency figures of a live flight, per controlled sample (all (T,)).
+
+    sample_t_s: the sample's vehicle time (time_boot_ms), s. received_s: when it was received,
+    on our monotonic clock, s. vehicle_now_t_s: the newest vehicle time any message had shown
+    by then (ATTITUDE, LOCAL_POSITION_NED), s. modelled_latency_s: the sample-to-command latency
+    the controller modelled at that step (cfg.latency), s.
+
+    - ``sample_age_ms``: how much older than the freshest sample of the flight each sample was
+      on receipt (received - sample time, less its minimum): queueing and jitter on the way to
+      us, p50/p99; the fixed part of the link's delay is not visible from one clock;
+    - ``sample_behind_vehicle_ms``: how far the vehicle's clock had moved past the sample when
+      it was answered (another message already newer), p50/p99;
+    - ``command_latency_s``: the controller's latency at the last step, and its p50 over the
+      flight (sample time to the command acting, measured from the vehicle's response).
+    """
+    t = np.asarray(sample_t_s, dtype=float)
+    rx = np.asarray(received_s, dtype=float)
+    now = np.asarray(vehicle_now_t_s, dtype=float)
+    lat = np.asarray(modelled_latency_s, dtype=float)
+    out: dict[str, Any] = {
+        "sample_age_ms": percentiles_ms(np.empty(0)),
+        "sample_behind_vehicle_ms": percentiles_ms(np.empty(0)),
+        "command_latency_s": None,
+        "command_latency_p50_s": None,
+    }
+    if t.size and rx.size == t.size:
+        offset = rx - t
+        out["sample_age_ms"] = percentiles_ms((offset - np.min(offset)) * 1e3)
+    if t.size and now.size == t.size:
+        out["sample_behind_vehicle_ms"] = percentiles_ms(np.maximum(now - t, 0.0) * 1e3)
+    if lat.size:
+        out["command_latency_s"] = round(float(lat[-1]), 3)
+        out["command_latency_p50_s"] = round(float(np.median(lat)), 3)
+    return out
