@@ -1,0 +1,194 @@
+"""Latency in the core: the command history, the latency measured from the body-rate response,
+the filter and the policy working L ahead, duplicates ignored, the [latency] keys, the
+summary's latency figures, and the fault envelope reached (issue 12 item 10)."""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+import pytest
+
+from offboard.config import Config, ConfigError, LatencyParams, config_from_dict, with_overrides
+from offboard.controller import make_controller
+from offboard.estimation.latency import CommandHistory, LatencyEstimator
+from offboard.flight.summary import latency_figures
+from offboard.interfaces import Observation
+from offboard.model import dynamics
+from offboard.sim.scenarios import SCENARIOS
+from offboard.simulate import simulate
+
+CFG = Config()
+TARGET = np.array([20.0, 0.0, -5.0])
+
+
+def _u(q: float) -> np.ndarray:
+    return np.array([0.5, 0.0, q, 0.0])
+
+
+def test_history_gives_the_command_in_effect_and_its_segments() -> None:
+    h = CommandHistory(_u(0.0), keep_s=10.0)
+    h.add(1.0, _u(1.0))
+    h.add(2.0, _u(2.0))
+    assert h.at(0.5)[2] == 0.0 and h.at(1.0)[2] == 1.0 and h.at(1.99)[2] == 1.0
+    assert h.at(5.0)[2] == 2.0
+    # Over [1.5, 2.5) with the commands acting 0.2 s late: 1.0 until 2.2, then 2.0.
+    segs = h.segments(1.5, 2.5, 0.2)
+    assert [(float(u[2]), round(d, 9)) for u, d in segs] == [(1.0, 0.7), (2.0, 0.3)]
+    # No delay, no change inside: one segment of the command stamped before.
+    assert [(float(u[2]), round(d, 9)) for u, d in h.segments(1.2, 1.7, 0.0)] == [(1.0, 0.5)]
+
+
+def test_history_forgets_old_commands_but_keeps_the_one_still_acting() -> None:
+    h = CommandHistory(_u(0.0), keep_s=1.0)
+    for k in range(1, 101):
+        h.add(0.1 * k, _u(float(k)))
+    assert len(h.changes(-1.0, 100.0)) <= 12
+    assert h.at(10.0)[2] == 100.0
+    assert h.at(9.05)[2] == 90.0
+
+
+def _rate_response(delay_s: float, seconds: float = 6.0, seed: int = 0) -> LatencyEstimator:
+    """Body rates of a first-order rate loop (tau of the model) driven by random commands
+    that act delay_s after their stamp, sampled at 100 Hz with noise, fed to the estimator."""
+    rng = np.random.default_rng(seed)
+    dt, tau = 0.01, CFG.vehicle.rate_time_constant_s
+    est = LatencyEstimator(LatencyParams(), dt, tau)
+    hist = CommandHistory(_u(0.0), keep_s=2.0)
+    fine = 0.001
+    rate = np.zeros(3)
+    q = 0.0
+    for k in range(int(seconds / dt)):
+        t = k * dt
+        for j in range(int(dt / fine)):
+            u = hist.at(t + j * fine - delay_s + 1e-12)
+            rate += (u[1:] - rate) * (1.0 - math.exp(-fine / tau))
+        meas = rate + rng.normal(0.0, 0.005, 3)
+        est.observe(t + dt, meas, hist)
+        if k % 10 == 0:
+            q = float(rng.uniform(-0.4, 0.4))
+        hist.add(t + dt, np.array([0.5, 0.5 * q, q, 0.0]))
+    return est
+
+
+@pytest.mark.parametrize("delay_s", [0.0, 0.06, 0.12, 0.2])
+def test_the_estimator_finds_the_delay_of_the_rate_response(delay_s: float) -> None:
+    est = _rate_response(delay_s)
+    assert est.raw_latency_s == pytest.approx(delay_s, abs=0.011)
+    assert est.latency_s == (0.0 if delay_s < LatencyParams().min_s else est.raw_latency_s)
+
+
+def test_constant_commands_give_no_latency() -> None:
+    """Nothing to measure (a hover, a rate limit held): the shortest candidate, 0."""
+    est = LatencyEstimator(LatencyParams(), 0.01, 0.1)
+    hist = CommandHistory(_u(0.3), keep_s=2.0)
+    rng = np.random.default_rng(2)
+    for k in range(500):
+        est.observe(0.01 * k, np.array([0.0, 0.3, 0.0]) + rng.normal(0, 0.01, 3), hist)
+    assert est.latency_s == 0.0
+
+
+def test_fixed_and_off_modes() -> None:
+    fixed = LatencyEstimator(LatencyParams(mode="fixed", latency_s=0.123), 0.01, 0.1)
+    assert fixed.latency_s == pytest.approx(0.12)
+    off = LatencyEstimator(LatencyParams(mode="off", latency_s=0.2), 0.01, 0.1)
+    assert off.latency_s == 0.0
+    below = LatencyEstimator(LatencyParams(mode="fixed", latency_s=0.02), 0.01, 0.1)
+    assert below.latency_s == 0.0
+
+
+@pytest.mark.parametrize(
+    "table, needle",
+    [
+        ({"mode": "sometimes"}, "latency.mode"),
+        ({"latency_s": -0.1}, "latency.latency_s"),
+        ({"max_s": 0.0}, "latency.max_s"),
+        ({"max_s": 5.0}, "latency.max_s"),
+        ({"latency_s": 0.5, "max_s": 0.3}, "latency.latency_s"),
+        ({"window_s": 0.0}, "latency.window_s"),
+        ({"lag": 1.0}, "latency.lag"),
+    ],
+)
+def test_bad_latency_keys_name_the_key(table: dict, needle: str) -> None:
+    with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
+        config_from_dict({"latency": table})
+
+
+def test_latency_keys_load_from_toml() -> None:
+    cfg = config_from_dict({"latency": {"mode": "fixed", "latency_s": 0.1, "max_s": 0.25}})
+    assert cfg.latency == LatencyParams(mode="fixed", latency_s=0.1, max_s=0.25)
+
+
+@pytest.mark.parametrize("controller", ["improved", "pid"])
+def test_without_latency_measured_mode_flies_as_the_paper_loop(controller: str) -> None:
+    """On a link without latency the measured latency stays below min_s: the commands are
+    bit-identical to mode "off" (which is what keeps the recorded flights replaying)."""
+    on = with_overrides(CFG, controller=controller)
+    off = with_overrides(on, **{"latency.mode": "off"})
+    a = simulate(on, seed=4, duration_s=6.0)
+    b = simulate(off, seed=4, duration_s=6.0)
+    np.testing.assert_array_equal(a.commands, b.commands)
+
+
+def _fly_with_delay(cfg: Config, delay_s: float, seconds: float, seed: int = 0):  # noqa: ANN202
+    """Truth and controller as offboard.simulate, samples delayed by delay_s; the controller."""
+    rng = np.random.default_rng(seed)
+    ctrl = make_controller(cfg, TARGET, seed)
+    dt = cfg.dt_s
+    delay = round(delay_s / dt)
+    x = dynamics.hover_state(np.zeros(3))
+    eta_std = np.sqrt(np.asarray(cfg.noise.measurement_var))
+    queue: deque[tuple[int, Observation]] = deque()
+    cmd = ctrl.hover_command(0.0)
+    for k in range(round(seconds / dt)):
+        eta = rng.standard_normal(6) * eta_std
+        obs = Observation(k * dt, x[0, :3] + eta[:3], x[0, 6:9] + eta[3:], x[0, 9:12].copy())
+        queue.append((k + delay, obs))
+        while queue and queue[0][0] <= k:
+            cmd = ctrl.update(queue.popleft()[1])
+        u = np.array([[cmd.thrust, *cmd.rates_frd_rad_s]])
+        x = dynamics.step(x, u, cfg.vehicle, dt)
+    return ctrl
+
+
+def test_the_controller_measures_the_delay_and_plans_that_far_ahead() -> None:
+    ctrl = _fly_with_delay(CFG, 0.15, 6.0)
+    assert ctrl.latency_s == pytest.approx(0.15, abs=0.021)
+    assert ctrl.latency.samples > 400
+
+
+def test_a_duplicated_sample_is_ignored() -> None:
+    ctrl = make_controller(CFG, TARGET, 0)
+    obs = Observation(0.01, np.zeros(3), np.zeros(3), np.zeros(3))
+    first = ctrl.update(obs)
+    particles = ctrl.filter.particles.copy()
+    again = ctrl.update(Observation(0.01, np.zeros(3), np.zeros(3), np.zeros(3)))
+    assert again is first
+    assert ctrl.rejected_observations == 1 and ctrl.steps == 1
+    np.testing.assert_array_equal(ctrl.filter.particles, particles)
+
+
+def test_the_envelope_scenario_is_reached_with_the_latency_modelled() -> None:
+    """The fault envelope of issue 12 (30 % lost, 200 ms): reached with the latency measured
+    and modelled; the same seed without it is not reached within the scenario's 25 s."""
+    sc = SCENARIOS["envelope"]
+    with_latency = simulate(CFG, sc.target_ned_m, seed=0, duration_s=sc.duration_s, world=sc.world)
+    off = with_overrides(CFG, **{"latency.mode": "off"})
+    without = simulate(off, sc.target_ned_m, seed=0, duration_s=sc.duration_s, world=sc.world)
+    assert with_latency.summary["reached"] is True
+    assert with_latency.summary["final_distance_m"] < 0.5
+    assert without.summary["reached"] is False
+
+
+def test_latency_figures_of_a_flight() -> None:
+    t = np.arange(5) * 0.01
+    received = 100.0 + t + np.array([0.1, 0.1, 0.13, 0.1, 0.12])
+    now = t + np.array([0.0, 0.01, 0.0, 0.0, 0.0])
+    f = latency_figures(t, received, now, [0.0, 0.2, 0.2, 0.21, 0.21])
+    assert f["sample_age_ms"]["p50"] == pytest.approx(0.0, abs=1e-6)
+    assert f["sample_age_ms"]["p99"] == pytest.approx(29.52, abs=0.1)
+    assert f["sample_behind_vehicle_ms"]["p99"] == pytest.approx(9.6, abs=0.1)
+    assert f["command_latency_s"] == 0.21 and f["command_latency_p50_s"] == 0.2
+    empty = latency_figures([], [], [], [])
+    assert empty["command_latency_s"] is None and empty["sample_age_ms"]["p50"] is None
