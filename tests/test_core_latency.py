@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from offboard.config import Config, ConfigError, LatencyParams, config_from_dict, with_overrides
-from offboard.controller import make_controller
+from offboard.controller import OffboardController, make_controller
 from offboard.estimation.latency import CommandHistory, LatencyEstimator
 from offboard.flight.summary import latency_figures
 from offboard.interfaces import Observation
@@ -131,7 +131,9 @@ def test_without_latency_measured_mode_flies_as_the_paper_loop(controller: str) 
     np.testing.assert_array_equal(a.commands, b.commands)
 
 
-def _fly_with_delay(cfg: Config, delay_s: float, seconds: float, seed: int = 0):  # noqa: ANN202
+def _fly_with_delay(
+    cfg: Config, delay_s: float, seconds: float, seed: int = 0
+) -> OffboardController:
     """Truth and controller as offboard.simulate, samples delayed by delay_s; the controller."""
     rng = np.random.default_rng(seed)
     ctrl = make_controller(cfg, TARGET, seed)
