@@ -194,3 +194,13 @@ def test_latency_figures_of_a_flight() -> None:
     assert f["command_latency_s"] == 0.21 and f["command_latency_p50_s"] == 0.2
     empty = latency_figures([], [], [], [])
     assert empty["command_latency_s"] is None and empty["sample_age_ms"]["p50"] is None
+
+
+def test_sample_age_takes_out_a_clock_rate_difference() -> None:
+    """A vehicle clock 1 % slower than ours is a rate, not a growing delay."""
+    t = np.arange(1000) * 0.01
+    jitter = np.where(np.arange(1000) % 50 == 0, 0.02, 0.0)
+    f = latency_figures(t, 5.0 + 1.01 * t + jitter, t, np.zeros(1000))
+    assert f["vehicle_clock_rate_error_ppm"] == pytest.approx(-10000, rel=0.01)
+    assert f["sample_age_ms"]["p50"] < 1.0
+    assert f["sample_age_ms"]["p99"] == pytest.approx(20.0, abs=1.0)

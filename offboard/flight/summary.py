@@ -126,6 +126,8 @@ def latency_figures(
     - ``sample_age_ms``: how much older than the freshest sample of the flight each sample was
       on receipt (received - sample time, less its minimum): queueing and jitter on the way to
       us, p50/p99; the fixed part of the link's delay is not visible from one clock;
+      ``vehicle_clock_rate_error_ppm``: how much faster the vehicle's clock ran than ours
+      (the trend taken out of the ages first);
     - ``sample_behind_vehicle_ms``: how far the vehicle's clock had moved past the sample when
       it was answered (another message already newer), p50/p99;
     - ``command_latency_s``: the controller's latency at the last step, and its p50 over the
@@ -140,9 +142,16 @@ def latency_figures(
         "sample_behind_vehicle_ms": percentiles_ms(np.empty(0)),
         "command_latency_s": None,
         "command_latency_p50_s": None,
+        "vehicle_clock_rate_error_ppm": None,
     }
     if t.size and rx.size == t.size:
         offset = rx - t
+        if t.size >= 10 and np.ptp(t) > 0:
+            # The two clocks need not run at the same rate (a SITL slower than real time):
+            # the offset's linear trend is the rate difference, not a delay.
+            slope, icpt = np.polyfit(t - t[0], offset, 1)
+            offset = offset - (icpt + slope * (t - t[0]))
+            out["vehicle_clock_rate_error_ppm"] = round(float(-slope) * 1e6, 1)
         out["sample_age_ms"] = percentiles_ms((offset - np.min(offset)) * 1e3)
     if t.size and now.size == t.size:
         out["sample_behind_vehicle_ms"] = percentiles_ms(np.maximum(now - t, 0.0) * 1e3)
