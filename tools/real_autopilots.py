@@ -100,7 +100,10 @@ def boot(kind: str, work: Path, speed: float | None) -> sitl._Sitl:
     if kind == "px4":
         v: sitl._Sitl = sitl.Px4Sih(work, speed_factor=speed)
     else:
-        v = sitl.ArduCopterSitl(work, params={"GUID_OPTIONS": 8, "ATC_ANGLE_BOOST": 0}, tcp=True)
+        # PILOT_SPEED_DN 10 cm/s: between legs the vehicle waits in LOITER, where SITL's
+        # throttle input (stick down) would sink it at 2.5 m/s towards the ground.
+        params = {"GUID_OPTIONS": 8, "ATC_ANGLE_BOOST": 0, "PILOT_SPEED_DN": 10}
+        v = sitl.ArduCopterSitl(work, params=params, tcp=True)
     v.wait_ready()  # type: ignore[attr-defined]
     return v
 
