@@ -2,6 +2,7 @@
 
     python tools/real_autopilots.py [--runs 3] [--autopilots px4,arducopter]
         [--controllers improved,pid] [--out docs/real_autopilots.md] [--work DIR]
+    python tools/real_autopilots.py --render RESULTS.json [--out docs/real_autopilots.md]
 
 Boots each SITL once (tests/sitl.py: own process group, free ports, killed by PID), then per
 controller, target and run: a pid leg back to the start point (0, 0, -3) that is not measured,
@@ -104,7 +105,7 @@ def boot(kind: str, work: Path, speed: float | None) -> sitl._Sitl:
         # throttle input (stick down) would sink it at 2.5 m/s towards the ground.
         params = {"GUID_OPTIONS": 8, "ATC_ANGLE_BOOST": 0, "PILOT_SPEED_DN": 10}
         v = sitl.ArduCopterSitl(work, params=params, tcp=True)
-    v.wait_ready()  # type: ignore[attr-defined]
+    v.wait_ready()
     return v
 
 
@@ -221,23 +222,32 @@ def markdown(results: list[dict[str, Any]], out: Path, pngs: list[Path], note: s
         "limit (15 s for 5,0,-3, 25 s for 20,0,-5). Saturated = commands at a thrust or rate "
         "limit. Deadline misses count control periods of the autopilot's telemetry rate "
         "(the profile's `link.telemetry_rate_hz`) without a command. Real time on a machine "
-        "shared with other people's tests: latency and misses carry that load.",
+        "shared with other people's tests: latency and misses carry that load. Start alt = "
+        "the altitude the measured leg started from; step p99 = the controller step's wall "
+        "time; latency = the sample-to-command latency the controller measured and modelled "
+        "at the end of the flight (`command_latency_s`, docs/controllers.md).",
         "",
     ]
     for r in results:
         lines += [
             f"## {r['kind']} (`--profile {r['profile']}`)",
             "",
-            "| controller | target | run | reached | time to target s | final distance m "
-            "| saturated | loop p99 ms | deadline misses | telemetry Hz | non-finite |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "| controller | target | run | start alt m | reached | time to target s "
+            "| final distance m | saturated | loop p99 ms | step p99 ms | latency s "
+            "| deadline misses | telemetry Hz | non-finite |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for s in r["runs"]:
             lat = (s.get("loop_latency_ms") or {}).get("p99")
+            step = (s.get("controller_step_ms") or {}).get("p99")
+            path = s.get("path") or []
+            start_alt = -path[0][3] if path else None
             lines.append(
-                f"| {s['controller']} | {s['target']} | {s['run']} | {s.get('reached')} | "
+                f"| {s['controller']} | {s['target']} | {s['run']} | {fmt(start_alt)} | "
+                f"{s.get('reached')} | "
                 f"{fmt(s.get('time_to_target_s'))} | {fmt(s.get('final_distance_m'))} | "
-                f"{fmt(s.get('saturated_fraction'), 3)} | {fmt(lat)} | "
+                f"{fmt(s.get('saturated_fraction'), 3)} | {fmt(lat)} | {fmt(step)} | "
+                f"{fmt(s.get('command_latency_s'))} | "
                 f"{s.get('deadline_misses')} | {fmt(s.get('telemetry_rate_hz'), 1)} | "
                 f"{s.get('nan_commands')} |"
             )
@@ -288,7 +298,20 @@ def main() -> int:
         metavar="RESULTS.json",
         help="keep the results of the autopilots not flown now from an earlier run's results.json",
     )
+    p.add_argument(
+        "--render",
+        metavar="RESULTS.json",
+        help="fly nothing: write --out (tables and plots) from an earlier run's results.json",
+    )
     args = p.parse_args()
+    if args.render:
+        out = Path(args.out)
+        results = json.loads(Path(args.render).read_text())
+        pngs = [png for r in results for png in plot(r, out.parent)]
+        note = f"{Path(args.render).parent.name} (rendered from {args.render})"
+        out.write_text(markdown(results, out, pngs, note), encoding="utf-8")
+        print(f"wrote {out} and {len(pngs)} plots")
+        return 0
     args.controllers = args.controllers.split(",")
     kinds = args.autopilots.split(",")
     for k in kinds:
