@@ -103,7 +103,7 @@ def boot(kind: str, work: Path, speed: float | None) -> sitl._Sitl:
     else:
         # PILOT_SPEED_DN 10 cm/s: between legs the vehicle waits in LOITER, where SITL's
         # throttle input (stick down) would sink it at 2.5 m/s towards the ground.
-        params = {"GUID_OPTIONS": 8, "ATC_ANGLE_BOOST": 0, "PILOT_SPEED_DN": 10}
+        params: dict[str, float] = {"GUID_OPTIONS": 8, "ATC_ANGLE_BOOST": 0, "PILOT_SPEED_DN": 10}
         v = sitl.ArduCopterSitl(work, params=params, tcp=True)
     v.wait_ready()
     return v
