@@ -333,6 +333,8 @@ def test_a_flight_survives_the_vehicle_changing_source_port(tmp_path: Path) -> N
             "-m",
             "offboard",
             "fly",
+            "--target",
+            "20,0,-5",
             "--connect",
             f"udpin:127.0.0.1:{port}",
             "--log",

@@ -369,6 +369,8 @@ def test_signed_flight_survives_forged_far_future_heartbeats(tmp_path: Path) -> 
             "-m",
             "offboard",
             "fly",
+            "--target",
+            "20,0,-5",
             "--connect",
             f"udpin:127.0.0.1:{port}",
             "--log",

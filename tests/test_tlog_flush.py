@@ -116,6 +116,8 @@ def test_kill_9_mid_flight_loses_less_than_a_quarter_second_of_tlog(tmp_path: Pa
             "-m",
             "offboard",
             "fly",
+            "--target",
+            "20,0,-5",
             "--connect",
             f"udpin:127.0.0.1:{port}",
             "--log",
