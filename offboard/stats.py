@@ -18,7 +18,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import stats
 
 CONFIDENCE = 0.95
 SIGNIFICANCE = 0.05
@@ -32,6 +31,8 @@ def reached_interval(reached: int, flights: int, confidence: float = CONFIDENCE)
 
     No flights: [0, 1] (nothing is known).
     """
+    from scipy import stats  # 0.8 s to import: only where a figure is computed
+
     if flights < 0 or not 0 <= reached <= max(flights, 0):
         raise ValueError(f"need 0 <= reached <= flights, got {reached} of {flights}")
     if flights == 0:
@@ -48,6 +49,8 @@ def mean_interval(
 ) -> list[float] | None:
     """Bootstrap (BCa) interval [low, high] of the mean of values, resampled with a generator
     seeded by ``seed``. Equal values: [v, v]; fewer than 2 values: None (no interval)."""
+    from scipy import stats  # 0.8 s to import: only where a figure is computed
+
     x = np.asarray(values, dtype=float)
     if x.size < 2 or not np.all(np.isfinite(x)):
         return None
@@ -113,6 +116,8 @@ def paired_wilcoxon(a: Sequence[float] | np.ndarray, b: Sequence[float] | np.nda
 
     Every difference zero (or no pairs): p = 1, nothing to tell apart.
     """
+    from scipy import stats  # 0.8 s to import: only where a figure is computed
+
     x, y = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if x.shape != y.shape or x.ndim != 1:
         raise ValueError(f"paired samples need equal 1-D shapes, got {x.shape} and {y.shape}")

@@ -29,8 +29,6 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
-from scipy import optimize
-from scipy.stats import qmc
 
 from offboard.compare import Executor, Flight, FlightRunner, FlightTask, Progress
 from offboard.config import Config, to_toml, with_overrides
@@ -190,6 +188,8 @@ def tune(
     progress: Progress | None = None,
 ) -> TuneResult:
     """Search SPACES[controller] on the tuning seeds; the best config and every candidate."""
+    from scipy import optimize  # scipy is slow to import: only when a search runs
+
     if controller not in SPACES:
         raise ValueError(f"cannot tune {controller!r} (tunable: {', '.join(TUNABLE)})")
     check_tuning_seeds(seeds)
@@ -274,6 +274,8 @@ def _initial_population(
     space: Sequence[Parameter], base: Config, size: int, search_seed: int
 ) -> np.ndarray:
     """(size, dims): the base configuration first, then a seeded Latin hypercube."""
+    from scipy.stats import qmc
+
     lo = np.array([p.bounds()[0] for p in space])
     hi = np.array([p.bounds()[1] for p in space])
     lhs = qmc.LatinHypercube(d=len(space), rng=np.random.default_rng(search_seed))
