@@ -208,6 +208,9 @@ class Config:
             raise ConfigError(f"filter.particles must be at least 1, got {f.particles}")
         if pl.horizon < 1:
             raise ConfigError(f"planner.horizon must be at least 1, got {pl.horizon}")
+        from offboard import resources  # imports this module: loaded only once Config is used
+
+        resources.check_controller(self)  # refuse a controller that would not fit in memory
         for name, scheme in (
             ("filter.resampling", f.resampling),
             ("planner.resampling", pl.resampling),
@@ -282,16 +285,26 @@ def _check_positive(name: str, value: float, allow_inf: bool = False) -> None:
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
-    """A TOML file as nested dicts; raises ConfigError with a one-line reason."""
+    """A TOML file as nested dicts; raises ConfigError with a one-line reason.
+
+    The file must be a regular file (not a FIFO, device or directory) of at most
+    ``resources.MAX_TEXT_INPUT_BYTES``; a document nested too deeply for the parser is refused.
+    """
+    from offboard import resources
+
     p = Path(path)
     try:
-        data = tomllib.loads(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise ConfigError(f"config file not found: {p}") from None
-    except (OSError, UnicodeDecodeError) as exc:
+        raw = resources.read_input_bytes(p, "config file", resources.MAX_TEXT_INPUT_BYTES)
+    except resources.InputFileError as exc:
+        raise ConfigError(f"config file {exc}") from None
+    try:
+        data = tomllib.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
         raise ConfigError(f"cannot read config file {p}: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"config file {p} is not valid TOML: {exc}") from None
+    except RecursionError:
+        raise ConfigError(f"config file {p} is not valid TOML: nested too deeply") from None
     return data
 
 

@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from offboard import resources
 from offboard.config import PAPER_TARGET_NED_M, Config
 from offboard.controller import make_controller
 from offboard.flight.summary import summarize_flight
@@ -75,8 +76,17 @@ def simulate(
     truth draws the same numbers in the same order whatever the controller does, so every
     controller meets the same noise, gusts and lost samples for a seed.
     ``keep_plans`` lists step indices whose full Plan (predicted particles) is kept.
+    The time series are held in memory: a flight whose estimate
+    (``offboard.resources.simulate_bytes``) exceeds the memory limit raises ResourceLimitError
+    before anything is allocated.
     """
     world = world or World()
+    steps = resources.simulate_steps(cfg, duration_s)
+    resources.check_memory(
+        resources.simulate_bytes(cfg, duration_s),
+        f"a headless flight of {duration_s:g} s ({steps:.4g} steps of {cfg.dt_s:g} s, "
+        f"{cfg.filter.particles} particles)",
+    )
     truth_seq, ctrl_seq = np.random.SeedSequence(seed).spawn(2)
     truth_rng = np.random.default_rng(truth_seq)
     target = np.asarray(target_ned_m, dtype=float)
@@ -84,7 +94,6 @@ def simulate(
     v_true = dataclasses.replace(cfg.vehicle, mass_kg=cfg.vehicle.mass_kg * world.mass_factor)
     drag_over_m = np.asarray(v_true.drag_n_s_m) / v_true.mass_kg
     dt = cfg.dt_s
-    steps = round(duration_s / dt)
     delay = round(world.latency_s / dt)
     air = Wind(world.wind_ned_m_s, world.gust_std_m_s, world.gust_time_constant_s, dt, truth_rng)
     xi_std = np.sqrt(np.asarray(cfg.noise.process_var))

@@ -1,7 +1,11 @@
 """The ``offboard`` command: fly | demo | simulate | replay | bench | compare | tune | identify.
 
 Each subcommand lives in its own module of this package exposing ``add_arguments(parser)`` and
-``run(args) -> int``; this module only dispatches. Usage errors are one line on stderr, exit 2.
+``run(args) -> int``; this module only dispatches. Usage errors are one line on stderr, exit 2;
+so are a configuration or an input file that cannot be used, and a run whose estimated memory
+exceeds ``--max-memory-gb`` (every command takes it; ``offboard.resources``). Anything else that
+escapes a command is a bug: one line, exit 70 (``internal_error``; ``OFFBOARD_DEBUG=1`` prints
+the traceback too).
 """
 
 from __future__ import annotations
@@ -10,11 +14,14 @@ from offboard.platform_info import pin_blas_environment
 
 pin_blas_environment()  # one BLAS thread, set before numpy loads (the controller pins it too)
 
+import argparse  # noqa: E402
 import importlib  # noqa: E402
+import os  # noqa: E402
 import sys  # noqa: E402
+import traceback  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 
-from offboard import __version__  # noqa: E402
+from offboard import __version__, resources  # noqa: E402
 from offboard.cli.args import (  # noqa: E402
     OneLineParser,
     UsageError,
@@ -22,8 +29,21 @@ from offboard.cli.args import (  # noqa: E402
     positive_float,
     positive_int,
 )
+from offboard.config import ConfigError  # noqa: E402
 
-__all__ = ["COMMANDS", "UsageError", "main", "parse_vec3", "positive_float", "positive_int"]
+__all__ = [
+    "COMMANDS",
+    "EXIT_INTERNAL_ERROR",
+    "UsageError",
+    "internal_error",
+    "main",
+    "parse_vec3",
+    "positive_float",
+    "positive_int",
+]
+
+EXIT_INTERNAL_ERROR = 70  # EX_SOFTWARE: a bug, not an input
+DEBUG_ENV = "OFFBOARD_DEBUG"
 
 COMMANDS: dict[str, str] = {
     "simulate": "fly the controller core headless against the model",
@@ -45,24 +65,68 @@ def build_parser() -> OneLineParser:
         p = sub.add_parser(name, help=help_text, description=help_text)
         module = importlib.import_module(f"offboard.cli.{name}")
         module.add_arguments(p)
+        p.add_argument(
+            resources.FLAG_MAX_MEMORY_GB,
+            type=_memory_gb,
+            metavar="GB",
+            help="refuse a run whose estimated memory exceeds GB (default: half this machine's "
+            f"RAM, or ${resources.ENV_MAX_MEMORY_GB})",
+        )
         p.set_defaults(_run=module.run)
     return parser
 
 
+def _memory_gb(text: str) -> float:
+    try:
+        return resources.parse_memory_gb(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def internal_error(prog: str, exc: BaseException) -> int:
+    """The last resort of an entry point: one line naming the exception (its traceback too
+    when OFFBOARD_DEBUG is set to anything but 0), exit 70."""
+    if os.environ.get(DEBUG_ENV, "0") not in ("", "0"):
+        traceback.print_exception(exc, file=sys.stderr)
+    msg = " ".join(str(exc).split())[:300]
+    sys.stderr.write(
+        f"{prog}: internal error: {type(exc).__name__}: {msg} "
+        f"(please report; run with {DEBUG_ENV}=1 for the traceback)\n"
+    )
+    return EXIT_INTERNAL_ERROR
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 130
+    except (SystemExit, GeneratorExit):
+        raise
+    except Exception as exc:  # the documented last resort
+        return internal_error("offboard", exc)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.command is None:
         parser.print_help(sys.stderr)
         return 2
+    saved = os.environ.get(resources.ENV_MAX_MEMORY_GB)
+    if getattr(args, "max_memory_gb", None) is not None:
+        resources.set_memory_limit_gb(args.max_memory_gb)  # also for the workers it starts
     try:
         return int(args._run(args))
-    except UsageError as exc:
+    except (UsageError, ConfigError, resources.InputFileError) as exc:
         sys.stderr.write(f"offboard {args.command}: error: {exc}\n")
         return 2
-    except KeyboardInterrupt:
-        sys.stderr.write("interrupted\n")
-        return 130
+    finally:
+        if saved is None:
+            os.environ.pop(resources.ENV_MAX_MEMORY_GB, None)
+        else:
+            os.environ[resources.ENV_MAX_MEMORY_GB] = saved
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -1,0 +1,250 @@
+"""Bounded resources: memory estimated before it is allocated, input files that are files.
+
+One memory limit for every command (``memory_limit_bytes``): ``--max-memory-gb`` (which sets
+``OFFBOARD_MAX_MEMORY_GB`` for this process and its workers), else that variable, else half
+the machine's RAM (``/proc/meminfo`` MemTotal, else ``os.sysconf``). The estimates are linear
+models fitted with tracemalloc (peak Python/numpy allocations, bytes) and rounded up:
+
+- ``controller_bytes(cfg)``: the filter's particles (M, 12) and their scratch, plus the
+  planner's rollouts (N_P + 1, 12, M) with their inputs, noise and ancestry (paper, improved;
+  the PID plans nothing). Measured 360 (paper), 263 (improved) bytes per particle-step and 628
+  bytes per filter particle; the model says 360, 264 and 640.
+- ``simulate_bytes(cfg, duration_s)``: the controller plus the time series a headless flight
+  records, 36 float64 per truth step of dt_s and the step time of each controller run.
+- ``tlog_bytes(size, replay)``: scanning a tlog of ``size`` bytes (the bytes themselves, the
+  record walk and the index: 5.1 bytes per file byte measured, 16 assumed: the smallest
+  records are the worst case), and replaying it (rows, samples, commands: 12-14 measured, 32
+  assumed).
+
+``check_memory`` refuses above the limit with a ``ResourceLimitError`` (a ``ConfigError``, so
+every command reports it as one line and exit 2) that names the figure and the flag lifting it.
+``Config`` calls it for the controller on construction, so every command that builds a
+controller (simulate, replay, fly, demo, compare, tune, bench, identify) is covered there.
+
+``read_input_bytes`` reads a file input (tlog, TOML, run.json) only when it is a regular file
+(a FIFO, a device such as /dev/zero, a directory or a socket is refused without blocking) and
+no larger than a bound; ``InputFileError`` carries the one-line reason.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import stat
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from offboard.config import ConfigError
+
+if TYPE_CHECKING:
+    from offboard.config import Config
+
+GB = 1e9
+ENV_MAX_MEMORY_GB = "OFFBOARD_MAX_MEMORY_GB"
+FLAG_MAX_MEMORY_GB = "--max-memory-gb"
+DEFAULT_RAM_FRACTION = 0.5
+MAX_MEMORY_GB_CEILING = 1e6
+"""The largest limit accepted (1 PB): estimates stay far inside int64 below it."""
+
+FILTER_FLOATS_PER_PARTICLE = 80
+PLANNER_FLOATS_PER_PARTICLE_STEP = {"paper": 45, "improved": 33, "pid": 0}
+SIMULATE_BYTES_PER_STEP = 8 * 36
+SIMULATE_BYTES_PER_CONTROL_STEP = 32  # one Python float in a list
+SCAN_BYTES_PER_FILE_BYTE = 16
+REPLAY_BYTES_PER_FILE_BYTE = 32
+MAX_TEXT_INPUT_BYTES = 16 * 2**20
+"""TOML and run.json files larger than this (16 MiB) are refused: ours are a few kB."""
+
+
+class ResourceLimitError(ConfigError):
+    """A run whose estimated memory exceeds the limit; the message names both and the flag."""
+
+
+class InputFileError(ValueError):
+    """A file input that cannot be used (missing, not a regular file, too large, unreadable)."""
+
+
+_machine_bytes: int | None = None
+
+
+def machine_memory_bytes() -> int:
+    """This machine's RAM, bytes (/proc/meminfo MemTotal, else os.sysconf; 0 if unknown)."""
+    global _machine_bytes
+    if _machine_bytes is None:
+        _machine_bytes = _read_machine_memory()
+    return _machine_bytes
+
+
+def _read_machine_memory() -> int:
+    try:
+        with open("/proc/meminfo", encoding="ascii", errors="replace") as fh:
+            for line in fh:
+                if line.startswith("MemTotal:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        pass
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (OSError, ValueError, AttributeError):
+        return 0
+
+
+def parse_memory_gb(text: str) -> float:
+    """A memory limit in GB (1e9 bytes): a finite number in (0, 1e6]; ValueError otherwise."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        raise ValueError(f"expected a number of GB, got {text!r}") from None
+    if not (math.isfinite(value) and 0 < value <= MAX_MEMORY_GB_CEILING):
+        raise ValueError(f"expected a number of GB in (0, {MAX_MEMORY_GB_CEILING:g}], got {text!r}")
+    return value
+
+
+def set_memory_limit_gb(gb: float) -> None:
+    """Set the limit of this process and of the processes it starts (--max-memory-gb)."""
+    os.environ[ENV_MAX_MEMORY_GB] = repr(parse_memory_gb(repr(gb)))
+
+
+def memory_limit_bytes() -> tuple[float, str]:
+    """(limit in bytes, where it comes from, worded for an error message)."""
+    text = os.environ.get(ENV_MAX_MEMORY_GB)
+    if text:
+        try:
+            return parse_memory_gb(text) * GB, f"{ENV_MAX_MEMORY_GB}={text}"
+        except ValueError:
+            pass  # a bad value falls back to the default (the flag checks its own)
+    ram = machine_memory_bytes()
+    if ram <= 0:
+        return 8 * GB, "the default 8 GB (this machine's RAM is unknown)"
+    return DEFAULT_RAM_FRACTION * ram, f"half this machine's {ram / GB:.1f} GB"
+
+
+def controller_bytes(cfg: Config) -> int:
+    """Peak memory of the controller of ``cfg``, bytes: the filter's M particles and the
+    planner's rollouts of M particles over N_P + 1 steps (none for the PID)."""
+    m = int(cfg.filter.particles)
+    n = int(cfg.planner.horizon)
+    per_step = PLANNER_FLOATS_PER_PARTICLE_STEP.get(cfg.controller, 45)
+    return 8 * m * (FILTER_FLOATS_PER_PARTICLE + per_step * (n + 1))
+
+
+def simulate_steps(cfg: Config, duration_s: float) -> int:
+    """Truth steps of dt_s a headless flight of duration_s takes (``round``, as simulate)."""
+    return round(duration_s / cfg.dt_s) if math.isfinite(duration_s / cfg.dt_s) else 2**63
+
+
+def simulate_bytes(cfg: Config, duration_s: float) -> int:
+    """Peak memory of ``offboard.simulate.simulate`` for ``duration_s`` s, bytes."""
+    steps = simulate_steps(cfg, duration_s)
+    series = steps * (SIMULATE_BYTES_PER_STEP + SIMULATE_BYTES_PER_CONTROL_STEP)
+    return controller_bytes(cfg) + series
+
+
+def tlog_bytes(file_size: int, replay: bool) -> int:
+    """Peak memory of scanning (replay False) or replaying a tlog of ``file_size`` bytes."""
+    per = REPLAY_BYTES_PER_FILE_BYTE if replay else SCAN_BYTES_PER_FILE_BYTE
+    return per * int(file_size)
+
+
+def check_memory(need_bytes: int, what: str) -> None:
+    """ResourceLimitError when ``need_bytes`` exceeds the limit; ``what`` says what needs it,
+    e.g. "filter.particles = 10000000, planner.horizon = 40 (improved)"."""
+    limit, source = memory_limit_bytes()
+    if need_bytes <= limit:
+        return
+    raise ResourceLimitError(
+        f"{what} needs about {_gb(need_bytes)} of memory, over the limit of {_gb(limit)} "
+        f"({source}); lower it, or raise the limit with {FLAG_MAX_MEMORY_GB} GB"
+    )
+
+
+def check_controller(cfg: Config) -> None:
+    """ResourceLimitError when the controller of ``cfg`` would not fit (see check_memory)."""
+    sizes = f"filter.particles = {cfg.filter.particles}"
+    if PLANNER_FLOATS_PER_PARTICLE_STEP.get(cfg.controller, 1):
+        sizes += f", planner.horizon = {cfg.planner.horizon}"
+    check_memory(controller_bytes(cfg), f"the {cfg.controller} controller with {sizes}")
+
+
+def _gb(n: float) -> str:
+    if n >= 1e6 * GB:
+        return f"{n / GB:.3g} GB"
+    return f"{n / GB:.1f} GB" if n >= 0.1 * GB else f"{n / GB:.3f} GB"
+
+
+# --- file inputs ---------------------------------------------------------------------------------
+
+_KINDS = (
+    (stat.S_ISDIR, "a directory"),
+    (stat.S_ISFIFO, "a FIFO (named pipe)"),
+    (stat.S_ISCHR, "a character device"),
+    (stat.S_ISBLK, "a block device"),
+    (stat.S_ISSOCK, "a socket"),
+)
+
+
+def file_kind(mode: int) -> str:
+    """What a non-regular file is, in words ("a FIFO (named pipe)")."""
+    return next((word for test, word in _KINDS if test(mode)), "not a regular file")
+
+
+def read_input_bytes(path: str | Path, what: str, max_bytes: int | None = None) -> bytes:
+    """The bytes of a regular file no larger than ``max_bytes``; InputFileError otherwise.
+
+    Opened without blocking (a FIFO would block an ordinary open) and checked with fstat, so a
+    symlink to /dev/zero or a FIFO is refused before anything is read. ``what`` names the
+    input in the message ("tlog", "config file").
+    """
+    p = Path(path)
+    try:
+        fd = os.open(p, os.O_RDONLY | getattr(os, "O_NONBLOCK", 0))
+    except FileNotFoundError:
+        raise InputFileError(f"{p}: no such file") from None
+    except IsADirectoryError:
+        raise InputFileError(f"{p}: is a directory, not a {what}") from None
+    except OSError as exc:
+        raise InputFileError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise InputFileError(f"{p}: is {file_kind(st.st_mode)}, not a {what}")
+        if max_bytes is not None and st.st_size > max_bytes:
+            raise InputFileError(
+                f"{p}: {st.st_size} bytes, larger than the {max_bytes} bytes a {what} may have"
+            )
+        limit = st.st_size if max_bytes is None else max_bytes
+        with os.fdopen(fd, "rb", closefd=True) as fh:
+            fd = -1
+            data = fh.read(limit + 1)  # a file that grows while read is cut at the bound
+    except OSError as exc:
+        raise InputFileError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    finally:
+        if fd >= 0:
+            os.close(fd)
+    if max_bytes is not None and len(data) > max_bytes:
+        raise InputFileError(f"{p}: larger than the {max_bytes} bytes a {what} may have")
+    return data
+
+
+def input_size(path: str | Path) -> int | None:
+    """The size of a regular file, bytes; None when it is not one (or cannot be stat'ed)."""
+    try:
+        st = os.stat(path)
+    except (OSError, ValueError):
+        return None
+    return st.st_size if stat.S_ISREG(st.st_mode) else None
+
+
+def read_tlog_input(path: str | Path, replay: bool, what: str = "tlog file") -> bytes:
+    """A tlog's bytes, refused (one line) when scanning (replay False) or replaying it would
+    exceed the memory limit: its size is checked before it is read."""
+    size = input_size(path)
+    if size is not None:
+        try:
+            check_memory(
+                tlog_bytes(size, replay),
+                f"{'replaying' if replay else 'scanning'} {path} ({size} bytes)",
+            )
+        except ResourceLimitError as exc:
+            raise InputFileError(str(exc)) from None
+    return read_input_bytes(path, what)
