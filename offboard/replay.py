@@ -28,6 +28,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from offboard import resources
 from offboard.config import (
     Config,
     ConfigError,
@@ -80,16 +81,14 @@ class Scan:
         return self.index.count / self.elapsed_s if self.elapsed_s > 0 else float("inf")
 
 
-def read_tlog_bytes(path: Path) -> bytes:
-    """The file's bytes; ReplayInputError (one line) when it cannot be read or is empty."""
+def read_tlog_bytes(path: Path, replay: bool = True) -> bytes:
+    """The file's bytes; ReplayInputError (one line) when it is not a regular file (a FIFO,
+    /dev/zero, a directory), cannot be read, is empty, or is too large to scan (replay False)
+    or replay within the memory limit (``offboard.resources.read_tlog_input``)."""
     try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise ReplayInputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ReplayInputError(f"{path}: is a directory, not a tlog file") from None
-    except OSError as exc:
-        raise ReplayInputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        data = resources.read_tlog_input(path, replay)
+    except (resources.InputFileError, resources.ResourceLimitError) as exc:
+        raise ReplayInputError(str(exc)) from None
     if not data:
         raise ReplayInputError(f"{path}: empty file")
     return data
@@ -262,24 +261,35 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
     seed = 0
     target: tuple[float, float, float] | None = None
     own = (convert.OWN_SYSTEM_ID, convert.OWN_COMPONENT_ID)
+    unusable: str | None = None
     if run is not None:
         try:
             rec = RunRecord.from_json(run, own)
             cfg, seed, target = rec.config, rec.seed, rec.target_ned_m
             own = (rec.source_system, rec.source_component)
             origin = "run.json"
-        except RunRecordError as exc:
-            notes.append(f"run.json beside the log is unusable ({exc}); using the banner/flags")
+        except RunRecordError as exc:  # treated as no setup recorded, said in one line
+            unusable = " ".join(str(exc).split())
             run = None
-    if run is None and banner is not None:
-        parsed = parse_banner(banner)
-        if parsed is not None:
-            seed, target = parsed
-            origin = "banner"
-            notes.append(
-                "no run.json beside the log: seed and target from its banner, "
-                "configuration from --config or the defaults"
-            )
+    parsed = parse_banner(banner) if run is None and banner is not None else None
+    if parsed is not None:
+        seed, target = parsed
+        origin = "banner"
+    if unusable is not None:
+        rest = (
+            "seed and target from its banner"
+            if parsed is not None
+            else "seed and target from flags/defaults"
+        )
+        notes.append(
+            f"run.json beside the log is unusable ({unusable}): no setup recorded; "
+            f"{rest}, configuration from --config or the defaults"
+        )
+    elif parsed is not None:
+        notes.append(
+            "no run.json beside the log: seed and target from its banner, "
+            "configuration from --config or the defaults"
+        )
     try:
         if args.config:
             cfg = load_config(args.config)

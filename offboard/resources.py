@@ -146,24 +146,28 @@ def tlog_bytes(file_size: int, replay: bool) -> int:
     return per * int(file_size)
 
 
-def check_memory(need_bytes: int, what: str) -> None:
+def check_memory(need_bytes: int, what: str, remedy: str = "") -> None:
     """ResourceLimitError when ``need_bytes`` exceeds the limit; ``what`` says what needs it,
-    e.g. "filter.particles = 10000000, planner.horizon = 40 (improved)"."""
+    e.g. "the improved controller with filter.particles = 10000000", ``remedy`` what else
+    would help ("lower filter.particles")."""
     limit, source = memory_limit_bytes()
     if need_bytes <= limit:
         return
     raise ResourceLimitError(
         f"{what} needs about {_gb(need_bytes)} of memory, over the limit of {_gb(limit)} "
-        f"({source}); lower it, or raise the limit with {FLAG_MAX_MEMORY_GB} GB"
+        f"({source}); {remedy + ', or ' if remedy else ''}raise the limit with "
+        f"{FLAG_MAX_MEMORY_GB} GB"
     )
 
 
 def check_controller(cfg: Config) -> None:
     """ResourceLimitError when the controller of ``cfg`` would not fit (see check_memory)."""
     sizes = f"filter.particles = {cfg.filter.particles}"
+    lower = "lower filter.particles"
     if PLANNER_FLOATS_PER_PARTICLE_STEP.get(cfg.controller, 1):
         sizes += f", planner.horizon = {cfg.planner.horizon}"
-    check_memory(controller_bytes(cfg), f"the {cfg.controller} controller with {sizes}")
+        lower += " or planner.horizon"
+    check_memory(controller_bytes(cfg), f"the {cfg.controller} controller with {sizes}", lower)
 
 
 def _gb(n: float) -> str:
@@ -236,15 +240,13 @@ def input_size(path: str | Path) -> int | None:
 
 
 def read_tlog_input(path: str | Path, replay: bool, what: str = "tlog file") -> bytes:
-    """A tlog's bytes, refused (one line) when scanning (replay False) or replaying it would
-    exceed the memory limit: its size is checked before it is read."""
+    """A tlog's bytes: InputFileError as ``read_input_bytes``, and ResourceLimitError when
+    scanning (replay False) or replaying it would exceed the memory limit (its size is checked
+    before anything is read)."""
     size = input_size(path)
     if size is not None:
-        try:
-            check_memory(
-                tlog_bytes(size, replay),
-                f"{'replaying' if replay else 'scanning'} {path} ({size} bytes)",
-            )
-        except ResourceLimitError as exc:
-            raise InputFileError(str(exc)) from None
+        check_memory(
+            tlog_bytes(size, replay),
+            f"{'replaying' if replay else 'scanning'} {path} ({size / GB:.3g} GB)",
+        )
     return read_input_bytes(path, what)

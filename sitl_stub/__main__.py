@@ -10,6 +10,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from offboard import resources
 from offboard.cli.args import (
     OneLineParser,
     integer,
@@ -207,6 +208,13 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(flag, type=kind, metavar=metavar, help=text)
     for flag, text in _switches():
         p.add_argument(flag, action="store_true", help=text)
+    p.add_argument(
+        resources.FLAG_MAX_MEMORY_GB,
+        type=_memory_gb,
+        metavar="GB",
+        help="refuse a --replay log or --config whose estimated memory exceeds GB "
+        f"(default: half this machine's RAM, or ${resources.ENV_MAX_MEMORY_GB})",
+    )
     sign = p.add_mutually_exclusive_group()
     sign.add_argument(
         "--signing-key", type=Path, metavar="FILE", help="MAVLink 2 signing key file (32 raw bytes)"
@@ -221,16 +229,16 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, ServerO
     cfg = Config()
     if args.config is not None:
         cfg = load_config(args.config)
+    if args.seed < 0:
+        raise ValueError(f"--seed must be a non-negative integer, got {args.seed}")
     if args.rate_hz > args.physics_hz:
         raise ValueError(f"--rate-hz {args.rate_hz:g} exceeds --physics-hz {args.physics_hz:g}")
     key = None
     if args.signing_key is not None:
-        try:
-            key = args.signing_key.read_bytes()
-        except OSError as exc:
-            raise ValueError(
-                f"cannot read signing key {args.signing_key}: {exc.strerror}"
-            ) from None
+        try:  # a regular file (a FIFO would block), read no further than 33 bytes
+            key = resources.read_input_bytes(args.signing_key, "signing key file", 1024)
+        except resources.InputFileError as exc:
+            raise ValueError(f"cannot read signing key {exc}") from None
         if len(key) != 32:
             raise ValueError(f"signing key {args.signing_key} must be 32 bytes, got {len(key)}")
     elif args.signing_passphrase is not None:
@@ -289,8 +297,33 @@ def _check_params(vopts: VehicleOptions, sets: list[tuple[str, float]]) -> None:
     vopts.initial_params = tuple(sets)
 
 
+def _memory_gb(text: str) -> float:
+    try:
+        return resources.parse_memory_gb(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    """The entry point: exit 0 done, 1 socket or run-time problem, 2 bad input, 70 a bug
+    (one line, ``offboard.cli.internal_error``), 130 interrupted."""
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:
+        sys.stderr.write("interrupted\n")
+        return 130
+    except (SystemExit, GeneratorExit):
+        raise
+    except Exception as exc:  # the documented last resort
+        from offboard.cli import internal_error
+
+        return internal_error(PROG, exc)
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args = build_parser().parse_args(argv)
+    if args.max_memory_gb is not None:
+        resources.set_memory_limit_gb(args.max_memory_gb)
     if args.replay is not None:
         from sitl_stub.replay import run_replay
 

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from offboard import resources
 from offboard.link import tlog_scan
 from offboard.protocol import ids, tlog
 from sitl_stub.endpoint import Address, ConnectError, UdpEndpoint
@@ -182,10 +183,13 @@ def run_replay(
     """The --replay entry point: 0 played, 1 socket problem, 2 bad input."""
     import sys
 
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        sys.stderr.write(f"sitl-stub: error: cannot read {path}: {exc.strerror or exc}\n")
+    try:  # a regular file, small enough to index within the memory limit
+        data = resources.read_tlog_input(path, replay=False)
+    except resources.InputFileError as exc:
+        sys.stderr.write(f"sitl-stub: error: cannot read {exc}\n")
+        return 2
+    except resources.ResourceLimitError as exc:
+        sys.stderr.write(f"sitl-stub: error: {exc}\n")
         return 2
     try:
         plist = playlist(data, system_id, speed, str(path))

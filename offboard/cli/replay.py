@@ -200,6 +200,16 @@ def run(args: argparse.Namespace) -> int:
         )
         sys.stderr.write(f"offboard replay: error: {msg}\n")
         return EXIT_BAD_INPUT
+    if ours and not any(s.controlled for s in samples):
+        msg = (
+            f"{path}: {log.own_setpoints} setpoints from us but the controller answered no "
+            "sample in OFFBOARD (the vehicle was lost or never switched): nothing to replay"
+        )
+        sys.stderr.write(f"offboard replay: error: {msg}\n")
+        if args.json:
+            report["error"] = msg
+            _finish(args, report, EXIT_BAD_INPUT)
+        return EXIT_BAD_INPUT
     n, e, d = setup.target_ned_m or (float(x) for x in samples[0].obs.pos_ned_m)
     target = (n, e, d)
     warnings = report["warnings"]

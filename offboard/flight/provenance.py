@@ -11,6 +11,7 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import os
 import re
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,8 @@ from offboard.platform_info import fingerprint
 Vec3 = tuple[float, float, float]
 PROGRAM = "offboard fly"
 RUN_JSON = "run.json"
+UNUSABLE = "_unusable"
+"""The key find_run_json puts the reason under when a run.json is there but cannot be read."""
 _BANNER = re.compile(r"^offboard \S+ seed=(-?\d+) target=([-+0-9.eE]+),([-+0-9.eE]+),([-+0-9.eE]+)")
 
 
@@ -99,30 +102,66 @@ class RunRecord:
 
     @classmethod
     def from_json(cls, run: dict[str, Any], default_ids: tuple[int, int]) -> RunRecord:
-        """The record of a parsed run.json; RunRecordError names what is wrong."""
+        """The record of a parsed run.json; RunRecordError (one line) names what is wrong.
+
+        Strict: seed a non-negative integer, target_ned_m three finite numbers, source ids
+        integers 0..255 (absent: ``default_ids``), config a table of the --config schema whose
+        controller fits in memory. Nothing else is raised, whatever the JSON holds.
+        """
+        if not isinstance(run, dict):
+            raise RunRecordError(f"run.json must hold an object, got {type(run).__name__}")
+        if UNUSABLE in run:
+            raise RunRecordError(str(run[UNUSABLE]))
+        raw_cfg = run.get("config", {})
+        if raw_cfg is None:
+            raw_cfg = {}
+        if not isinstance(raw_cfg, dict):
+            raise RunRecordError(f"config must be a table, got {_short(raw_cfg)}")
         try:
-            cfg = config_from_dict(run.get("config") or {})
+            cfg = config_from_dict(raw_cfg)
         except ConfigError as exc:
             raise RunRecordError(str(exc)) from None
-        try:
-            seed = int(run["seed"])
-            n, e, d = (float(x) for x in run["target_ned_m"])
-            sysid = int(run.get("source_system", default_ids[0]))
-            compid = int(run.get("source_component", default_ids[1]))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise RunRecordError(f"{type(exc).__name__}: {exc}") from None
-        if not all(math.isfinite(x) for x in (n, e, d)):
-            raise RunRecordError(f"target_ned_m is not finite: {run['target_ned_m']!r}")
+        if "seed" not in run:
+            raise RunRecordError("no seed")
+        seed = run["seed"]
+        if not _is_int(seed) or seed < 0:
+            raise RunRecordError(f"seed must be a non-negative integer, got {_short(seed)}")
+        target = run.get("target_ned_m")
+        if not (
+            isinstance(target, list)
+            and len(target) == 3
+            and all(_is_number(x) and math.isfinite(x) for x in target)
+        ):
+            raise RunRecordError(f"target_ned_m must be three finite numbers, got {_short(target)}")
+        n, e, d = (float(x) for x in target)
+        sysid = run.get("source_system", default_ids[0])
+        compid = run.get("source_component", default_ids[1])
+        for name, value in (("source_system", sysid), ("source_component", compid)):
+            if not _is_int(value) or not 0 <= value <= 255:
+                raise RunRecordError(f"{name} must be an integer 0..255, got {_short(value)}")
         return cls(
-            seed=seed,
+            seed=int(seed),
             target_ned_m=(n, e, d),
             config=cfg,
-            source_system=sysid,
-            source_component=compid,
+            source_system=int(sysid),
+            source_component=int(compid),
             tlog=str(run.get("tlog", "")),
             version=str(run.get("version", "")),
             platform=run["platform"] if isinstance(run.get("platform"), dict) else None,
         )
+
+
+def _is_int(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _is_number(x: Any) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool)
+
+
+def _short(x: Any, limit: int = 60) -> str:
+    text = repr(x)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def _utc_now() -> str:
@@ -135,25 +174,49 @@ def write_json(path: Path, data: Any) -> None:
 
 
 def find_run_json(tlog_path: Path) -> dict[str, Any] | None:
-    """The run.json of ``offboard fly`` beside a tlog, parsed, else None."""
-    try:
-        run = json.loads((tlog_path.parent / RUN_JSON).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+    """The run.json of ``offboard fly`` beside a tlog, parsed; None when there is none (or it
+    is another program's). A run.json that is there but cannot be used (not a regular file,
+    over ``resources.MAX_TEXT_INPUT_BYTES``, unreadable, not JSON, nested too deeply, not an
+    object) comes back as ``{"program": PROGRAM, UNUSABLE: reason}``: ``RunRecord.from_json``
+    raises RunRecordError with the reason, so replay warns once and goes on without it."""
+    from offboard import resources
+
+    path = tlog_path.parent / RUN_JSON
+    if not os.path.lexists(path):
         return None
-    if not isinstance(run, dict) or run.get("program") != PROGRAM:
+    try:
+        raw = resources.read_input_bytes(path, "run.json", resources.MAX_TEXT_INPUT_BYTES)
+        run = json.loads(raw.decode("utf-8"))
+    except resources.InputFileError as exc:
+        return _unusable(str(exc))
+    except UnicodeDecodeError:
+        return _unusable(f"{path}: not UTF-8 text")
+    except ValueError as exc:  # json.JSONDecodeError
+        return _unusable(f"{path}: not JSON ({exc})")
+    except RecursionError:
+        return _unusable(f"{path}: nested too deeply")
+    if not isinstance(run, dict):
+        return _unusable(f"{path}: holds {type(run).__name__}, not an object")
+    if run.get("program") != PROGRAM:
         return None
     return run
 
 
+def _unusable(reason: str) -> dict[str, Any]:
+    return {"program": PROGRAM, UNUSABLE: reason}
+
+
 def run_json_applies(run: dict[str, Any], tlog_path: Path, seen_banner: str | None) -> bool:
     """run.json describes this log: it names the file, or the log's banner has its seed and
-    target (the stub's own vehicle.tlog of the same flight, say)."""
-    if run.get("tlog") == tlog_path.name:
+    target (the stub's own vehicle.tlog of the same flight, say). An unusable run.json
+    applies (so that its reason is reported)."""
+    if UNUSABLE in run or run.get("tlog") == tlog_path.name:
         return True
     parsed = parse_banner(seen_banner) if seen_banner else None
     if parsed is None:
         return False
     try:
-        return parsed == (int(run["seed"]), tuple(float(x) for x in run["target_ned_m"]))
-    except (KeyError, TypeError, ValueError):
+        target = run["target_ned_m"]
+        return parsed == (int(run["seed"]), tuple(float(x) for x in target))
+    except (KeyError, TypeError, ValueError, OverflowError):
         return False

@@ -55,7 +55,9 @@ def iter_messages(path: str | Path, stats: ScanStats | None = None) -> Iterator[
     a packet that does not decode (bad CRC, unknown id) comes back as type 'BAD_DATA' only if
     the caller wants to count it: see ``iter_records`` and ``decoder`` for the raw route.
     """
-    data = Path(path).read_bytes()
+    from offboard import resources
+
+    data = resources.read_tlog_input(path, replay=True)  # a regular file within the limit
     mav = decoder()
     for rec in iter_records(data, stats):
         try:

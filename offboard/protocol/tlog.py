@@ -166,8 +166,11 @@ def iter_records(data: bytes, walk: RecordWalk | None = None) -> Iterator[Record
 
 
 def read_records(path: str | Path) -> Iterator[Record]:
-    """The records of a tlog file."""
-    return iter_records(Path(path).read_bytes())
+    """The records of a tlog file: a regular file within the memory limit to scan it
+    (``offboard.resources.read_tlog_input``; InputFileError, one line, otherwise)."""
+    from offboard import resources
+
+    return iter_records(resources.read_tlog_input(path, replay=False))
 
 
 # --- which system is the autopilot -----------------------------------------------------------
