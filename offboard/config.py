@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import tomllib
 import types
 import typing
@@ -293,6 +294,8 @@ def read_toml(path: str | Path) -> dict[str, Any]:
     from offboard import resources
 
     p = Path(path)
+    if not os.path.lexists(p):
+        raise ConfigError(f"config file not found: {p}")
     try:
         raw = resources.read_input_bytes(p, "config file", resources.MAX_TEXT_INPUT_BYTES)
     except resources.InputFileError as exc:

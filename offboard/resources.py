@@ -10,7 +10,8 @@ models fitted with tracemalloc (peak Python/numpy allocations, bytes) and rounde
   the PID plans nothing). Measured 360 (paper), 263 (improved) bytes per particle-step and 628
   bytes per filter particle; the model says 360, 264 and 640.
 - ``simulate_bytes(cfg, duration_s)``: the controller plus the time series a headless flight
-  records, 36 float64 per truth step of dt_s and the step time of each controller run.
+  records (36 float64 per truth step of dt_s, the step time of each controller run and the
+  summary's copies: 386 bytes a step measured, 416 assumed) and 0.5 MB that any flight takes.
 - ``tlog_bytes(size, replay)``: scanning a tlog of ``size`` bytes (the bytes themselves, the
   record walk and the index: 5.1 bytes per file byte measured, 16 assumed: the smallest
   records are the worst case), and replaying it (rows, samples, commands: 12-14 measured, 32
@@ -48,8 +49,9 @@ MAX_MEMORY_GB_CEILING = 1e6
 
 FILTER_FLOATS_PER_PARTICLE = 80
 PLANNER_FLOATS_PER_PARTICLE_STEP = {"paper": 45, "improved": 33, "pid": 0}
-SIMULATE_BYTES_PER_STEP = 8 * 36
+SIMULATE_BYTES_PER_STEP = 8 * 48  # the 36 series of SimResult and the summary's copies
 SIMULATE_BYTES_PER_CONTROL_STEP = 32  # one Python float in a list
+SIMULATE_FIXED_BYTES = 2**19
 SCAN_BYTES_PER_FILE_BYTE = 16
 REPLAY_BYTES_PER_FILE_BYTE = 32
 MAX_TEXT_INPUT_BYTES = 16 * 2**20
@@ -137,7 +139,7 @@ def simulate_bytes(cfg: Config, duration_s: float) -> int:
     """Peak memory of ``offboard.simulate.simulate`` for ``duration_s`` s, bytes."""
     steps = simulate_steps(cfg, duration_s)
     series = steps * (SIMULATE_BYTES_PER_STEP + SIMULATE_BYTES_PER_CONTROL_STEP)
-    return controller_bytes(cfg) + series
+    return controller_bytes(cfg) + series + SIMULATE_FIXED_BYTES
 
 
 def tlog_bytes(file_size: int, replay: bool) -> int:
