@@ -81,12 +81,13 @@ class Scan:
         return self.index.count / self.elapsed_s if self.elapsed_s > 0 else float("inf")
 
 
-def read_tlog_bytes(path: Path, replay: bool = True) -> bytes:
+def read_tlog_bytes(path: Path) -> bytes:
     """The file's bytes; ReplayInputError (one line) when it is not a regular file (a FIFO,
-    /dev/zero, a directory), cannot be read, is empty, or is too large to scan (replay False)
-    or replay within the memory limit (``offboard.resources.read_tlog_input``)."""
+    /dev/zero, a directory), cannot be read, is empty, or is too large to scan within the
+    memory limit (``offboard.resources.read_tlog_input``; ``choose_system`` checks the rows of
+    the replay once the scan has counted them)."""
     try:
-        data = resources.read_tlog_input(path, replay)
+        data = resources.read_tlog_input(path)
     except (resources.InputFileError, resources.ResourceLimitError) as exc:
         raise ReplayInputError(str(exc)) from None
     if not data:
@@ -138,7 +139,23 @@ def scan_tlog(data: bytes, name: str = "tlog", system_id: int | None = None) -> 
 
 def choose_system(scan: Scan, system_id: int | None, name: str = "tlog") -> int:
     """The autopilot to replay (``offboard.protocol.tlog.choose_autopilot``), which must send
-    LOCAL_POSITION_NED. ReplayInputError (naming what the log has) when there is none."""
+    LOCAL_POSITION_NED. ReplayInputError (naming what the log has) when there is none, or
+    (one line naming the flag) when the replay of its samples would exceed the memory limit."""
+    sysid = _choose_system(scan, system_id, name)
+    samples = next(
+        a.position_samples for a in tlog_scan.autopilots(scan.index) if a.system_id == sysid
+    )
+    try:
+        resources.check_memory(
+            resources.replay_rows_bytes(samples) + resources.tlog_bytes(len(scan.index.data)),
+            f"replaying {samples} position samples of {name}",
+        )
+    except resources.ResourceLimitError as exc:
+        raise ReplayInputError(str(exc)) from None
+    return sysid
+
+
+def _choose_system(scan: Scan, system_id: int | None, name: str) -> int:
     aps = tlog_scan.autopilots(scan.index)
     chosen = choose_autopilot(aps, system_id)
     if system_id is not None:

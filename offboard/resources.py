@@ -12,10 +12,13 @@ models fitted with tracemalloc (peak Python/numpy allocations, bytes) and rounde
 - ``simulate_bytes(cfg, duration_s)``: the controller plus the time series a headless flight
   records (36 float64 per truth step of dt_s, the step time of each controller run and the
   summary's copies: 386 bytes a step measured, 416 assumed) and 0.5 MB that any flight takes.
-- ``tlog_bytes(size, replay)``: scanning a tlog of ``size`` bytes (the bytes themselves, the
-  record walk and the index: 5.1 bytes per file byte measured, 16 assumed: the smallest
-  records are the worst case), and replaying it (rows, samples, commands: 12-14 measured, 32
-  assumed).
+- ``tlog_bytes(size, decode)``: scanning a tlog of ``size`` bytes (the bytes themselves, the
+  record walk and the index: 5.1 bytes per file byte measured on flights, 9.7 on a log of
+  nothing but the smallest LOCAL_POSITION_NED records; 16 assumed), or decoding every message
+  of it into pymavlink objects (``offboard identify``; 64 assumed).
+- ``replay_rows_bytes(samples)``: what a replay keeps per position sample (the sample, its
+  observation, the estimate, the command and the CSV row: 3.2 kB measured, 4 kB assumed),
+  checked once the scan has counted the samples, before any is decoded.
 
 ``check_memory`` refuses above the limit with a ``ResourceLimitError`` (a ``ConfigError``, so
 every command reports it as one line and exit 2) that names the figure and the flag lifting it.
@@ -53,7 +56,8 @@ SIMULATE_BYTES_PER_STEP = 8 * 48  # the 36 series of SimResult and the summary's
 SIMULATE_BYTES_PER_CONTROL_STEP = 32  # one Python float in a list
 SIMULATE_FIXED_BYTES = 2**19
 SCAN_BYTES_PER_FILE_BYTE = 16
-REPLAY_BYTES_PER_FILE_BYTE = 32
+DECODE_BYTES_PER_FILE_BYTE = 64
+REPLAY_BYTES_PER_SAMPLE = 4096
 MAX_TEXT_INPUT_BYTES = 16 * 2**20
 """TOML and run.json files larger than this (16 MiB) are refused: ours are a few kB."""
 
@@ -142,10 +146,16 @@ def simulate_bytes(cfg: Config, duration_s: float) -> int:
     return controller_bytes(cfg) + series + SIMULATE_FIXED_BYTES
 
 
-def tlog_bytes(file_size: int, replay: bool) -> int:
-    """Peak memory of scanning (replay False) or replaying a tlog of ``file_size`` bytes."""
-    per = REPLAY_BYTES_PER_FILE_BYTE if replay else SCAN_BYTES_PER_FILE_BYTE
+def tlog_bytes(file_size: int, decode: bool = False) -> int:
+    """Peak memory of scanning (decode False) or decoding every message of a tlog of
+    ``file_size`` bytes."""
+    per = DECODE_BYTES_PER_FILE_BYTE if decode else SCAN_BYTES_PER_FILE_BYTE
     return per * int(file_size)
+
+
+def replay_rows_bytes(samples: int) -> int:
+    """What a replay of ``samples`` position samples keeps besides the scan, bytes."""
+    return REPLAY_BYTES_PER_SAMPLE * int(samples)
 
 
 def check_memory(need_bytes: int, what: str, remedy: str = "") -> None:
@@ -218,10 +228,12 @@ def read_input_bytes(path: str | Path, what: str, max_bytes: int | None = None) 
             raise InputFileError(
                 f"{p}: {st.st_size} bytes, larger than the {max_bytes} bytes a {what} may have"
             )
-        limit = st.st_size if max_bytes is None else max_bytes
+        # read(n) allocates n bytes first: ask for the size (+1: a file that grows while it
+        # is read is cut there, and then refused if that passes the bound)
+        limit = st.st_size if max_bytes is None else min(st.st_size, max_bytes)
         with os.fdopen(fd, "rb", closefd=True) as fh:
             fd = -1
-            data = fh.read(limit + 1)  # a file that grows while read is cut at the bound
+            data = fh.read(limit + 1)
     except OSError as exc:
         raise InputFileError(f"{p}: cannot read: {exc.strerror or exc}") from None
     finally:
@@ -241,14 +253,14 @@ def input_size(path: str | Path) -> int | None:
     return st.st_size if stat.S_ISREG(st.st_mode) else None
 
 
-def read_tlog_input(path: str | Path, replay: bool, what: str = "tlog file") -> bytes:
+def read_tlog_input(path: str | Path, decode: bool = False, what: str = "tlog file") -> bytes:
     """A tlog's bytes: InputFileError as ``read_input_bytes``, and ResourceLimitError when
-    scanning (replay False) or replaying it would exceed the memory limit (its size is checked
-    before anything is read)."""
+    scanning it (or, decode True, decoding all its messages) would exceed the memory limit:
+    its size is checked before anything is read."""
     size = input_size(path)
     if size is not None:
         check_memory(
-            tlog_bytes(size, replay),
-            f"{'replaying' if replay else 'scanning'} {path} ({size / GB:.3g} GB)",
+            tlog_bytes(size, decode),
+            f"{'decoding' if decode else 'scanning'} {path} ({size / GB:.3g} GB)",
         )
     return read_input_bytes(path, what)

@@ -184,7 +184,7 @@ def run_replay(
     import sys
 
     try:  # a regular file, small enough to index within the memory limit
-        data = resources.read_tlog_input(path, replay=False)
+        data = resources.read_tlog_input(path)
     except resources.InputFileError as exc:
         sys.stderr.write(f"sitl-stub: error: cannot read {exc}\n")
         return 2

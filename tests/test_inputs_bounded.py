@@ -229,11 +229,11 @@ def test_a_tlog_too_big_to_replay_is_refused_before_it_is_read(tmp_path, capsys,
         fh.truncate(40 * 10**9)
     assert main(["replay", str(big)]) == 2
     line = one_error_line(capsys)
-    assert "replaying" in line and "40 GB" in line and LIMIT_FLAG in line
+    assert "scanning" in line and "40 GB" in line and LIMIT_FLAG in line
     assert stub_main.main(["--replay", str(big)]) == 2
     assert "scanning" in one_error_line(capsys, "sitl-stub")
     with pytest.raises(resources.ResourceLimitError):
-        resources.read_tlog_input(big, replay=False)
+        resources.read_tlog_input(big)
 
 
 def test_read_input_bytes_bounds_what_it_reads(tmp_path):
@@ -338,3 +338,50 @@ def test_replay_of_a_built_log_still_works(tmp_path, capsys):
     """The bounded reader reads what it read before (a foreign log, no run.json)."""
     tlog = write_tlog(tmp_path / "v.tlog", flight_records(seconds=1.0))
     assert main(["replay", str(tlog), "--quiet", "--out", str(tmp_path / "o")]) == 0
+
+
+def _position_only_log(samples: int) -> bytes:
+    """The worst case for a replay's memory: nothing but the smallest LOCAL_POSITION_NED (all
+    zero but the time, truncated to 4 payload bytes), each one a row."""
+    import struct
+
+    from test_replay_build import PX4, QUAD, T0_UNIX_US, packer
+
+    d, mav = packer(2, 1, 1)
+    hb = bytes(d.MAVLink_heartbeat_message(QUAD, PX4, 1, 0, 4, 3).pack(mav))
+    out = []
+    for k in range(samples):
+        t_us = T0_UNIX_US + k * 10_000
+        if k % 100 == 0:
+            out.append(struct.pack(">Q", t_us) + hb)
+        lpn = d.MAVLink_local_position_ned_message(1000 + 10 * k, 0, 0, 0, 0, 0, 0)
+        out.append(struct.pack(">Q", t_us + 1) + bytes(lpn.pack(mav)))
+    return b"".join(out)
+
+
+@pytest.mark.parametrize("log", ["position-only", "fly-log"])
+def test_the_replay_estimate_bounds_what_a_replay_allocates(tmp_path, log):
+    if log == "fly-log":
+        path = FIXTURES / "improved" / "offboard.tlog"
+    else:
+        path = tmp_path / "lpn.tlog"
+        path.write_bytes(_position_only_log(3000))
+    argv = ["replay", str(path), "--quiet", "--out", str(tmp_path / "o")]
+    assert main(argv) == 0  # warm: kernels, imports
+    tracemalloc.start()
+    try:
+        assert main(argv) == 0
+        measured = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    from offboard.link import tlog_scan
+
+    data = path.read_bytes()
+    ix = tlog_scan.scan_bytes(data)
+    samples = max(a.position_samples for a in tlog_scan.autopilots(ix))
+    estimate = (
+        resources.tlog_bytes(len(data))
+        + resources.replay_rows_bytes(samples)
+        + resources.controller_bytes(Config())
+    )
+    assert measured <= estimate <= 6 * measured, (measured, estimate)

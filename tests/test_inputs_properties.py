@@ -21,6 +21,7 @@ import math
 import signal
 import tracemalloc
 from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -125,15 +126,15 @@ def config_documents(draw: Any) -> dict[str, Any]:
         doc[draw(st.text(min_size=1, max_size=6))] = draw(VALUES)  # unknown table or key
     if draw(st.integers(0, 14)) == 0:
         depth = draw(st.integers(1, 6000))
-        doc["deep"] = _nested(depth)
+        doc["deep"] = Nested(depth)
     return doc
 
 
-def _nested(depth: int) -> Any:
-    value: Any = 1
-    for _ in range(depth):
-        value = [value]
-    return value
+@dataclass(frozen=True)
+class Nested:
+    """A value nested ``depth`` lists deep, written as TOML without recursion."""
+
+    depth: int
 
 
 def toml_value(v: Any) -> str:
@@ -148,17 +149,12 @@ def toml_value(v: Any) -> str:
     if isinstance(v, str):
         return json.dumps(v)  # a JSON string is a TOML basic string
     if isinstance(v, list):
-        return "[" + ", ".join(toml_value(x) for x in v) + "]" if len(v) < 50 else _deep(v)
+        return "[" + ", ".join(toml_value(x) for x in v) + "]"
+    if isinstance(v, Nested):
+        return "[" * v.depth + "1" + "]" * v.depth
     if isinstance(v, dict):
         return "{" + ", ".join(f"{json.dumps(k)} = {toml_value(x)}" for k, x in v.items()) + "}"
     raise TypeError(v)
-
-
-def _deep(v: Any) -> str:
-    depth = 0
-    while isinstance(v, list):
-        v, depth = (v[0] if v else None), depth + 1
-    return "[" * depth + "1" + "]" * depth
 
 
 def toml_text(doc: dict[str, Any]) -> str:
@@ -366,7 +362,7 @@ def check_readers(data: bytes) -> None:
         peak = tracemalloc.get_traced_memory()[1]
     finally:
         tracemalloc.stop()
-    assert peak <= resources.tlog_bytes(len(data), replay=False) + 2**16, (peak, len(data))
+    assert peak <= resources.tlog_bytes(len(data)) + 2**16, (peak, len(data))
     try:
         plist = playlist(data, None, 1.0, "mutated")
     except ReplayError as exc:

@@ -57,7 +57,7 @@ def iter_messages(path: str | Path, stats: ScanStats | None = None) -> Iterator[
     """
     from offboard import resources
 
-    data = resources.read_tlog_input(path, replay=True)  # a regular file within the limit
+    data = resources.read_tlog_input(path, decode=True)  # a regular file within the limit
     mav = decoder()
     for rec in iter_records(data, stats):
         try:

@@ -170,7 +170,7 @@ def read_records(path: str | Path) -> Iterator[Record]:
     (``offboard.resources.read_tlog_input``; InputFileError, one line, otherwise)."""
     from offboard import resources
 
-    return iter_records(resources.read_tlog_input(path, replay=False))
+    return iter_records(resources.read_tlog_input(path))
 
 
 # --- which system is the autopilot -----------------------------------------------------------
