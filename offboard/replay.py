@@ -9,6 +9,12 @@ configuration, seed and target come from the log (``run.json`` beside it, else t
 STATUSTEXT), the controller runs on the samples fly answered, and each recomputed command is
 compared with the recorded SET_ATTITUDE_TARGET bit for bit (float32, as on the wire).
 
+A run.json that is there but cannot be used (not a regular file, not JSON, a field of the wrong
+type or range, a config that is refused, or a controller too big for the memory limit) is "no
+setup recorded": one warning line says why, and the seed and target come from the banner (else
+the flags and defaults). Memory is bounded before it is used: the file's size before it is read,
+the samples counted by the scan before any is decoded (``offboard.resources``).
+
 Pure parts (``scan_tlog``, ``flight_samples``, ``replay_samples``) take bytes and messages and
 return data; ``run`` does the files, the terminal and the exit code.
 """

@@ -41,10 +41,15 @@ from sitl_stub.replay import ReplayError, playlist
 
 FIXTURES = Path(__file__).parent / "fixtures" / "pre_refactor"
 HANG_S = 120  # far above any example here: an alarm, not a speed target
-SETTINGS = {
-    "deadline": None,
-    "suppress_health_check": [HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
-}
+
+
+def few(examples: int) -> Any:
+    """hypothesis settings: ``examples`` examples, no deadline (the CLI runs in-process)."""
+    return settings(
+        max_examples=examples,
+        deadline=None,
+        suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+    )
 
 
 @contextlib.contextmanager
@@ -168,7 +173,7 @@ def toml_text(doc: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-@settings(max_examples=150, **SETTINGS)
+@few(150)
 @given(doc=config_documents())
 def test_the_config_loader_answers_a_config_or_one_config_error(tmp_path, doc):
     path = tmp_path / "c.toml"
@@ -182,7 +187,7 @@ def test_the_config_loader_answers_a_config_or_one_config_error(tmp_path, doc):
     assert resources.controller_bytes(cfg) <= 1e9  # the limit held
 
 
-@settings(max_examples=60, **SETTINGS)
+@few(60)
 @given(text=st.text(max_size=200) | st.binary(max_size=200).map(lambda b: b.decode("latin-1")))
 def test_the_config_loader_answers_any_text(tmp_path, text):
     path = tmp_path / "c.toml"
@@ -191,7 +196,7 @@ def test_the_config_loader_answers_any_text(tmp_path, text):
         assert isinstance(load_config(path), Config)
 
 
-@settings(max_examples=25, **SETTINGS)
+@few(25)
 @given(doc=config_documents())
 def test_a_config_the_loader_takes_builds_a_controller_that_steps(tmp_path, doc):
     """Accepted means usable: the controller builds and its commands are finite or hover."""
@@ -212,7 +217,7 @@ def test_a_config_the_loader_takes_builds_a_controller_that_steps(tmp_path, doc)
         assert np.isfinite(cmd.thrust) and np.all(np.isfinite(cmd.rates_frd_rad_s))
 
 
-@settings(max_examples=15, **SETTINGS)
+@few(15)
 @given(doc=config_documents())
 def test_simulate_answers_any_config_with_a_result_or_one_line(tmp_path, capsys, doc):
     path = tmp_path / "c.toml"
@@ -260,7 +265,7 @@ def replaced(run: dict[str, Any], field: str, value: Any) -> dict[str, Any]:
     return out
 
 
-@settings(max_examples=200, **SETTINGS)
+@few(200)
 @given(field=st.sampled_from(FIELDS), value=JSON_VALUES)
 def test_run_record_is_a_valid_record_or_one_run_record_error(field, value):
     run = replaced(REAL_RUN, field, value)
@@ -275,7 +280,7 @@ def test_run_record_is_a_valid_record_or_one_run_record_error(field, value):
     assert resources.controller_bytes(rec.config) <= 1e9
 
 
-@settings(max_examples=60, **SETTINGS)
+@few(60)
 @given(raw=st.binary(max_size=300) | JSON_VALUES.map(lambda v: json.dumps(v).encode()))
 def test_find_run_json_never_raises(tmp_path, raw):
     (tmp_path / "run.json").write_bytes(raw)
@@ -292,7 +297,7 @@ def pid_log(tmp_path_factory) -> Path:
     return d / "offboard.tlog"
 
 
-@settings(max_examples=8, **SETTINGS)
+@few(8)
 @given(field=st.sampled_from(FIELDS), value=JSON_VALUES)
 def test_replay_with_any_run_json_warns_once_or_uses_it(pid_log, tmp_path, capsys, field, value):
     run = replaced(REAL_RUN, field, value)
@@ -387,7 +392,7 @@ def check_replay(tmp_path: Path, data: bytes, capsys: Any) -> None:
             assert code in (0, 1) and (code == 1) == bool(errors), err
 
 
-@settings(max_examples=40, **SETTINGS)
+@few(40)
 @given(data=mutated(BUILT))
 def test_a_mutated_vehicle_log_replays_or_is_one_line(tmp_path, capsys, data):
     check_readers(data)
@@ -402,7 +407,7 @@ def fly_log_head() -> bytes:
     return b"".join(recs[: len(recs) * 2 // 5] + recs[-len(recs) // 5 :])
 
 
-@settings(max_examples=10, **SETTINGS)
+@few(10)
 @given(draw=st.data())
 def test_a_mutated_fly_log_replays_or_is_one_line(tmp_path, capsys, fly_log_head, draw):
     data = draw.draw(mutated(fly_log_head))
