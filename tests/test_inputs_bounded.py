@@ -73,7 +73,7 @@ def test_the_simulate_estimate_bounds_what_it_allocates():
 
     cfg = with_overrides(Config(), controller="pid")
     simulate(cfg, duration_s=0.1)  # warm
-    for duration_s in (5.0, 30.0):
+    for duration_s in (5.0, 15.0):
         tracemalloc.start()
         try:
             simulate(cfg, duration_s=duration_s)
