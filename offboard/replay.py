@@ -9,6 +9,12 @@ configuration, seed and target come from the log (``run.json`` beside it, else t
 STATUSTEXT), the controller runs on the samples fly answered, and each recomputed command is
 compared with the recorded SET_ATTITUDE_TARGET bit for bit (float32, as on the wire).
 
+A run.json that is there but cannot be used (not a regular file, not JSON, a field of the wrong
+type or range, a config that is refused, or a controller too big for the memory limit) is "no
+setup recorded": one warning line says why, and the seed and target come from the banner (else
+the flags and defaults). Memory is bounded before it is used: the file's size before it is read,
+the samples counted by the scan before any is decoded (``offboard.resources``).
+
 Pure parts (``scan_tlog``, ``flight_samples``, ``replay_samples``) take bytes and messages and
 return data; ``run`` does the files, the terminal and the exit code.
 """
@@ -28,6 +34,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from offboard import resources
 from offboard.config import (
     Config,
     ConfigError,
@@ -81,15 +88,14 @@ class Scan:
 
 
 def read_tlog_bytes(path: Path) -> bytes:
-    """The file's bytes; ReplayInputError (one line) when it cannot be read or is empty."""
+    """The file's bytes; ReplayInputError (one line) when it is not a regular file (a FIFO,
+    /dev/zero, a directory), cannot be read, is empty, or is too large to scan within the
+    memory limit (``offboard.resources.read_tlog_input``; ``choose_system`` checks the rows of
+    the replay once the scan has counted them)."""
     try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise ReplayInputError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise ReplayInputError(f"{path}: is a directory, not a tlog file") from None
-    except OSError as exc:
-        raise ReplayInputError(f"{path}: cannot read: {exc.strerror or exc}") from None
+        data = resources.read_tlog_input(path)
+    except (resources.InputFileError, resources.ResourceLimitError) as exc:
+        raise ReplayInputError(str(exc)) from None
     if not data:
         raise ReplayInputError(f"{path}: empty file")
     return data
@@ -139,7 +145,23 @@ def scan_tlog(data: bytes, name: str = "tlog", system_id: int | None = None) -> 
 
 def choose_system(scan: Scan, system_id: int | None, name: str = "tlog") -> int:
     """The autopilot to replay (``offboard.protocol.tlog.choose_autopilot``), which must send
-    LOCAL_POSITION_NED. ReplayInputError (naming what the log has) when there is none."""
+    LOCAL_POSITION_NED. ReplayInputError (naming what the log has) when there is none, or
+    (one line naming the flag) when the replay of its samples would exceed the memory limit."""
+    sysid = _choose_system(scan, system_id, name)
+    samples = next(
+        a.position_samples for a in tlog_scan.autopilots(scan.index) if a.system_id == sysid
+    )
+    try:
+        resources.check_memory(
+            resources.replay_rows_bytes(samples) + resources.tlog_bytes(len(scan.index.data)),
+            f"replaying {samples} position samples of {name}",
+        )
+    except resources.ResourceLimitError as exc:
+        raise ReplayInputError(str(exc)) from None
+    return sysid
+
+
+def _choose_system(scan: Scan, system_id: int | None, name: str) -> int:
     aps = tlog_scan.autopilots(scan.index)
     chosen = choose_autopilot(aps, system_id)
     if system_id is not None:
@@ -262,24 +284,35 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
     seed = 0
     target: tuple[float, float, float] | None = None
     own = (convert.OWN_SYSTEM_ID, convert.OWN_COMPONENT_ID)
+    unusable: str | None = None
     if run is not None:
         try:
             rec = RunRecord.from_json(run, own)
             cfg, seed, target = rec.config, rec.seed, rec.target_ned_m
             own = (rec.source_system, rec.source_component)
             origin = "run.json"
-        except RunRecordError as exc:
-            notes.append(f"run.json beside the log is unusable ({exc}); using the banner/flags")
+        except RunRecordError as exc:  # treated as no setup recorded, said in one line
+            unusable = " ".join(str(exc).split())
             run = None
-    if run is None and banner is not None:
-        parsed = parse_banner(banner)
-        if parsed is not None:
-            seed, target = parsed
-            origin = "banner"
-            notes.append(
-                "no run.json beside the log: seed and target from its banner, "
-                "configuration from --config or the defaults"
-            )
+    parsed = parse_banner(banner) if run is None and banner is not None else None
+    if parsed is not None:
+        seed, target = parsed
+        origin = "banner"
+    if unusable is not None:
+        rest = (
+            "seed and target from its banner"
+            if parsed is not None
+            else "seed and target from flags/defaults"
+        )
+        notes.append(
+            f"run.json beside the log is unusable ({unusable}): no setup recorded; "
+            f"{rest}, configuration from --config or the defaults"
+        )
+    elif parsed is not None:
+        notes.append(
+            "no run.json beside the log: seed and target from its banner, "
+            "configuration from --config or the defaults"
+        )
     try:
         if args.config:
             cfg = load_config(args.config)
