@@ -109,7 +109,7 @@ def test_a_config_whose_controller_does_not_fit_is_a_config_error(default_limit,
     "argv",
     [
         ["simulate", "--particles", "10000000"],
-        ["simulate", "--horizon", "1000000000"],
+        ["simulate", "--horizon", "50000000"],
         ["demo", "--particles", "10000000"],
         ["fly", "--connect", "udpin:127.0.0.1:0", "--target", "1,0,-1", "--particles", "10000000"],
         ["bench", "--quick", "--particles", "10000000"],
