@@ -185,6 +185,11 @@ def refusal_text(r: Refused) -> str:
             "read our thrust as a climb rate (0.5 = hold); set GUID_OPTIONS to include 8 "
             f"(e.g. param set GUID_OPTIONS {r.value | 8}) and fly again"
         )
+    if w == Why.SILENT:
+        return (
+            f"the vehicle went silent during the {r.phase.value} step: no packet from it for "
+            f"{r.age_s:.1f} s (limit {r.limit_s:g} s; vehicle gone or link down)"
+        )
     if w == Why.STAYED:
         return (
             f"the vehicle stayed in {r.mode} {r.limit_s:g} s after "

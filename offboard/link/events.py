@@ -55,6 +55,7 @@ class Why(StrEnum):
     NOT_LANDED = "not landed"
     GUID_OPTIONS = "GUID_OPTIONS bit 3 clear"  # ArduPilot would read our thrust as climb rate
     PREARM = "pre-arm checks"  # ArduPilot's never passed (or no position came) in time
+    SILENT = "vehicle silent"  # no packet at all from it for silent_timeout_s
 
 
 class Cause(StrEnum):

@@ -49,6 +49,7 @@ class Trigger(StrEnum):
     TELEMETRY_STALE = "telemetry stale"
     BAD_SIGNATURES = "only badly signed packets"
     DEADLINE = "deadline passed"
+    SILENT = "vehicle silent"  # no packet at all from the vehicle for silent_timeout_s
     ALREADY_SAFE = "vehicle already holding, landing or disarmed"
     THRUST_IS_CLIMB_RATE = "ArduPilot GUID_OPTIONS bit 3 clear"  # read back before arming
     STOP = "stop asked"
@@ -69,6 +70,16 @@ TRANSITIONS: dict[tuple[Phase, Trigger], frozenset[Phase]] = {
     (Phase.CONNECTING, Trigger.BAD_SIGNATURES): _REFUSED,
     (Phase.CONNECTING, Trigger.DEADLINE): _REFUSED,
     (Phase.CONNECTING, Trigger.STOP): _to(Phase.DONE),
+    # A silent vehicle ends every phase after connecting (issue 12): refused before control,
+    # the failsafe while flying, failed (or interrupted) on the way out.
+    (Phase.STREAMING, Trigger.SILENT): _REFUSED,
+    (Phase.PREARM, Trigger.SILENT): _REFUSED,
+    (Phase.OFFBOARD, Trigger.SILENT): _REFUSED,
+    (Phase.ARMING, Trigger.SILENT): _REFUSED,
+    (Phase.ACTIVE, Trigger.SILENT): _to(Phase.STOPPING),
+    (Phase.LEAVING, Trigger.SILENT): _REFUSED_OR_INTERRUPTED,
+    (Phase.LANDING, Trigger.SILENT): _REFUSED_OR_INTERRUPTED,
+    (Phase.STOPPING, Trigger.SILENT): _REFUSED,
     (Phase.STREAMING, Trigger.UNFIT): _REFUSED,
     (Phase.STREAMING, Trigger.NO_ANSWER): _REFUSED,  # a message interval, the vehicle signs
     (Phase.STREAMING, Trigger.DEADLINE): _REFUSED,
@@ -135,6 +146,7 @@ class Since(StrEnum):
     PHASE_START = "phase start"
     PHASE_START_NO_SAMPLE = "phase start, while no LOCAL_POSITION_NED has come"
     LAST_SAMPLE = "the last new LOCAL_POSITION_NED"
+    LAST_PACKET = "the last packet of any kind from the vehicle"
     FIRST_BAD_SIGNATURE = "the first badly signed packet"
     ACK_ACCEPTED = "the ACK that accepted the step's request"
 
@@ -161,11 +173,16 @@ class Deadline:
 
 _CONFIRM = Deadline("confirm_timeout_s", Since.ACK_ACCEPTED, Trigger.DEADLINE)
 _STALE_ABORT = Deadline("stale_abort_s", Since.LAST_SAMPLE, Trigger.TELEMETRY_STALE)
+# Silence (no packet of any kind from the vehicle) is its own trigger, separate from a slow
+# landing or a pre-arm wait: every phase after connecting ends within silent_timeout_s of the
+# vehicle's last packet (issue 12; LANDING waited land_timeout_s = 60 s, PREARM 120 s).
+_SILENT = Deadline("silent_timeout_s", Since.LAST_PACKET, Trigger.SILENT)
 
 # Per phase, checked in this order. STREAMING after its first sample and STOPPING had no bound
 # before issue 15: STREAMING now gives up when telemetry is older than telemetry_timeout_s, and
 # STOPPING after stop_timeout_s (its request alone ends it within ack_attempts * ack_timeout_s
-# unless the vehicle keeps answering IN_PROGRESS).
+# unless the vehicle keeps answering IN_PROGRESS). CONNECTING is bounded by connect_timeout_s
+# alone: the vehicle has not spoken yet, and its first heartbeat moves the session on.
 DEADLINES: dict[Phase, tuple[Deadline, ...]] = {
     Phase.CONNECTING: (
         Deadline(
@@ -177,16 +194,17 @@ DEADLINES: dict[Phase, tuple[Deadline, ...]] = {
         Deadline("connect_timeout_s", Since.PHASE_START, Trigger.DEADLINE),
     ),
     Phase.STREAMING: (
+        _SILENT,
         Deadline("telemetry_timeout_s", Since.PHASE_START_NO_SAMPLE, Trigger.DEADLINE),
         Deadline("telemetry_timeout_s", Since.LAST_SAMPLE, Trigger.TELEMETRY_STALE),
     ),
-    Phase.PREARM: (Deadline("prearm_timeout_s", Since.PHASE_START, Trigger.DEADLINE),),
-    Phase.OFFBOARD: (_CONFIRM, _STALE_ABORT),
-    Phase.ARMING: (_CONFIRM, _STALE_ABORT),
-    Phase.ACTIVE: (_STALE_ABORT,),
-    Phase.LEAVING: (Deadline("leave_timeout_s", Since.PHASE_START, Trigger.DEADLINE),),
-    Phase.LANDING: (Deadline("land_timeout_s", Since.PHASE_START, Trigger.DEADLINE),),
-    Phase.STOPPING: (Deadline("stop_timeout_s", Since.PHASE_START, Trigger.DEADLINE),),
+    Phase.PREARM: (_SILENT, Deadline("prearm_timeout_s", Since.PHASE_START, Trigger.DEADLINE)),
+    Phase.OFFBOARD: (_SILENT, _CONFIRM, _STALE_ABORT),
+    Phase.ARMING: (_SILENT, _CONFIRM, _STALE_ABORT),
+    Phase.ACTIVE: (_STALE_ABORT, _SILENT),
+    Phase.LEAVING: (_SILENT, Deadline("leave_timeout_s", Since.PHASE_START, Trigger.DEADLINE)),
+    Phase.LANDING: (_SILENT, Deadline("land_timeout_s", Since.PHASE_START, Trigger.DEADLINE)),
+    Phase.STOPPING: (_SILENT, Deadline("stop_timeout_s", Since.PHASE_START, Trigger.DEADLINE)),
     Phase.DONE: (),
     Phase.FAILED: (),
 }

@@ -103,6 +103,9 @@ class SessionSettings:
     land_timeout_s: float = 60.0
     stop_timeout_s: float = 5.0  # after a failsafe, for the hold/land request to be answered
     bad_signature_fail_s: float = 3.0  # only wrongly signed packets for this long: refuse
+    # No packet of any kind from the vehicle for this long, in any phase after connecting: it is
+    # gone (refused before control, the failsafe while flying, failed on the way out).
+    silent_timeout_s: float = 3.0
     land: bool = False  # end (and fail safe) by landing and disarming instead of holding
     read_hover_param: bool = True  # ask for MPC_THR_HOVER / MOT_THST_HOVER (a prior)
     # ArduPilot: wait (streaming hover setpoints) for the SYS_STATUS pre-arm bit and the first
@@ -179,6 +182,7 @@ class Session:
         self._last_heartbeat_sent = -1e9
         self._last_setpoint_sent = -1e9
         self._last_sample_at: float | None = None  # wall time of the last new sample
+        self._last_packet_at: float | None = None  # of the last packet from the vehicle
         self._first_bad_signature_at: float | None = None
         self._accepted_at: float | None = None  # the ACK of the confirm-awaiting request
         self._stale_warned = False
@@ -239,6 +243,7 @@ class Session:
         v = self.telemetry.vehicle
         if v is None or msg.get_srcSystem() != v.system_id:
             return None
+        self._last_packet_at = now
         if obs is not None:
             self._last_sample_at = now
             if self._stale_warned:
@@ -583,6 +588,8 @@ class Session:
             return self._last_sample_at
         if since is Since.FIRST_BAD_SIGNATURE:
             return self._first_bad_signature_at
+        if since is Since.LAST_PACKET:
+            return self._last_packet_at
         return self._accepted_at
 
     def _timers(self, now: float) -> None:
@@ -618,7 +625,12 @@ class Session:
             Phase.LEAVING: Step.LEAVE,
             Phase.LANDING: Step.LAND,
         }.get(ph, Step.FAILSAFE_EXIT)
-        if ph == Phase.PREARM:
+        if trigger == Trigger.SILENT and ph not in (Phase.ACTIVE, Phase.STOPPING):
+            silent = now - (self._last_packet_at if self._last_packet_at is not None else now)
+            step = Step.STREAM if ph == Phase.PREARM else step
+            refusal = Refused(Why.SILENT, step, ph, limit_s=limit, age_s=silent, mode=v.mode)
+            self._refuse(now, trigger, refusal)
+        elif ph == Phase.PREARM:
             refusal = Refused(
                 Why.PREARM,
                 Step.STREAM,
