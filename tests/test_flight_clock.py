@@ -25,11 +25,13 @@ def test_lockstep_advances_by_vehicle_time_whatever_the_wall_speed() -> None:
 def test_lockstep_follows_the_wall_when_the_vehicle_is_silent() -> None:
     c = SessionClock(True, 0.0, stall_s=0.25)
     assert c.now(0.2) == 0.0  # before any sample, within the stall allowance
-    assert c.now(10.25) == pytest.approx(10.0)  # a silent vehicle still times out
+    assert c.now(0.25) == 0.0  # the allowance itself
+    assert c.now(10.25) == pytest.approx(10.25)  # a silent vehicle still times out, in full
     c.sample(0.0, 1.0)
     c.sample(0.01, 1.001)
-    assert c.now(1.1) == pytest.approx(0.76)  # 0.75 of wall before the first sample + 0.01
-    assert c.now(3.001) == pytest.approx(0.76 + 1.75)
+    assert c.now(1.1) == pytest.approx(1.01)  # 1.0 of wall before the first sample + 0.01
+    assert c.now(1.2) == pytest.approx(1.01)  # within the allowance: the vehicle's clock
+    assert c.now(3.001) == pytest.approx(1.01 + 2.0)  # stalled: the whole silence counts
 
 
 @pytest.mark.parametrize("t_next", [1e6, 4294967.295, -3.0, 0.01, float("nan")])

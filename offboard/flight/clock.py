@@ -4,7 +4,10 @@ In lockstep the stub vehicle advances one telemetry period per answering setpoin
 the two programs go. Timers on the wall clock (the setpoint lead before OFFBOARD, ACK timeouts)
 would then see a different number of vehicle frames on every run; on the vehicle's clock the
 same seed gives the same flight, frame for frame. A silent vehicle must still time out, so
-after ``stall_s`` of wall time without a new sample the lockstep clock follows the wall clock.
+after ``stall_s`` of wall time without a new sample the lockstep clock follows the wall clock,
+counting the whole silence (the stall allowance included): once the patience is spent, the
+session's silence and telemetry timers see what a real-time session would, only ``stall_s``
+later, and a vehicle killed in lockstep ends the flight within stall_s + its deadline.
 """
 
 from __future__ import annotations
@@ -19,7 +22,8 @@ class SessionClock:
     wall time (monotonic s) of its arrival; ``now(wall_s)`` gives the session's time. In
     lockstep a sample advances the clock by its step in vehicle time, when that step is positive
     and at most ``max_step_s`` (a jump of the vehicle's clock, a reboot or a spoofed stamp does
-    not move the timers); with no sample for ``stall_s`` of wall time the clock runs on the wall.
+    not move the timers); with no sample for more than ``stall_s`` of wall time the clock runs
+    on the wall from the last sample's arrival (it jumps by stall_s when the stall is declared).
     """
 
     def __init__(
@@ -35,7 +39,8 @@ class SessionClock:
     def now(self, wall_s: float) -> float:
         if not self.lockstep:
             return wall_s
-        return self._base_s + max(0.0, wall_s - self._wall_last_s - self.stall_s)
+        silent_s = wall_s - self._wall_last_s
+        return self._base_s + (silent_s if silent_s > self.stall_s else 0.0)
 
     def stalled(self, wall_s: float) -> bool:
         """Lockstep: no new sample for more than stall_s of wall time (the wall drives now)."""
