@@ -280,7 +280,9 @@ def test_irregular_gaps_propagate_and_long_ones_reinitialize(tmp_path):
             m.time_boot_ms = 10_000 + (t - out[0][0]) // 1000
         rebuilt.append((t, bytes(m.pack(mav))))
     code, r = replay(tmp_path, write_tlog(tmp_path / "g.tlog", rebuilt))
-    assert code == 0 and r["rows_written"] == 30 and r["controller_steps"] == 30
+    # the first sample after the 7.1 s gap is beyond the clock jump bound (5 s): the candidate
+    # of a jump, confirmed by the next one (issue 12); the 0.8 s gap is a gap
+    assert code == 0 and r["rows_written"] == 29 and r["controller_steps"] == 29
     assert r["filter_resets"] == 1
     assert any("re-initialized 1 times" in w for w in r["warnings"])
 

@@ -54,14 +54,17 @@ def test_arducopter_full_replay_steps_the_controller_on_every_sample(tmp_path):
     code, r = run_json(tmp_path, str(need(ARDUCOPTER)), "--seed", "1")
     assert code == 0
     assert r["system_id"] == 1 and r["autopilot"] == "ArduPilot" and r["own_log"] is False
-    assert r["position_samples"] == 1_161 and r["rows_written"] == 1_161
-    assert r["controller_steps"] == 1_161 and r["nan_commands"] == 0
+    # 1,161 stamps, of which 6 follow a gap longer than the clock jump bound (5 s, as the
+    # filter's max_gap_s): each is the candidate of a jump, the next sample confirms it
+    # (issue 12), so 1,155 samples
+    assert r["position_samples"] == 1_155 and r["rows_written"] == 1_155
+    assert r["controller_steps"] == 1_155 and r["nan_commands"] == 0
     assert r["controller_errors"] == 0
     assert r["filter_resets"] >= 1  # gaps of more than max_gap_s = 5 s
     assert r["commands_compared"] == 0
     with open(tmp_path / "out" / "replay.csv", newline="") as fh:
         rows = list(csv.DictReader(fh))
-    assert len(rows) == 1_161
+    assert len(rows) == 1_155
     t = [float(x["t_s"]) for x in rows]
     assert all(b > a for a, b in itertools.pairwise(t))
     for x in rows:

@@ -15,6 +15,7 @@ from offboard.link import convert
 from offboard.link.events import (
     AngleBoost,
     Cause,
+    ClockJumped,
     ControllerFailed,
     Event,
     ExitRequested,
@@ -28,6 +29,7 @@ from offboard.link.events import (
     PrearmPassed,
     Refused,
     Retrying,
+    StampIgnored,
     Step,
     Streaming,
     TelemetryBack,
@@ -337,6 +339,20 @@ def render(event: Event) -> Line | None:
         return Line(Level.INFO, "telemetry back")
     if isinstance(event, VehicleText):
         return Line(Level.INFO, f"vehicle says: {event.text}")
+    if isinstance(event, ClockJumped):
+        jump_s = (event.to_ms - event.from_ms) / 1000.0
+        return Line(
+            Level.WARNING,
+            f"the vehicle's clock jumped ({event.kind}, {jump_s:+.3f} s: time_boot_ms "
+            f"{event.from_ms} -> {event.to_ms}); re-synchronised on it, flight time goes on "
+            f"(jump {event.count})",
+        )
+    if isinstance(event, StampIgnored):
+        return Line(
+            Level.WARNING,
+            f"ignored a LOCAL_POSITION_NED stamped {event.t_ms} ms while the last sample was at "
+            f"{event.last_ms} ms (beyond the clock jump bounds; {event.count} so far)",
+        )
     if isinstance(event, ControllerFailed):
         return Line(
             Level.WARNING,

@@ -1,12 +1,20 @@
 """What one flight achieved: one typed summary for simulate, fly and replay, one reach rule.
 
 A flight *reached* its target when the distance came within ``REACH_RADIUS_M`` and stayed
-there at least ``REACH_HOLD_S`` (offboard.config); ``time_to_target_s`` counts from the start
-of control to the start of that stay.
+there, to the end of the flight, at least ``REACH_HOLD_S`` (offboard.config): the final stay
+counts, so ``reached`` implies ``final_distance_m <= REACH_RADIUS_M`` by construction (before
+issue 12 any earlier stay counted, and a flight could end "reached" 5 m away).
+``time_to_target_s`` counts from the start of control to the start of that stay.
+
+``FlightStats`` computes the same summary from a stream of steps in bounded memory (the live
+loop's: a fixed-size histogram for the step and loop times, the reach rule as a running stay,
+the hover estimate over a tail of fixed length), so an hour of flight holds no per-step lists.
 """
 
 from __future__ import annotations
 
+import math
+from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -14,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from offboard.config import REACH_HOLD_S, REACH_RADIUS_M, Config
-from offboard.metrics import percentiles_ms, target_stay
+from offboard.metrics import percentiles_ms
 
 Vec3 = tuple[float, float, float]
 
@@ -85,9 +93,10 @@ def summarize_flight(
     t = np.asarray(t_s, dtype=float)
     n = t.size
     dist = np.linalg.norm(np.asarray(pos_ned_m, dtype=float).reshape(n, 3) - target, axis=1)
-    reached, t_enter = (
-        target_stay(t, dist, REACH_RADIUS_M, REACH_HOLD_S, dt_s) if n else (False, None)
-    )
+    stay = ReachTracker(dt_s)
+    for ti, di in zip(t.tolist(), dist.tolist(), strict=True):
+        stay.add(ti, di)
+    reached, t_enter = stay.reached, stay.entered_s
     t0 = t0_s if t0_s is not None else (float(t[0]) if n else None)
     thrust_a = np.asarray(thrust, dtype=float)
     return FlightSummary(
@@ -108,3 +117,161 @@ def summarize_flight(
         horizon=cfg.planner.horizon,
         extra=dict(extra or {}),
     )
+
+
+class ReachTracker:
+    """The reach rule on a stream of (t s, distance m): the final stay within REACH_RADIUS_M,
+    from its first sample to its last plus one period dt_s, of at least REACH_HOLD_S.
+
+    O(1) memory. A non-finite distance is outside.
+    """
+
+    def __init__(
+        self, dt_s: float, radius_m: float = REACH_RADIUS_M, hold_s: float = REACH_HOLD_S
+    ) -> None:
+        self.dt_s, self.radius_m, self.hold_s = dt_s, radius_m, hold_s
+        self._start_s: float | None = None
+        self._last_s: float | None = None
+
+    def add(self, t_s: float, distance_m: float) -> None:
+        if distance_m <= self.radius_m:  # False for NaN
+            if self._start_s is None:
+                self._start_s = t_s
+            self._last_s = t_s
+        else:
+            self._start_s = self._last_s = None
+
+    @property
+    def reached(self) -> bool:
+        if self._start_s is None or self._last_s is None:
+            return False
+        return self._last_s - self._start_s + self.dt_s >= self.hold_s - 1e-9
+
+    @property
+    def entered_s(self) -> float | None:
+        """When the final stay began, when it is long enough; else None."""
+        return self._start_s if self.reached else None
+
+
+class LogHistogram:
+    """Percentiles of positive timings (ms) in fixed memory: BINS_PER_DECADE log-spaced bins
+    from LOW_MS to HIGH_MS (below and above go to the end bins); a percentile is its bin's
+    geometric centre, within 1.2 % of the true figure (10 ** (1 / (2 * 100)) - 1)."""
+
+    LOW_MS = 1e-3
+    HIGH_MS = 1e6
+    BINS_PER_DECADE = 100
+
+    def __init__(self) -> None:
+        decades = math.log10(self.HIGH_MS / self.LOW_MS)
+        self._counts = np.zeros(int(round(decades * self.BINS_PER_DECADE)) + 2, dtype=np.int64)
+        self.count = 0
+        self.max_ms: float | None = None
+
+    def add(self, value_ms: float) -> None:
+        if not math.isfinite(value_ms):
+            return
+        if value_ms <= self.LOW_MS:
+            i = 0
+        else:
+            i = 1 + int(math.log10(value_ms / self.LOW_MS) * self.BINS_PER_DECADE)
+            i = min(i, self._counts.size - 1)
+        self._counts[i] += 1
+        self.count += 1
+        self.max_ms = value_ms if self.max_ms is None else max(self.max_ms, value_ms)
+
+    def percentile(self, q: float) -> float | None:
+        """The q-th percentile (0..100), ms; None when empty."""
+        if self.count == 0:
+            return None
+        rank = max(1, math.ceil(q / 100.0 * self.count))
+        i = int(np.searchsorted(np.cumsum(self._counts), rank))
+        if i == 0:
+            return self.LOW_MS
+        centre = self.LOW_MS * 10 ** ((i - 0.5) / self.BINS_PER_DECADE)
+        return float(min(centre, self.max_ms)) if self.max_ms is not None else float(centre)
+
+    def percentiles_ms(self) -> dict[str, float | None]:
+        """{"p50": .., "p99": ..} as offboard.metrics.percentiles_ms gives for a list."""
+        return {"p50": self.percentile(50), "p99": self.percentile(99)}
+
+
+class FlightStats:
+    """What the summary needs, accumulated step by step in bounded memory.
+
+    ``add(t_s, pos_ned_m, thrust, step_ms, nonfinite)`` per controlled step, t_s on a
+    continuous, increasing clock (vehicle time with clock jumps removed); ``summary(...)`` gives
+    the FlightSummary summarize_flight gives for the same steps (the step times' percentiles
+    from a LogHistogram). ``tail`` keeps (t, thrust, extra...) rows of the last ``tail_s``.
+    """
+
+    def __init__(self, target_ned_m: Vec3 | np.ndarray, dt_s: float, tail_s: float = 5.0) -> None:
+        self.target = np.asarray(target_ned_m, dtype=float).reshape(3)
+        self.dt_s = dt_s
+        self.tail_s = tail_s
+        self.reach = ReachTracker(dt_s)
+        self.step_ms = LogHistogram()
+        self.steps = 0
+        self.nan_commands = 0
+        self.first_t_s: float | None = None
+        self.last_t_s: float | None = None
+        self.final_distance_m: float | None = None
+        self.max_thrust: float | None = None
+        self.min_thrust: float | None = None
+        self.periods_missed = 0  # control periods between first and last step with no step
+        self._last_period: int | None = None
+        self.tail: deque[tuple[float, ...]] = deque()
+
+    def add(
+        self,
+        t_s: float,
+        pos_ned_m: np.ndarray,
+        thrust: float,
+        step_ms: float,
+        nonfinite: bool = False,
+        tail: tuple[float, ...] = (),
+    ) -> None:
+        d = float(np.linalg.norm(np.asarray(pos_ned_m, dtype=float) - self.target))
+        if self.first_t_s is None:
+            self.first_t_s = t_s
+        period = int(round((t_s - self.first_t_s) / self.dt_s))
+        if self._last_period is not None and period > self._last_period:
+            self.periods_missed += period - self._last_period - 1
+        if self._last_period is None or period > self._last_period:
+            self._last_period = period
+        self.last_t_s = t_s
+        self.steps += 1
+        self.reach.add(t_s, d)
+        self.final_distance_m = d
+        th = float(thrust)
+        self.max_thrust = th if self.max_thrust is None else max(self.max_thrust, th)
+        self.min_thrust = th if self.min_thrust is None else min(self.min_thrust, th)
+        self.step_ms.add(step_ms)
+        self.nan_commands += bool(nonfinite)
+        self.tail.append((t_s, th, *tail))
+        while self.tail and self.tail[0][0] < t_s - self.tail_s:
+            self.tail.popleft()
+
+    def summary(
+        self, t0_s: float | None, seed: int, cfg: Config, extra: Mapping[str, Any] | None = None
+    ) -> FlightSummary:
+        reached, t_enter = self.reach.reached, self.reach.entered_s
+        t0 = t0_s if t0_s is not None else self.first_t_s
+        return FlightSummary(
+            reached=reached,
+            time_to_target_s=(
+                float(t_enter - t0) if reached and t_enter is not None and t0 is not None else None
+            ),
+            final_distance_m=self.final_distance_m,
+            max_thrust=self.max_thrust,
+            min_thrust=self.min_thrust,
+            nan_commands=self.nan_commands,
+            seed=seed,
+            steps=self.steps,
+            controller_step_ms=self.step_ms.percentiles_ms(),
+            target_ned_m=(float(self.target[0]), float(self.target[1]), float(self.target[2])),
+            controller=cfg.controller,
+            particles=cfg.filter.particles,
+            horizon=cfg.planner.horizon,
+            extra=dict(extra or {}),
+        )

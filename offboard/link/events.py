@@ -217,6 +217,29 @@ class TelemetryBack:
 
 
 @dataclass(frozen=True)
+class ClockJumped:
+    """The vehicle's clock jumped (``kind``: forward, back or reboot) from ``from_ms`` to
+    ``to_ms`` time_boot_ms, confirmed by a second sample: the session re-synchronised on the new
+    timeline (flight time goes on from where it was). ``count``: jumps so far."""
+
+    kind: str
+    from_ms: int
+    to_ms: int
+    count: int
+
+
+@dataclass(frozen=True)
+class StampIgnored:
+    """A LOCAL_POSITION_NED stamped ``t_ms`` while the last sample was at ``last_ms``: beyond the
+    jump bounds, not used (a spoofed stamp, or the first of a jump). ``count``: so far; told at
+    1, 10, 100, ... so a flood of them is not a flood of lines."""
+
+    t_ms: int
+    last_ms: int
+    count: int
+
+
+@dataclass(frozen=True)
 class VehicleText:
     """A STATUSTEXT from the vehicle."""
 
@@ -250,4 +273,6 @@ Event = (
     | TelemetryBack
     | VehicleText
     | ControllerFailed
+    | ClockJumped
+    | StampIgnored
 )

@@ -23,6 +23,7 @@ from offboard.link import convert
 from offboard.link.events import (
     AngleBoost,
     Cause,
+    ClockJumped,
     ControllerFailed,
     Event,
     ExitRequested,
@@ -36,6 +37,7 @@ from offboard.link.events import (
     PrearmPassed,
     Refused,
     Retrying,
+    StampIgnored,
     Step,
     Streaming,
     TelemetryBack,
@@ -143,6 +145,12 @@ class Output:
     events: list[Event]
 
 
+def _is_power_of_ten(n: int) -> bool:
+    while n >= 10 and n % 10 == 0:
+        n //= 10
+    return n == 1
+
+
 def _trigger_of(result: int | None) -> Trigger:
     if result is None:
         return Trigger.NO_ANSWER
@@ -239,7 +247,15 @@ class Session:
         if kind == "BAD_DATA":
             self._bad_data(msg, now)
             return None
-        obs = self.telemetry.feed(msg)
+        tel = self.telemetry
+        jumps, ignored = tel.clock_jumps, tel.jump_samples
+        last = tel.last_position
+        obs = tel.feed(msg)
+        if tel.clock_jumps != jumps and tel.last_jump is not None:
+            j = tel.last_jump
+            self._event(ClockJumped(j.kind.value, j.from_ms, j.to_ms, tel.clock_jumps))
+        if tel.jump_samples != ignored and last is not None and _is_power_of_ten(ignored + 1):
+            self._event(StampIgnored(int(msg.time_boot_ms), int(last.time_boot_ms), ignored + 1))
         v = self.telemetry.vehicle
         if v is None or msg.get_srcSystem() != v.system_id:
             return None
