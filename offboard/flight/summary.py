@@ -164,7 +164,7 @@ class LogHistogram:
 
     def __init__(self) -> None:
         decades = math.log10(self.HIGH_MS / self.LOW_MS)
-        self._counts = np.zeros(int(round(decades * self.BINS_PER_DECADE)) + 2, dtype=np.int64)
+        self._counts = np.zeros(round(decades * self.BINS_PER_DECADE) + 2, dtype=np.int64)
         self.count = 0
         self.max_ms: float | None = None
 
@@ -234,7 +234,7 @@ class FlightStats:
         d = float(np.linalg.norm(np.asarray(pos_ned_m, dtype=float) - self.target))
         if self.first_t_s is None:
             self.first_t_s = t_s
-        period = int(round((t_s - self.first_t_s) / self.dt_s))
+        period = round((t_s - self.first_t_s) / self.dt_s)
         if self._last_period is not None and period > self._last_period:
             self.periods_missed += period - self._last_period - 1
         if self._last_period is None or period > self._last_period:

@@ -35,7 +35,6 @@ from offboard.interfaces import Observation
 from offboard.link import convert
 from offboard.protocol import ids
 
-
 CLOCK_JUMP_MS = 5_000  # a sample further ahead of the last: a jump of the vehicle's clock
 CLOCK_BACK_MS = 1_000  # further behind (older ones are reordered packets): a jump back
 REBOOT_MS = 10_000  # a jump back to a stamp below this: the vehicle rebooted
