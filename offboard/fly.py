@@ -9,7 +9,10 @@ time comes from the telemetry (time_boot_ms), so replaying ``DIR/offboard.tlog``
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
+import copy
+import dataclasses
 import datetime as _dt
 import signal
 import sys
@@ -32,8 +35,8 @@ from offboard.flight.outcome import (
     render,
 )
 from offboard.flight.provenance import RUN_JSON, RunRecord, write_json
-from offboard.flight.step import step_on_wire
-from offboard.flight.summary import summarize_flight
+from offboard.flight.step import WireStep, step_on_wire
+from offboard.flight.summary import FlightStats, LogHistogram
 from offboard.interfaces import CommandSource, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError
@@ -46,7 +49,13 @@ from offboard.metrics import percentiles_ms
 
 DEFAULT_URL = "udpin:0.0.0.0:14540"
 EXIT_IO = 1
+EXIT_TOO_SLOW = 2  # the controller's step is slower than the control period: not flown
 MAX_BATCH = 500  # messages drained per pass at most
+WARMUP_UNTIMED = 3  # first steps of the copy not timed (numba's cache load, first-call costs)
+WARMUP_STEPS = 100  # controller steps timed (on a copy) before asking for OFFBOARD
+WARMUP_SLOW_STOP = 2  # stop timing once this many overran: the p99 of 100 is over already
+DURATION_WALL_SLACK_S = 1.0  # --duration: the session clock may run this far past it at most
+TRACE_POINTS = 4096  # points the flight's trace (for the demo's plot) keeps at most
 
 
 @dataclass
@@ -74,21 +83,79 @@ class FlyOptions:
     thrust_scale_given: bool = True
 
 
+class Trace:
+    """(t s, pos NED m, thrust) of the controlled steps, decimated to at most ``points``: when
+    full, every other point is dropped and the stride doubles (bounded memory, whole flight)."""
+
+    def __init__(self, points: int = TRACE_POINTS) -> None:
+        self.points = points
+        self.stride = 1
+        self._n = 0
+        self.rows: list[tuple[float, np.ndarray, float]] = []
+
+    def add(self, t_s: float, pos_ned_m: np.ndarray, thrust: float) -> None:
+        if self._n % self.stride == 0:
+            self.rows.append((t_s, np.array(pos_ned_m, dtype=float), float(thrust)))
+            if len(self.rows) >= self.points:
+                self.rows = self.rows[::2]
+                self.stride *= 2
+        self._n += 1
+
+
 @dataclass
 class FlightRecord:
-    """Per controlled sample: what the summary is computed from."""
+    """What the summary is computed from, in bounded memory (issue 12: the per-step lists grew
+    ~270 bytes a step): streaming figures (``stats``, histograms, counters), the last
+    HOVER_ESTIMATE_TAIL_S of disturbance and tilt in ``stats.tail``, and a decimated ``trace``
+    for plots (``t_s``, ``pos_ned_m``, ``thrust`` read it).
 
-    t_s: list[float] = field(default_factory=list)
-    pos_ned_m: list[np.ndarray] = field(default_factory=list)
-    thrust: list[float] = field(default_factory=list)
-    step_ms: list[float] = field(default_factory=list)
-    latency_ms: list[float] = field(default_factory=list)
-    nan_commands: int = 0
+    ``stats`` runs on the flight clock: vehicle time with its jumps removed (telemetry's
+    ``vehicle_time_s``), so a spoofed or jumping time_boot_ms cannot stretch the figures.
+    """
+
+    stats: FlightStats
+    trace: Trace = field(default_factory=Trace)
+    latency_ms: LogHistogram = field(default_factory=LogHistogram)
     skipped: int = 0  # samples not answered because a newer one had arrived already
-    sample_t_s: list[float] = field(default_factory=list)  # every sample while in control
-    # The controller's disturbance estimate, down component m/s^2 (NED), per controlled sample.
-    disturbance_down_m_s2: list[float] = field(default_factory=list)
-    tilt_cos: list[float] = field(default_factory=list)  # cos(roll) cos(pitch) per sample
+    samples_in_control: int = 0  # every sample while in control, and their span:
+    sample_first_t_s: float | None = None
+    sample_last_t_s: float | None = None
+    warmup_step_ms: dict[str, float | None] | None = None  # the step timed before OFFBOARD
+    warmup_steps: int = 0
+    warmup_too_slow: bool = False
+    last_thrust: float = float("nan")  # of the last step, for the progress line
+    last_step_ms: float = float("nan")
+    last_latency_ms: float = float("nan")
+
+    @property
+    def t_s(self) -> list[float]:
+        return [r[0] for r in self.trace.rows]
+
+    @property
+    def pos_ned_m(self) -> list[np.ndarray]:
+        return [r[1] for r in self.trace.rows]
+
+    @property
+    def thrust(self) -> list[float]:
+        return [r[2] for r in self.trace.rows]
+
+    @property
+    def steps(self) -> int:
+        return self.stats.steps
+
+    def sample(self, t_s: float) -> None:
+        """A sample arrived while in control (vehicle time with jumps removed, s)."""
+        self.samples_in_control += 1
+        if self.sample_first_t_s is None:
+            self.sample_first_t_s = t_s
+        self.sample_last_t_s = t_s
+
+    @property
+    def sample_rate_hz(self) -> float | None:
+        first, last = self.sample_first_t_s, self.sample_last_t_s
+        if self.samples_in_control < 2 or first is None or last is None or last <= first:
+            return None
+        return (self.samples_in_control - 1) / (last - first)
 
 
 def sample_rate_hz(t_s: list[float]) -> float | None:
@@ -196,48 +263,47 @@ def summarize(
     opts: FlyOptions,
     period_s: float,
 ) -> dict[str, Any]:
-    """The --json summary (keys as ``offboard simulate`` plus the live-link ones)."""
-    n = len(rec.t_s)
+    """The --json summary (keys as ``offboard simulate`` plus the live-link ones).
+
+    Consistent by construction: times on the flight clock (jumps removed), ``flown_s`` from
+    OFFBOARD to the last step on it, ``deadline_misses`` the control periods in that span with
+    no step (so steps + misses <= flown_s / period + 1), ``reached`` the final stay's.
+    """
+    st = rec.stats
+    n = st.steps
     hover_est, hover_from = hover_thrust_estimate(
         rec, opts.cfg.vehicle.hover_thrust, opts.cfg.vehicle.gravity_m_s2
     )
-    t0 = session.offboard_t_s if session.offboard_t_s is not None else (rec.t_s[0] if n else None)
+    t0 = session.offboard_flight_t_s if session.offboard_flight_t_s is not None else st.first_t_s
     v = session.vehicle
+    tel = session.telemetry
+    flown = float(st.last_t_s - t0) if n and st.last_t_s is not None and t0 is not None else 0.0
     link = {
         "commands_sent": session.counters.setpoints,
-        "loop_latency_ms": percentiles_ms(np.asarray(rec.latency_ms)),
-        "deadline_misses": deadline_misses(rec.t_s, period_s),
+        "loop_latency_ms": rec.latency_ms.percentiles_ms(),
+        "deadline_misses": st.periods_missed,
         "telemetry_rate_asked_hz": 1.0 / period_s,
-        "telemetry_rate_hz": _rounded(sample_rate_hz(rec.sample_t_s)),
-        "attitude_rate_hz": _rounded(session.telemetry.attitude_rate_hz),
+        "telemetry_rate_hz": _rounded(rec.sample_rate_hz),
+        "attitude_rate_hz": _rounded(tel.attitude_rate_hz),
         "hover_thrust_model": _rounded(opts.cfg.vehicle.hover_thrust, 4),
         "hover_thrust_vehicle_param": session.vehicle_hover_thrust,
         "hover_thrust_estimate": _rounded(hover_est, 4),
         "hover_thrust_estimate_from": hover_from,
         "failsafe": failsafe_text(session.failsafe),
-        "flown_s": float(rec.t_s[-1] - t0) if n and t0 is not None else 0.0,
+        "flown_s": max(0.0, flown),
         "exit_code": exit_code(session.outcome),
         "reason": reason_text(session),
         "autopilot": v.autopilot_name if v is not None else None,
-        "telemetry_samples": session.telemetry.samples,
+        "telemetry_samples": tel.samples,
         "skipped_samples": rec.skipped,
         "keepalive_resends": session.counters.keepalive_resends,
         "stale_hovers": session.counters.stale_hovers,
         "bad_packets": session.counters.bad_packets,
+        "clock_jumps": tel.clock_jumps,
+        "clock_jump_samples": tel.jump_samples,
+        "warmup_step_ms": rec.warmup_step_ms,
     }
-    return summarize_flight(
-        rec.t_s,
-        np.asarray(rec.pos_ned_m, dtype=float).reshape(n, 3),
-        rec.thrust,
-        opts.target_ned_m,
-        dt_s=period_s,
-        t0_s=t0,
-        step_ms=rec.step_ms,
-        nan_commands=rec.nan_commands,
-        seed=opts.seed,
-        cfg=opts.cfg,
-        extra=link,
-    ).to_json()
+    return st.summary(t0, opts.seed, opts.cfg, extra=link).to_json()
 
 
 HOVER_ESTIMATE_TAIL_S = 5.0  # the in-flight hover estimate averages the last seconds
@@ -252,20 +318,19 @@ def hover_thrust_estimate(
     (1 + d_down / g), d_down its estimated unmodelled downward acceleration, m/s^2, averaged over
     the last HOVER_ESTIMATE_TAIL_S of the flight. Without one: the mean of thrust * cos(roll)
     cos(pitch) over the same stretch (the vertical thrust that, on average, held altitude).
+    ``rec.stats.tail`` holds (t, thrust, d_down, tilt_cos) rows of that stretch.
     """
-    if not rec.t_s:
+    tail = list(rec.stats.tail)
+    if not tail:
         return None, None
-    t = np.asarray(rec.t_s)
-    tail = t >= t[-1] - HOVER_ESTIMATE_TAIL_S
-    d = np.asarray(rec.disturbance_down_m_s2, dtype=float)
-    if d.size == t.size and np.any(d[tail] != 0.0) and np.all(np.isfinite(d[tail])):
-        return float(model_hover * (1.0 + np.mean(d[tail]) / gravity_m_s2)), "disturbance observer"
-    c = np.asarray(rec.tilt_cos, dtype=float)
-    if c.size == t.size:
-        vertical = np.asarray(rec.thrust, dtype=float)[tail] * c[tail]
-        ok = np.isfinite(vertical)
-        if ok.any():
-            return float(np.mean(vertical[ok])), "mean vertical thrust"
+    rows = np.asarray(tail, dtype=float).reshape(len(tail), -1)
+    thrust, d, c = rows[:, 1], rows[:, 2], rows[:, 3]
+    if np.any(d != 0.0) and np.all(np.isfinite(d)):
+        return float(model_hover * (1.0 + np.mean(d) / gravity_m_s2)), "disturbance observer"
+    vertical = thrust * c
+    ok = np.isfinite(vertical)
+    if ok.any():
+        return float(np.mean(vertical[ok])), "mean vertical thrust"
     return None, None
 
 
@@ -335,7 +400,7 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
         signing=opts.key is not None,
         banner=provenance.banner(),
     )
-    rec = FlightRecord()
+    rec = FlightRecord(FlightStats(opts.target_ned_m, period_s, HOVER_ESTIMATE_TAIL_S))
 
     def on_events(events: list[Event]) -> CommandSource | None:
         """The vehicle's hover parameter: logged; the prior when no profile gave one (a new
@@ -345,7 +410,7 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
             if not isinstance(ev, HoverParam):
                 continue
             record["vehicle_hover_param"] = {"name": ev.name, "value": ev.value}
-            if not opts.thrust_scale_given and not rec.t_s:
+            if not opts.thrust_scale_given and rec.steps == 0:
                 cfg = with_overrides(cfg, **{"vehicle.hover_thrust": ev.value})
                 opts.cfg = cfg
                 record["config"] = config_to_dict(cfg)
@@ -380,10 +445,24 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     try:
         with _Interrupts() as interrupts:
             _loop(
-                conn, session, controller, opts, out, rec, interrupts, max_rate, period_s, on_events
+                conn,
+                session,
+                controller,
+                opts,
+                out,
+                rec,
+                interrupts,
+                max_rate,
+                period_s,
+                on_events,
+                rebuild=lambda: factory(cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed),
             )
         finished = exit_code(session.outcome)
         code = finished if finished is not None else EXIT_IO
+    except ControllerTooSlowError as exc:
+        out.error(str(exc))
+        code = EXIT_TOO_SLOW
+        reason = str(exc)
     except KeyboardInterrupt:
         code = EXIT_INTERRUPTED
         reason = reason_text(session) or "interrupted twice: stopped at once"
@@ -424,6 +503,118 @@ def _vehicle_record(session: Session) -> dict[str, Any] | None:
     }
 
 
+class StepRunner:
+    """Runs the controller's step: inline (lockstep: the vehicle waits for each answer, so the
+    flight is the same on every run) or in one worker thread (real time), so that a step that
+    overruns never stops the I/O loop and the session's keep-alive (the last safe command, or a
+    level hover, at >= 20 Hz). The particle kernels are numba ``nogil`` and numpy releases the
+    GIL in its array loops, so the worker computes while the loop sends."""
+
+    def __init__(self, threaded: bool) -> None:
+        self._pool = (
+            concurrent.futures.ThreadPoolExecutor(1, thread_name_prefix="controller")
+            if threaded
+            else None
+        )
+        self._pending: concurrent.futures.Future[WireStep] | None = None
+        self._inline: WireStep | None = None
+
+    @property
+    def busy(self) -> bool:
+        return self._pending is not None or self._inline is not None
+
+    def submit(self, controller: CommandSource, obs: Observation, max_rate: Any) -> None:
+        if self._pool is None:
+            self._inline = step_on_wire(controller, obs, max_rate)
+        else:
+            self._pending = self._pool.submit(step_on_wire, controller, obs, max_rate)
+
+    def done(self) -> WireStep | None:
+        """The finished step, once (None: none, or still running)."""
+        if self._inline is not None:
+            step, self._inline = self._inline, None
+            return step
+        f = self._pending
+        if f is None or not f.done():
+            return None
+        self._pending = None
+        return f.result()  # step_on_wire catches the controller's exceptions
+
+    def wait(self, timeout_s: float) -> None:
+        if self._pending is not None:
+            concurrent.futures.wait([self._pending], timeout=timeout_s)
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _warmup_copy(
+    controller: CommandSource, factory: Callable[[], CommandSource] | None
+) -> CommandSource | None:
+    """A controller to time (the flown one must not see these steps: replay would differ);
+    None when it can be neither copied nor rebuilt."""
+    try:
+        return copy.deepcopy(controller)
+    except Exception:  # a controller that cannot be copied: build another of the same config
+        return factory() if factory is not None else None
+
+
+def _warmup(
+    trial: CommandSource, obs: Observation, max_rate: Any, period_s: float
+) -> tuple[list[float], list[float]]:
+    """Step ``trial`` WARMUP_UNTIMED + up to WARMUP_STEPS times on obs (its time advanced one
+    period a step); returns the timed steps' wall and CPU (this thread's) times, ms. Stops early
+    once WARMUP_SLOW_STOP steps overran the period on both clocks (the p99 is over already).
+
+    Both clocks: a loaded machine stretches the wall time of a cheap step now and then (the
+    thread is descheduled), not its CPU time; a step that is too expensive overruns on both."""
+    wall: list[float] = []
+    cpu: list[float] = []
+    slow = 0
+    period_ms = period_s * 1e3
+    for k in range(WARMUP_UNTIMED + WARMUP_STEPS):
+        o = dataclasses.replace(obs, t_s=obs.t_s + k * period_s)
+        c0 = time.thread_time()
+        step = step_on_wire(trial, o, max_rate)
+        cpu_ms = (time.thread_time() - c0) * 1e3
+        if k < WARMUP_UNTIMED:
+            continue
+        wall.append(step.step_ms)
+        cpu.append(cpu_ms)
+        slow += step.step_ms > period_ms and cpu_ms > period_ms
+        if slow >= WARMUP_SLOW_STOP:
+            break
+    return wall, cpu
+
+
+def _judge_warmup(
+    timed: tuple[list[float], list[float]], period_s: float, rec: FlightRecord
+) -> None:
+    """The timed steps' figures into rec; too slow when the p99 is over the period on both the
+    wall and the CPU clock."""
+    wall, cpu = (percentiles_ms(np.asarray(x)) for x in timed)
+    rec.warmup_step_ms = {**wall, "cpu_p50": cpu["p50"], "cpu_p99": cpu["p99"]}
+    rec.warmup_steps = len(timed[0])
+    period_ms = period_s * 1e3
+    rec.warmup_too_slow = (wall["p99"] or 0.0) > period_ms and (cpu["p99"] or 0.0) > period_ms
+
+
+def _too_slow_text(rec: FlightRecord, period_s: float) -> str:
+    w = rec.warmup_step_ms or {}
+    return (
+        f"the controller's step takes p99 {w.get('p99') or 0.0:.1f} ms (CPU "
+        f"{w.get('cpu_p99') or 0.0:.1f} ms, p50 {w.get('p50') or 0.0:.1f} ms, over "
+        f"{rec.warmup_steps} steps timed before OFFBOARD), more than the control period "
+        f"{period_s * 1e3:.1f} ms: not flying (fewer --particles, a shorter --horizon or a "
+        "lower --control-rate)"
+    )
+
+
+class ControllerTooSlowError(Exception):
+    """The step timed before OFFBOARD is slower than the control period (exit 2)."""
+
+
 def _loop(
     conn: Connection,
     session: Session,
@@ -435,122 +626,215 @@ def _loop(
     max_rate: Any,
     period_s: float,
     on_events: Callable[[list[Event]], CommandSource | None] | None = None,
+    rebuild: Callable[[], CommandSource] | None = None,
 ) -> None:
     """Receive, control, send, until the session is finished.
 
-    Each pass drains what has arrived and feeds every message to the session in order; the
-    controller then runs on the newest new sample of the pass (when in control) and its command
-    goes out first in the session's output of the same pass. Older samples of the same pass
-    (the controller fell behind) are skipped, not queued: they are counted, and the tlog shows
-    which samples were answered (docs/flying.md).
+    Each pass drains what has arrived and feeds every message to the session in order. When in
+    control, the controller steps on the newest new sample while it is free (inline in
+    lockstep, in a worker thread in real time: ``StepRunner``); its command goes out first in
+    the session's output of the pass it finished in. Samples that arrived while it was busy,
+    but the newest, are skipped, not queued: they are counted, and the tlog shows which samples
+    were answered (docs/flying.md). Meanwhile the session's keep-alive resends the last command.
+
+    Before OFFBOARD, on the first sample, a copy of the controller is timed over WARMUP_STEPS
+    steps; when their p99 exceeds the control period the flight is not flown
+    (ControllerTooSlowError).
     """
     perf = time.perf_counter
     clock = SessionClock(opts.lockstep, time.monotonic(), stall_s=opts.lockstep_stall_s)
+    runner = StepRunner(threaded=not opts.lockstep)
+    tel = session.telemetry
 
     def mono() -> float:
         return clock.now(time.monotonic())
 
+    def flight_t(obs: Observation) -> float:
+        vt = tel.vehicle_time_s
+        return vt if vt is not None else obs.t_s
+
+    session.hold_offboard = True  # until the controller's step has been timed
+    warmup: (
+        concurrent.futures.Future[tuple[list[float], list[float]]]
+        | tuple[list[float], list[float]]
+        | None
+    ) = None
     session.start(mono())
     next_progress: float | None = None
     stop_asked = 0
-    while not session.finished:
-        if interrupts.count > stop_asked:
-            stop_asked = interrupts.count
-            out.line("interrupted: leaving offboard (Ctrl-C again to abort at once)")
-            session.stop(mono(), interrupted=True)
-        newest: Observation | None = None
-        arrived = 0.0
-        newest_in_control = False
-        for _ in range(MAX_BATCH):
-            msg = conn.receive()
-            if msg is None:
-                break
-            obs = session.receive(msg, mono())
-            if obs is not None:
-                clock.sample(obs.t_s, time.monotonic())
-                if session.controlling:
-                    rec.sample_t_s.append(obs.t_s)
-                if newest is not None and session.controlling:
-                    rec.skipped += 1
-                # Whether a sample is controlled is decided as it arrives (a HEARTBEAT later in
-                # the same pass must not change it), which is the rule replay applies.
-                newest, arrived, newest_in_control = obs, perf(), session.controlling
-        now = mono()
-        controlled = newest is not None and newest_in_control and session.controlling
-        if newest is not None:
-            if controlled:
-                _control(session, controller, newest, rec, max_rate, now)
-                t0 = session.offboard_t_s if session.offboard_t_s is not None else newest.t_s
-                if opts.duration_s is not None and newest.t_s - t0 >= opts.duration_s - 1e-9:
-                    session.stop(now)
-            else:
+    waiting: tuple[Observation, float, float] | None = None  # a sample for the busy controller
+    stepping: tuple[Observation, float, float] | None = None  # (obs, flight t, arrival perf)
+    t0 = 0.0
+    warm_pool: concurrent.futures.ThreadPoolExecutor | None = None
+    try:
+        while not session.finished:
+            if interrupts.count > stop_asked:
+                stop_asked = interrupts.count
+                out.line("interrupted: leaving offboard (Ctrl-C again to abort at once)")
+                session.stop(mono(), interrupted=True)
+            newest: Observation | None = None
+            newest_t = 0.0
+            arrived = 0.0
+            newest_in_control = False
+            for _ in range(MAX_BATCH):
+                msg = conn.receive()
+                if msg is None:
+                    break
+                obs = session.receive(msg, mono())
+                if obs is not None:
+                    clock.sample(obs.t_s, time.monotonic())
+                    if session.controlling:
+                        rec.sample(flight_t(obs))
+                    if newest is not None and session.controlling:
+                        rec.skipped += 1
+                    # Whether a sample is controlled is decided as it arrives (a HEARTBEAT later
+                    # in the same pass must not change it), which is the rule replay applies.
+                    newest, newest_t = obs, flight_t(obs)
+                    arrived, newest_in_control = perf(), session.controlling
+            now = mono()
+            # --- the step timed before OFFBOARD (on a copy), once, on the first sample
+            if newest is not None and warmup is None and session.streaming:
+                trial = _warmup_copy(controller, rebuild)
+                if trial is None:
+                    warmup = ([], [])  # not timed: nothing to hold OFFBOARD for
+                elif opts.lockstep:
+                    warmup = _warmup(trial, newest, max_rate, period_s)
+                else:
+                    warm_pool = concurrent.futures.ThreadPoolExecutor(1)
+                    warmup = warm_pool.submit(_warmup, trial, newest, max_rate, period_s)
+            if session.hold_offboard and warmup is not None:
+                timed: tuple[list[float], list[float]] | None = None
+                if isinstance(warmup, tuple):
+                    timed = warmup
+                elif warmup.done():
+                    timed = warmup.result()
+                if timed is not None and not timed[0]:
+                    session.hold_offboard = False
+                elif timed is not None:
+                    _judge_warmup(timed, period_s, rec)
+                    if rec.warmup_too_slow:
+                        session.stop(now)
+                        raise ControllerTooSlowError(_too_slow_text(rec, period_s))
+                    session.hold_offboard = False
+            # --- the controller: the newest controlled sample goes to it when it is free
+            controlled = newest is not None and newest_in_control and session.controlling
+            if newest is not None and controlled:
+                if waiting is not None:
+                    rec.skipped += 1  # a newer one came while the controller was busy
+                waiting = (newest, newest_t, arrived)
+            elif newest is not None:
                 session.answer(newest, now)
-        # In lockstep the session acts only at samples (or when the vehicle is silent): what it
-        # sends then reaches the vehicle at the same frame on every run.
-        if (
-            newest is not None
-            or not opts.lockstep
-            or session.phase == Phase.CONNECTING
-            or clock.stalled(time.monotonic())
-        ):
-            output = session.poll(mono())
-        else:
-            output = SessionOutput([], [])
-        for m in output.messages:
-            conn.send(m)
-        if controlled:
-            rec.latency_ms.append((perf() - arrived) * 1e3)
-        _print_events(out, output.events)
-        if on_events is not None and output.events:
-            replaced = on_events(output.events)
-            if replaced is not None:
-                controller = replaced
-        if newest is not None and controlled:
-            if next_progress is None:
-                next_progress = newest.t_s
-            if newest.t_s >= next_progress:
-                next_progress = newest.t_s + opts.progress_period_s
-                _progress(out, newest, opts, rec, t0)
-        if newest is None and not session.finished:
-            conn.wait(0.005)
+            if waiting is not None and not runner.busy and session.controlling:
+                stepping, waiting = waiting, None
+                runner.submit(controller, stepping[0], max_rate)
+            step = runner.done()
+            answered: tuple[Observation, float, float] | None = None
+            if step is not None and stepping is not None:
+                answered, stepping = stepping, None
+                if session.controlling:
+                    _record(session, controller, answered[0], answered[1], step, rec, now)
+                    t0 = (
+                        session.offboard_flight_t_s
+                        if session.offboard_flight_t_s is not None
+                        else answered[1]
+                    )
+                    if opts.duration_s is not None and _duration_passed(
+                        answered[1] - t0, session, now, opts.duration_s
+                    ):
+                        session.stop(now)
+                else:
+                    answered = None
+            # In lockstep the session acts only at samples (or when the vehicle is silent):
+            # what it sends then reaches the vehicle at the same frame on every run.
+            if (
+                newest is not None
+                or not opts.lockstep
+                or session.phase == Phase.CONNECTING
+                or clock.stalled(time.monotonic())
+            ):
+                output = session.poll(mono())
+            else:
+                output = SessionOutput([], [])
+            for m in output.messages:
+                conn.send(m)
+            if answered is not None:
+                rec.last_latency_ms = (perf() - answered[2]) * 1e3
+                rec.latency_ms.add(rec.last_latency_ms)
+            _print_events(out, output.events)
+            if on_events is not None and output.events:
+                replaced = on_events(output.events)
+                if replaced is not None:
+                    controller = replaced
+            if answered is not None:
+                obs_done = answered[0]
+                if next_progress is None:
+                    next_progress = obs_done.t_s
+                if obs_done.t_s >= next_progress:
+                    next_progress = obs_done.t_s + opts.progress_period_s
+                    _progress(out, obs_done, opts, rec, answered[1] - t0)
+            if newest is None and not session.finished:
+                if runner.busy:
+                    runner.wait(0.002)
+                    conn.wait(0.0)
+                else:
+                    conn.wait(0.005)
+    finally:
+        runner.close()
+        if warm_pool is not None:
+            warm_pool.shutdown(wait=False, cancel_futures=True)
     output = session.poll(mono())
     for m in output.messages:
         conn.send(m)
     _print_events(out, output.events)
 
 
-def _control(
+def _duration_passed(flown_s: float, session: Session, now: float, duration_s: float) -> bool:
+    """--duration on both clocks: the flight clock (vehicle time, jumps removed) says it has
+    passed and the session's clock agrees within DURATION_WALL_SLACK_S, or the session's clock
+    is DURATION_WALL_SLACK_S past it (a vehicle clock that stalls cannot hold the flight)."""
+    since = session.offboard_at
+    wall_s = now - since if since is not None else flown_s
+    if flown_s >= duration_s - 1e-9 and wall_s >= duration_s - DURATION_WALL_SLACK_S:
+        return True
+    return wall_s >= duration_s + DURATION_WALL_SLACK_S
+
+
+def _record(
     session: Session,
     controller: CommandSource,
     obs: Observation,
+    flight_t_s: float,
+    step: WireStep,
     rec: FlightRecord,
-    max_rate: Any,
     now: float,
 ) -> None:
-    """Run the controller on obs; its command leaves with the session's next poll."""
-    step = step_on_wire(controller, obs, max_rate)
+    """A finished step: its command leaves with the session's next poll; the record counts it."""
     if step.error is not None:
         session.note(ControllerFailed(type(step.error).__name__, str(step.error)))
     session.command(step.command, now)
-    rec.t_s.append(obs.t_s)
-    rec.pos_ned_m.append(obs.pos_ned_m)
-    rec.thrust.append(step.command.thrust)
-    rec.step_ms.append(step.step_ms)
     dist = getattr(controller, "disturbance_estimate", None)
-    rec.disturbance_down_m_s2.append(float(np.asarray(dist)[2]) if dist is not None else 0.0)
+    d_down = float(np.asarray(dist)[2]) if dist is not None else 0.0
     e = obs.euler_rad
-    rec.tilt_cos.append(float(np.cos(e[0]) * np.cos(e[1])) if e is not None else float("nan"))
-    if step.nonfinite:
-        rec.nan_commands += 1
+    tilt = float(np.cos(e[0]) * np.cos(e[1])) if e is not None else float("nan")
+    rec.stats.add(
+        flight_t_s,
+        obs.pos_ned_m,
+        step.command.thrust,
+        step.step_ms,
+        step.nonfinite,
+        tail=(d_down, tilt),
+    )
+    rec.trace.add(obs.t_s, obs.pos_ned_m, step.command.thrust)
+    rec.last_thrust, rec.last_step_ms = step.command.thrust, step.step_ms
 
 
 def _progress(
-    out: Output, obs: Observation, opts: FlyOptions, rec: FlightRecord, t0: float
+    out: Output, obs: Observation, opts: FlyOptions, rec: FlightRecord, flown_s: float
 ) -> None:
     d = float(np.linalg.norm(obs.pos_ned_m - np.asarray(opts.target_ned_m)))
     out.progress(
-        f"  t {obs.t_s - t0:6.1f} s  distance {d:7.2f} m  thrust {rec.thrust[-1]:.3f}  "
-        f"step {rec.step_ms[-1]:5.1f} ms  loop {rec.latency_ms[-1]:5.1f} ms"
+        f"  t {flown_s:6.1f} s  distance {d:7.2f} m  thrust {rec.last_thrust:.3f}  "
+        f"step {rec.last_step_ms:5.1f} ms  loop {rec.last_latency_ms:5.1f} ms"
     )
 
 

@@ -178,6 +178,11 @@ class Session:
         self.failsafe: Failsafe | None = None
         self.counters = Counters()
         self.offboard_t_s: float | None = None  # vehicle time when OFFBOARD was confirmed
+        self.offboard_flight_t_s: float | None = None  # the same, jumps removed (vehicle_time_s)
+        self.offboard_at: float | None = None  # ``now`` when OFFBOARD was confirmed
+        # The caller holds the OFFBOARD request back while this is True (fly: until the
+        # controller's step has been timed, issue 12); the stream and its deadlines go on.
+        self.hold_offboard = False
         self.active_since: float | None = None
         self._phase = Phase.CONNECTING
         self._events: list[Event] = []
@@ -625,6 +630,7 @@ class Session:
             and now - self._phase_since >= self.s.setpoint_lead_s
             and self.telemetry_age_s(now) <= self.s.stale_hover_s
             and self._requests.idle
+            and not self.hold_offboard
         )
         if ready:
             self._request_offboard(now)
@@ -780,6 +786,8 @@ class Session:
         v = self.vehicle
         obs = self.telemetry.last_observation
         self.offboard_t_s = obs.t_s if obs is not None else None
+        self.offboard_flight_t_s = self.telemetry.vehicle_time_s
+        self.offboard_at = now
         self._go(Trigger.SHOWS_OFFBOARD, Phase.ARMING, now, VehicleView.of(v))
         if v.armed:
             self._armed(now)
