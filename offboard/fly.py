@@ -55,6 +55,7 @@ WARMUP_UNTIMED = 3  # first steps of the copy not timed (numba's cache load, fir
 WARMUP_STEPS = 100  # controller steps timed (on a copy) before asking for OFFBOARD
 WARMUP_SLOW_STOP = 2  # stop timing once this many overran: the p99 of 100 is over already
 DURATION_WALL_SLACK_S = 1.0  # --duration: the session clock may run this far past it at most
+GIL_SWITCH_INTERVAL_S = 0.0005  # while the controller steps in a worker thread (real time)
 TRACE_POINTS = 4096  # points the flight's trace (for the demo's plot) keeps at most
 
 
@@ -560,12 +561,21 @@ def _warmup_copy(
         return factory() if factory is not None else None
 
 
-def _warmup(
-    trial: CommandSource, obs: Observation, max_rate: Any, period_s: float
-) -> tuple[list[float], list[float]]:
+@dataclass(frozen=True)
+class Warmup:
+    """The controller's step timed before OFFBOARD: ``steps`` timed, wall and CPU (the stepping
+    thread's) percentiles {p50, p99}, ms."""
+
+    steps: int
+    wall_ms: dict[str, float | None]
+    cpu_ms: dict[str, float | None]
+
+
+def _warmup(trial: CommandSource, obs: Observation, max_rate: Any, period_s: float) -> Warmup:
     """Step ``trial`` WARMUP_UNTIMED + up to WARMUP_STEPS times on obs (its time advanced one
-    period a step); returns the timed steps' wall and CPU (this thread's) times, ms. Stops early
-    once WARMUP_SLOW_STOP steps overran the period on both clocks (the p99 is over already).
+    period a step) and time the last ones (wall and this thread's CPU time), in the thread that
+    calls it (the figures too: numpy's first percentile costs ~0.1 s). Stops early once
+    WARMUP_SLOW_STOP steps overran the period on both clocks (the p99 is over already).
 
     Both clocks: a loaded machine stretches the wall time of a cheap step now and then (the
     thread is descheduled), not its CPU time; a step that is too expensive overruns on both."""
@@ -585,19 +595,17 @@ def _warmup(
         slow += step.step_ms > period_ms and cpu_ms > period_ms
         if slow >= WARMUP_SLOW_STOP:
             break
-    return wall, cpu
+    return Warmup(len(wall), percentiles_ms(np.asarray(wall)), percentiles_ms(np.asarray(cpu)))
 
 
-def _judge_warmup(
-    timed: tuple[list[float], list[float]], period_s: float, rec: FlightRecord
-) -> None:
+def _judge_warmup(w: Warmup, period_s: float, rec: FlightRecord) -> None:
     """The timed steps' figures into rec; too slow when the p99 is over the period on both the
     wall and the CPU clock."""
-    wall, cpu = (percentiles_ms(np.asarray(x)) for x in timed)
-    rec.warmup_step_ms = {**wall, "cpu_p50": cpu["p50"], "cpu_p99": cpu["p99"]}
-    rec.warmup_steps = len(timed[0])
+    rec.warmup_step_ms = {**w.wall_ms, "cpu_p50": w.cpu_ms["p50"], "cpu_p99": w.cpu_ms["p99"]}
+    rec.warmup_steps = w.steps
     period_ms = period_s * 1e3
-    rec.warmup_too_slow = (wall["p99"] or 0.0) > period_ms and (cpu["p99"] or 0.0) > period_ms
+    p99, cpu_p99 = w.wall_ms["p99"] or 0.0, w.cpu_ms["p99"] or 0.0
+    rec.warmup_too_slow = p99 > period_ms and cpu_p99 > period_ms
 
 
 def _too_slow_text(rec: FlightRecord, period_s: float) -> str:
@@ -654,11 +662,7 @@ def _loop(
         return vt if vt is not None else obs.t_s
 
     session.hold_offboard = True  # until the controller's step has been timed
-    warmup: (
-        concurrent.futures.Future[tuple[list[float], list[float]]]
-        | tuple[list[float], list[float]]
-        | None
-    ) = None
+    warmup: concurrent.futures.Future[Warmup] | Warmup | None = None
     session.start(mono())
     next_progress: float | None = None
     stop_asked = 0
@@ -666,6 +670,12 @@ def _loop(
     stepping: tuple[Observation, float, float] | None = None  # (obs, flight t, arrival perf)
     t0 = 0.0
     warm_pool: concurrent.futures.ThreadPoolExecutor | None = None
+    # A worker holding the GIL (the controller's Python and small-array numpy parts) hands it
+    # back to the I/O loop after the switch interval, at every socket call of the loop (the
+    # convoy effect): 5 ms by default, up to ~80 ms a pass measured; 0.5 ms keeps the stream.
+    switch_interval_s = sys.getswitchinterval()
+    if not opts.lockstep:
+        sys.setswitchinterval(min(switch_interval_s, GIL_SWITCH_INTERVAL_S))
     try:
         while not session.finished:
             if interrupts.count > stop_asked:
@@ -696,19 +706,19 @@ def _loop(
             if newest is not None and warmup is None and session.streaming:
                 trial = _warmup_copy(controller, rebuild)
                 if trial is None:
-                    warmup = ([], [])  # not timed: nothing to hold OFFBOARD for
+                    warmup = Warmup(0, {}, {})  # not timed: nothing to hold OFFBOARD for
                 elif opts.lockstep:
                     warmup = _warmup(trial, newest, max_rate, period_s)
                 else:
                     warm_pool = concurrent.futures.ThreadPoolExecutor(1)
                     warmup = warm_pool.submit(_warmup, trial, newest, max_rate, period_s)
             if session.hold_offboard and warmup is not None:
-                timed: tuple[list[float], list[float]] | None = None
-                if isinstance(warmup, tuple):
+                timed: Warmup | None = None
+                if isinstance(warmup, Warmup):
                     timed = warmup
                 elif warmup.done():
                     timed = warmup.result()
-                if timed is not None and not timed[0]:
+                if timed is not None and not timed.steps:
                     session.hold_offboard = False
                 elif timed is not None:
                     _judge_warmup(timed, period_s, rec)
@@ -779,6 +789,7 @@ def _loop(
                 else:
                     conn.wait(0.005)
     finally:
+        sys.setswitchinterval(switch_interval_s)
         runner.close()
         if warm_pool is not None:
             warm_pool.shutdown(wait=False, cancel_futures=True)

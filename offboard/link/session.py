@@ -98,7 +98,9 @@ class SessionSettings:
     ack_attempts: int = 5
     in_progress_timeout_s: float = 5.0
     confirm_timeout_s: float = 3.0  # for the HEARTBEAT to show what an ACK accepted
-    keepalive_period_s: float = 1.0 / 30.0  # the setpoint stream never drops below 20 Hz
+    # The setpoint stream never drops below 20 Hz: resent after 25 ms of nothing, which leaves
+    # 25 ms for a loaded machine to be late by (a step that overruns runs in a worker thread).
+    keepalive_period_s: float = 1.0 / 40.0
     stale_hover_s: float = 0.3  # telemetry older than this: level hover
     stale_abort_s: float = 1.0  # older than this: stop commanding, ask for hold
     leave_timeout_s: float = 3.0
