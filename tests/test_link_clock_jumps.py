@@ -62,8 +62,9 @@ def test_a_reboot_is_a_confirmed_jump_and_flight_time_goes_on():
     assert (a.last_jump.from_ms, a.last_jump.to_ms) == (before[-1], after[0])
     times = [vt for _, vt in used]
     assert all(b > a_ for a_, b in itertools.pairwise(times))
-    # the flight clock advanced by the vehicle's own steps only: 10 ms each, the jump too
-    assert abs(times[-1] - times[0] - 0.01 * (len(times) - 1)) < 1e-9
+    # the flight clock advanced by the vehicle's own steps only, 10 ms each: the candidate's
+    # step (a sample not used, but time that passed) counts, the jump does not
+    assert abs(times[-1] - times[0] - 0.01 * len(times)) < 1e-9
 
 
 def test_a_forward_jump_of_the_vehicle_clock_is_followed():
