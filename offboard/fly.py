@@ -85,22 +85,35 @@ class FlyOptions:
 
 
 class Trace:
-    """(t s, pos NED m, thrust) of the controlled steps, decimated to at most ``points``: when
-    full, every other point is dropped and the stride doubles (bounded memory, whole flight)."""
+    """(t s, pos NED m (3), thrust) of the controlled steps in one preallocated (points, 5)
+    array, decimated: when full, every other row is dropped and the stride doubles (fixed
+    memory, the whole flight at an even spacing)."""
 
     def __init__(self, points: int = TRACE_POINTS) -> None:
         self.points = points
         self.stride = 1
-        self._n = 0
-        self.rows: list[tuple[float, np.ndarray, float]] = []
+        self._n = 0  # steps offered
+        self._rows = np.empty((points, 5))
+        self._used = 0
 
     def add(self, t_s: float, pos_ned_m: np.ndarray, thrust: float) -> None:
         if self._n % self.stride == 0:
-            self.rows.append((t_s, np.array(pos_ned_m, dtype=float), float(thrust)))
-            if len(self.rows) >= self.points:
-                self.rows = self.rows[::2]
+            row = self._rows[self._used]
+            row[0] = t_s
+            row[1:4] = pos_ned_m
+            row[4] = thrust
+            self._used += 1
+            if self._used == self.points:
+                half = self._rows[::2].copy()
+                self._used = half.shape[0]
+                self._rows[: self._used] = half
                 self.stride *= 2
         self._n += 1
+
+    @property
+    def rows(self) -> np.ndarray:
+        """(n, 5): t_s, north, east, down, thrust."""
+        return self._rows[: self._used]
 
 
 @dataclass
@@ -130,15 +143,15 @@ class FlightRecord:
 
     @property
     def t_s(self) -> list[float]:
-        return [r[0] for r in self.trace.rows]
+        return self.trace.rows[:, 0].tolist()
 
     @property
     def pos_ned_m(self) -> list[np.ndarray]:
-        return [r[1] for r in self.trace.rows]
+        return list(self.trace.rows[:, 1:4].copy())
 
     @property
     def thrust(self) -> list[float]:
-        return [r[2] for r in self.trace.rows]
+        return self.trace.rows[:, 4].tolist()
 
     @property
     def steps(self) -> int:

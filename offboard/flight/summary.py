@@ -220,7 +220,8 @@ class FlightStats:
         self.min_thrust: float | None = None
         self.periods_missed = 0  # control periods between first and last step with no step
         self._last_period: int | None = None
-        self.tail: deque[tuple[float, ...]] = deque()
+        # (t, thrust, *extra) rows of the last tail_s: at most two per control period
+        self.tail: deque[tuple[float, ...]] = deque(maxlen=max(2, math.ceil(2 * tail_s / dt_s)))
 
     def add(
         self,
