@@ -1,0 +1,100 @@
+"""The summary is consistent by construction (issue 12, item 3): reached implies the final
+distance within the radius; the streaming FlightStats gives what summarize_flight gives for the
+same steps; the fixed-size histogram's percentiles are within its resolution of the true ones;
+deadline misses and steps add up to the periods flown."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from offboard.config import REACH_RADIUS_M, Config
+from offboard.flight.summary import FlightStats, LogHistogram, ReachTracker, summarize_flight
+
+DT = 0.01
+TARGET = (1.0, 0.0, -1.0)
+
+
+def test_reached_then_left_is_not_reached():
+    # inside for 2 s, then 5 m away at the end (the spoofed sample of issue 12)
+    t = np.arange(300) * DT
+    d = np.where(t < 2.0, 0.1, 5.0)
+    r = ReachTracker(DT)
+    for ti, di in zip(t, d, strict=True):
+        r.add(float(ti), float(di))
+    assert not r.reached and r.entered_s is None
+
+
+steps_st = st.lists(
+    st.tuples(
+        st.integers(1, 4),  # periods to the next step (1: on time)
+        st.floats(0.0, 2.0 * REACH_RADIUS_M),  # distance, m
+        st.floats(0.0, 1.0),  # thrust
+        st.floats(0.01, 500.0),  # step ms
+    ),
+    max_size=400,
+)
+
+
+@settings(max_examples=200, deadline=None)
+@given(steps_st)
+def test_streaming_stats_equal_the_summary_of_the_same_steps(steps):
+    stats = FlightStats(TARGET, DT)
+    k = 0
+    t, pos, thrust, ms = [], [], [], []
+    for gap, dist, th, step_ms in steps:
+        k += gap
+        p = np.asarray(TARGET) + np.array([dist, 0.0, 0.0])
+        stats.add(k * DT, p, th, step_ms)
+        t.append(k * DT)
+        pos.append(p)
+        thrust.append(th)
+        ms.append(step_ms)
+    cfg = Config()
+    a = stats.summary(None, 0, cfg).to_json()
+    b = summarize_flight(
+        t,
+        np.asarray(pos).reshape(len(t), 3),
+        thrust,
+        TARGET,
+        dt_s=DT,
+        t0_s=None,
+        step_ms=ms,
+        nan_commands=0,
+        seed=0,
+        cfg=cfg,
+    ).to_json()
+    for key in ("reached", "time_to_target_s", "final_distance_m", "max_thrust", "min_thrust"):
+        assert a[key] == pytest.approx(b[key]), key
+    assert a["steps"] == b["steps"] == len(steps)
+    if a["reached"]:
+        assert a["final_distance_m"] <= REACH_RADIUS_M  # by construction
+    if steps:
+        periods = round((t[-1] - t[0]) / DT) + 1
+        assert stats.periods_missed + len(steps) == periods
+        assert stats.periods_missed <= periods - 1
+        for q in ("p50", "p99"):
+            true = float(np.percentile(ms, int(q[1:]), method="inverted_cdf"))
+            assert a["controller_step_ms"][q] == pytest.approx(true, rel=0.012), q
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(1e-3, 1e5), min_size=1, max_size=500))
+def test_histogram_percentiles_within_its_resolution(values):
+    h = LogHistogram()
+    for v in values:
+        h.add(v)
+    for q in (50, 99):
+        true = float(np.percentile(values, q, method="inverted_cdf"))
+        assert h.percentile(q) == pytest.approx(true, rel=0.012)
+
+
+def test_histogram_is_fixed_size_and_ignores_non_finite():
+    h = LogHistogram()
+    size = h._counts.nbytes
+    for v in (float("nan"), float("inf"), -1.0, 0.0, 1e9):
+        h.add(v)
+    assert h._counts.nbytes == size and h.count == 3  # -1 and 0 go low, 1e9 high
+    assert LogHistogram().percentiles_ms() == {"p50": None, "p99": None}
