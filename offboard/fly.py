@@ -571,7 +571,11 @@ def _warmup_copy(
     try:
         return copy.deepcopy(controller)
     except Exception:  # a controller that cannot be copied: build another of the same config
+        pass
+    try:
         return factory() if factory is not None else None
+    except Exception:
+        return None
 
 
 @dataclass(frozen=True)
@@ -630,6 +634,20 @@ def _too_slow_text(rec: FlightRecord, period_s: float) -> str:
         f"{period_s * 1e3:.1f} ms: not flying (fewer --particles, a shorter --horizon or a "
         "lower --control-rate)"
     )
+
+
+def _time_a_copy(
+    controller: CommandSource,
+    rebuild: Callable[[], CommandSource] | None,
+    obs: Observation,
+    max_rate: Any,
+    period_s: float,
+) -> Warmup:
+    """_warmup on a copy of the controller (not timed, Warmup(0, ...), when there is none)."""
+    trial = _warmup_copy(controller, rebuild)
+    if trial is None:
+        return Warmup(0, {}, {})
+    return _warmup(trial, obs, max_rate, period_s)
 
 
 class ControllerTooSlowError(Exception):
@@ -717,20 +735,22 @@ def _loop(
             now = mono()
             # --- the step timed before OFFBOARD (on a copy), once, on the first sample
             if newest is not None and warmup is None and session.streaming:
-                trial = _warmup_copy(controller, rebuild)
-                if trial is None:
-                    warmup = Warmup(0, {}, {})  # not timed: nothing to hold OFFBOARD for
-                elif opts.lockstep:
-                    warmup = _warmup(trial, newest, max_rate, period_s)
-                else:
+                if opts.lockstep:
+                    warmup = _time_a_copy(controller, rebuild, newest, max_rate, period_s)
+                else:  # the copy too: a big controller takes a while to copy
                     warm_pool = concurrent.futures.ThreadPoolExecutor(1)
-                    warmup = warm_pool.submit(_warmup, trial, newest, max_rate, period_s)
+                    warmup = warm_pool.submit(
+                        _time_a_copy, controller, rebuild, newest, max_rate, period_s
+                    )
             if session.hold_offboard and warmup is not None:
                 timed: Warmup | None = None
                 if isinstance(warmup, Warmup):
                     timed = warmup
                 elif warmup.done():
-                    timed = warmup.result()
+                    try:
+                        timed = warmup.result()
+                    except Exception:  # could not be timed: fly as before the check existed
+                        timed = Warmup(0, {}, {})
                 if timed is not None and not timed.steps:
                     session.hold_offboard = False
                 elif timed is not None:

@@ -46,11 +46,14 @@ class RssProbe:
     """The controller, reading RSS at its first flown step and at every one after (cheap: a
     /proc read every ``every`` steps)."""
 
+    settle_s = 10.0  # the settled mark: this long after the first step
+
     def __init__(self, cfg: Config, target: np.ndarray, seed: int, every: int = 100) -> None:
         self.c = make_controller(cfg, target, seed)
         self.every = every
         self.steps = 0
         self.first: tuple[int, int, float] | None = None  # (step, rss, wall s)
+        self.settled: tuple[int, int, float] | None = None
         self.last: tuple[int, int, float] | None = None
 
     def hover_command(self, t_s: float) -> Command:
@@ -66,6 +69,8 @@ class RssProbe:
         if self.steps == 1 or self.steps % self.every == 0:
             mark = (self.steps, rss_bytes(), time.monotonic())
             self.first = self.first or mark
+            if self.settled is None and mark[2] - self.first[2] >= self.settle_s:
+                self.settled = mark
             self.last = mark
         return cmd
 
@@ -82,6 +87,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller", choices=CONTROLLERS, default="improved")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", help="write the figures here")
+    p.add_argument(
+        "--settle", type=float, default=10.0, help="s after the first step of the settled mark"
+    )
     args = p.parse_args(argv)
     if not args.duration > 0:
         p.error(f"--duration must be positive, got {args.duration}")
@@ -90,6 +98,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def factory(cfg: Config, target: np.ndarray, seed: int) -> RssProbe:
         probes.append(RssProbe(cfg, target, seed))
+        probes[-1].settle_s = args.settle
         return probes[-1]
 
     port = free_udp_port()
@@ -130,11 +139,22 @@ def main(argv: list[str] | None = None) -> int:
         "growth_mib_per_hour": round(per_step * s1 / max(w1 - w0, 1e-9) * 3600 / 2**20, 2),
         "wall_s": round(w1 - w0, 1),
     }
+    settled = ""
+    if probe.settled is not None and probe.settled[0] < s1:
+        s2, rss2, _ = probe.settled
+        after = (rss1 - rss2) / (s1 - s2)
+        figures["rss_settled_mib"] = round(rss2 / 2**20, 1)
+        figures["settled_step"] = s2
+        figures["growth_after_settle_bytes_per_step"] = round(after, 2)
+        settled = (
+            f"; from step {s2} ({args.settle:g} s in, {figures['rss_settled_mib']} MiB): "
+            f"{after:.2f} bytes per step"
+        )
     print(
         f"RSS {figures['rss_first_step_mib']} MiB at step {s0}, "
         f"{figures['rss_last_step_mib']} MiB at step {s1} ({figures['wall_s']} s of flight): "
         f"{per_step:.2f} bytes per step ({figures['growth_mib_per_hour']} MiB per hour at this "
-        f"rate); exit {result.exit_code}"
+        f"rate){settled}; exit {result.exit_code}"
     )
     if args.json:
         Path(args.json).write_text(json.dumps(figures, indent=2) + "\n", encoding="utf-8")
