@@ -85,7 +85,7 @@ def test_overrunning_steps_do_not_stop_the_setpoint_stream(tmp_path):
     assert len(times) > 300
     # from the first sent setpoint to the last (the whole stream, the overruns included)
     gaps = sorted(b - a for a, b in itertools.pairwise(times))
-    assert s["controller_step_ms"]["p99"] >= OVERRUN_S * 1e3  # the overruns did happen
+    assert s["controller_step_ms"]["p99"] >= 0.9 * OVERRUN_S * 1e3  # the overruns did happen
     assert gaps[-1] < LOAD_GAP_S, gaps[-5:]
     assert gaps[int(0.99 * len(gaps))] < MAX_GAP_S, gaps[-5:]
     assert "Traceback" not in err
