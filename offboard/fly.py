@@ -53,6 +53,7 @@ EXIT_TOO_SLOW = 2  # the controller's step is slower than the control period: no
 MAX_BATCH = 500  # messages drained per pass at most
 WARMUP_UNTIMED = 3  # first steps of the copy not timed (numba's cache load, first-call costs)
 WARMUP_STEPS = 100  # controller steps timed (on a copy) before asking for OFFBOARD
+WARMUP_OBVIOUSLY_SLOW = 100  # an untimed step this many periods long (both clocks) is timed
 WARMUP_SLOW_STOP = 2  # stop timing once this many overran: the p99 of 100 is over already
 DURATION_WALL_SLACK_S = 1.0  # --duration: the session clock may run this far past it at most
 GIL_SWITCH_INTERVAL_S = 0.0005  # while the controller steps in a worker thread (real time)
@@ -605,7 +606,8 @@ def _warmup(trial: CommandSource, obs: Observation, max_rate: Any, period_s: flo
         c0 = time.thread_time()
         step = step_on_wire(trial, o, max_rate)
         cpu_ms = (time.thread_time() - c0) * 1e3
-        if k < WARMUP_UNTIMED:
+        obviously_slow = min(step.step_ms, cpu_ms) > WARMUP_OBVIOUSLY_SLOW * period_ms
+        if k < WARMUP_UNTIMED and not obviously_slow:
             continue
         wall.append(step.step_ms)
         cpu.append(cpu_ms)
