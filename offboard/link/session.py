@@ -23,6 +23,7 @@ from offboard.link import convert
 from offboard.link.events import (
     AngleBoost,
     Cause,
+    ClockJumped,
     ControllerFailed,
     Event,
     ExitRequested,
@@ -36,6 +37,7 @@ from offboard.link.events import (
     PrearmPassed,
     Refused,
     Retrying,
+    StampIgnored,
     Step,
     Streaming,
     TelemetryBack,
@@ -96,13 +98,18 @@ class SessionSettings:
     ack_attempts: int = 5
     in_progress_timeout_s: float = 5.0
     confirm_timeout_s: float = 3.0  # for the HEARTBEAT to show what an ACK accepted
-    keepalive_period_s: float = 1.0 / 30.0  # the setpoint stream never drops below 20 Hz
+    # The setpoint stream never drops below 20 Hz: resent after 25 ms of nothing, which leaves
+    # 25 ms for a loaded machine to be late by (a step that overruns runs in a worker thread).
+    keepalive_period_s: float = 1.0 / 40.0
     stale_hover_s: float = 0.3  # telemetry older than this: level hover
     stale_abort_s: float = 1.0  # older than this: stop commanding, ask for hold
     leave_timeout_s: float = 3.0
     land_timeout_s: float = 60.0
     stop_timeout_s: float = 5.0  # after a failsafe, for the hold/land request to be answered
     bad_signature_fail_s: float = 3.0  # only wrongly signed packets for this long: refuse
+    # No packet of any kind from the vehicle for this long, in any phase after connecting: it is
+    # gone (refused before control, the failsafe while flying, failed on the way out).
+    silent_timeout_s: float = 3.0
     land: bool = False  # end (and fail safe) by landing and disarming instead of holding
     read_hover_param: bool = True  # ask for MPC_THR_HOVER / MOT_THST_HOVER (a prior)
     # ArduPilot: wait (streaming hover setpoints) for the SYS_STATUS pre-arm bit and the first
@@ -141,6 +148,12 @@ class Output:
     events: list[Event]
 
 
+def _is_power_of_ten(n: int) -> bool:
+    while n >= 10 and n % 10 == 0:
+        n //= 10
+    return n == 1
+
+
 def _trigger_of(result: int | None) -> Trigger:
     if result is None:
         return Trigger.NO_ANSWER
@@ -168,6 +181,11 @@ class Session:
         self.failsafe: Failsafe | None = None
         self.counters = Counters()
         self.offboard_t_s: float | None = None  # vehicle time when OFFBOARD was confirmed
+        self.offboard_flight_t_s: float | None = None  # the same, jumps removed (vehicle_time_s)
+        self.offboard_at: float | None = None  # ``now`` when OFFBOARD was confirmed
+        # The caller holds the OFFBOARD request back while this is True (fly: until the
+        # controller's step has been timed, issue 12); the stream and its deadlines go on.
+        self.hold_offboard = False
         self.active_since: float | None = None
         self._phase = Phase.CONNECTING
         self._events: list[Event] = []
@@ -180,6 +198,7 @@ class Session:
         self._last_heartbeat_sent = -1e9
         self._last_setpoint_sent = -1e9
         self._last_sample_at: float | None = None  # wall time of the last new sample
+        self._last_packet_at: float | None = None  # of the last packet from the vehicle
         self._first_bad_signature_at: float | None = None
         self._signature_verified = False  # a packet passed the signature check (we sign)
         self._accepted_at: float | None = None  # the ACK of the confirm-awaiting request
@@ -238,10 +257,19 @@ class Session:
             self._bad_data(msg, now)
             return None
         self._signature_verified = self._signature_verified or self.signing
-        obs = self.telemetry.feed(msg)
+        tel = self.telemetry
+        jumps, ignored = tel.clock_jumps, tel.jump_samples
+        last = tel.last_position
+        obs = tel.feed(msg)
+        if tel.clock_jumps != jumps and tel.last_jump is not None:
+            j = tel.last_jump
+            self._event(ClockJumped(j.kind.value, j.from_ms, j.to_ms, tel.clock_jumps))
+        if tel.jump_samples != ignored and last is not None and _is_power_of_ten(ignored + 1):
+            self._event(StampIgnored(int(msg.time_boot_ms), int(last.time_boot_ms), ignored + 1))
         v = self.telemetry.vehicle
         if v is None or msg.get_srcSystem() != v.system_id:
             return None
+        self._last_packet_at = now
         if obs is not None:
             self._last_sample_at = now
             if self._stale_warned:
@@ -589,6 +617,8 @@ class Session:
             return self._last_sample_at
         if since is Since.FIRST_BAD_SIGNATURE:  # only while no packet verified
             return None if self._signature_verified else self._first_bad_signature_at
+        if since is Since.LAST_PACKET:
+            return self._last_packet_at
         return self._accepted_at
 
     def _timers(self, now: float) -> None:
@@ -608,6 +638,7 @@ class Session:
             and now - self._phase_since >= self.s.setpoint_lead_s
             and self.telemetry_age_s(now) <= self.s.stale_hover_s
             and self._requests.idle
+            and not self.hold_offboard
         )
         if ready:
             self._request_offboard(now)
@@ -624,7 +655,12 @@ class Session:
             Phase.LEAVING: Step.LEAVE,
             Phase.LANDING: Step.LAND,
         }.get(ph, Step.FAILSAFE_EXIT)
-        if ph == Phase.PREARM:
+        if trigger == Trigger.SILENT and ph not in (Phase.ACTIVE, Phase.STOPPING):
+            silent = now - (self._last_packet_at if self._last_packet_at is not None else now)
+            step = Step.STREAM if ph == Phase.PREARM else step
+            refusal = Refused(Why.SILENT, step, ph, limit_s=limit, age_s=silent, mode=v.mode)
+            self._refuse(now, trigger, refusal)
+        elif ph == Phase.PREARM:
             refusal = Refused(
                 Why.PREARM,
                 Step.STREAM,
@@ -758,6 +794,8 @@ class Session:
         v = self.vehicle
         obs = self.telemetry.last_observation
         self.offboard_t_s = obs.t_s if obs is not None else None
+        self.offboard_flight_t_s = self.telemetry.vehicle_time_s
+        self.offboard_at = now
         self._go(Trigger.SHOWS_OFFBOARD, Phase.ARMING, now, VehicleView.of(v))
         if v.armed:
             self._armed(now)
