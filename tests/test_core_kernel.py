@@ -372,3 +372,17 @@ def test_building_the_controller_loads_every_compiled_module(controller: str) ->
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["numba", "True"]
+
+
+def test_the_kernel_leaves_scipy_lapack_alone() -> None:
+    """Importing the kernel before scipy.linalg must not hand scipy numpy's ILP64 LAPACK
+    (it did: least_squares raised "Too large work array required")."""
+    code = (
+        "import numpy as np, offboard.model.kernel\n"
+        "from scipy.optimize import least_squares\n"
+        "f = lambda x: np.array([x[0] - 1, x[1] - 2, x[0] * x[1] - 2, x[0] + x[1]])\n"
+        "print(np.round(least_squares(f, [0.5, 0.5]).x, 4).tolist())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr[-500:]
+    assert out.stdout.strip() == "[0.6551, 1.093]"

@@ -31,6 +31,7 @@ Constants are packed in one float64 vector (``pack_consts``); component-major ar
 
 from __future__ import annotations
 
+import ctypes
 import math
 
 import llvmlite.binding as _llb
@@ -44,7 +45,24 @@ from numba.extending import intrinsic
 
 from offboard.model.rotations import PITCH_LIMIT_RAD
 
-_llb.load_library_permanently(_npy_umath.__file__)  # numpy's SVML symbols, for exp
+_SVML_SYMBOLS = ("__svml_exp8_ha", "__svml_log8_ha")
+
+
+def _register_svml() -> None:
+    """Make numpy's SVML exp/log callable from the compiled code by their addresses only.
+
+    Not ``load_library_permanently``: that re-opens numpy's extension RTLD_GLOBAL, and its
+    ILP64 OpenBLAS then answers scipy's 32-bit LAPACK workspace queries (scipy.optimize's
+    least_squares failed with "Too large work array required") in any process that imported
+    this module before scipy.linalg.
+    """
+    lib = ctypes.CDLL(_npy_umath.__file__)  # the already loaded extension, RTLD_LOCAL
+    for symbol in _SVML_SYMBOLS:
+        if hasattr(lib, symbol):  # else kernel_support.unsupported_reason says why
+            _llb.add_symbol(symbol, ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value)
+
+
+_register_svml()
 
 GENERATOR = numba.typeof(np.random.default_rng(0))
 """numba's type of a numpy Generator (any bit generator), for the explicit signatures."""
