@@ -320,6 +320,7 @@ def summarize(
         "skipped_samples": rec.skipped,
         "keepalive_resends": session.counters.keepalive_resends,
         "stale_hovers": session.counters.stale_hovers,
+        "doubted_heartbeats": session.counters.doubted_heartbeats,
         "bad_packets": session.counters.bad_packets,
         "bad_signatures": session.counters.bad_signatures,
         "replayed_signatures": session.counters.replayed_signatures,
@@ -808,14 +809,17 @@ def _loop(
                 else:
                     answered = None
             # In lockstep the session acts only at samples (or when the vehicle is silent):
-            # what it sends then reaches the vehicle at the same frame on every run.
+            # what it sends then reaches the vehicle at the same frame on every run. Before the
+            # first sample the vehicle's clock has not started (it starts on our first packet):
+            # the session answers its HEARTBEAT at once, else the vehicle waits for a stall.
             if (
                 newest is not None
                 or not opts.lockstep
                 or session.phase == Phase.CONNECTING
+                or not clock.started
                 or clock.stalled(time.monotonic())
             ):
-                output = session.poll(mono())
+                output = session.poll(mono(), keepalive=clock.started or not opts.lockstep)
             else:
                 output = SessionOutput([], [])
             for m in output.messages:

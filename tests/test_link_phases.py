@@ -227,6 +227,8 @@ def _in_phase(phase: Phase) -> tuple[Session, Clock]:
         until(s, v, clock, Phase.LANDING)
     elif phase == Phase.STOPPING:
         v.custom_mode = POSCTL  # a pilot takes over in a mode that does not hold by itself
+        s.receive(v.heartbeat(), clock.now)  # doubted until a second HEARTBEAT says so too
+        clock.now += s.s.contradiction_confirm_s
         s.receive(v.heartbeat(), clock.now)
         clock.poll(s)
     assert s.phase == phase

@@ -321,33 +321,66 @@ def test_telemetry_lost_failsafe_holds_and_exits_5():
     assert not setpoints(sent[i:])
 
 
-def test_left_offboard_stops_commanding_at_once():
+def test_left_offboard_stops_commanding_at_once_and_fails_safe_on_a_second_heartbeat():
     s, v, clock, _ = flying()
     v.custom_mode = POSCTL  # a pilot took over
-    sent = []
-    for _ in range(30):
+    doubt_s = SessionSettings().contradiction_confirm_s
+    sent_after = []
+    failed_at = None
+    for _ in range(50):
         clock.now = round(clock.now + 0.01, 6)
         for msg in (v.heartbeat(), v.attitude(), v.position()):
             obs = s.receive(msg, clock.now)
             if obs is not None:
-                assert not s.controlling
+                assert not s.controlling  # the controller stops at the first HEARTBEAT
                 s.answer(obs, clock.now)
+        if failed_at is None and s.failsafe is not None:
+            failed_at = clock.now
         out = clock.poll(s)
-        sent += out
+        if failed_at is not None:
+            sent_after += out
         for c in commands(out):
             s.receive(v.ack(c.command), clock.now)
-    assert not setpoints(sent)
+    assert s.counters.doubted_heartbeats == 1
+    # the failsafe only when a second HEARTBEAT, contradiction_confirm_s later, confirms it
+    assert failed_at is not None and abs(failed_at - (3.01 + doubt_s)) < 1e-6
+    assert not setpoints(sent_after)
     assert exit_code(s.outcome) == EXIT_FAILSAFE
     assert "left OFFBOARD (now POSCTL)" in failsafe_text(s.failsafe)
+
+
+def test_one_stale_heartbeat_does_not_end_the_flight():
+    """A link that delivers an older HEARTBEAT (disarmed, or before the mode switch) after a
+    newer one: believed only when a second one says so too, with none agreeing in between."""
+    s, v, clock, _ = flying()
+    for stale in (DISARMED, None):
+        if stale is None:
+            v.custom_mode, mode = POSCTL, v.custom_mode
+        else:
+            v.base_mode = stale
+        assert s.receive(v.heartbeat(), clock.now) is None  # the stale one
+        if stale is None:
+            v.custom_mode = mode
+        else:
+            v.base_mode = ARMED
+        drive(s, v, clock, 1.0)  # newer ones agree again
+        assert s.controlling and s.outcome is None
+    assert s.counters.doubted_heartbeats == 2
+    v.base_mode = DISARMED  # now the vehicle really disarms
+    drive(s, v, clock, 1.0)
+    assert exit_code(s.outcome) == EXIT_FAILSAFE
+    assert "disarmed" in failsafe_text(s.failsafe)
 
 
 def test_left_offboard_into_hold_sends_no_mode_request():
     s, v, clock, _ = flying()
     v.custom_mode = LOITER
-    out = s.receive(v.heartbeat(), clock.now)
-    assert out is None
+    assert s.receive(v.heartbeat(), clock.now) is None
+    assert s.outcome is None  # doubted until a second HEARTBEAT confirms it
+    later = clock.now + SessionSettings().contradiction_confirm_s
+    assert s.receive(v.heartbeat(), later) is None
     assert exit_code(s.outcome) == EXIT_FAILSAFE
-    assert not commands(clock.poll(s, clock.now + 0.01))
+    assert not commands(clock.poll(s, later + 0.01))
 
 
 def test_stop_holds_and_exits_0():

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from sitl import arducopter_run_sh, skip_reason
 
 from offboard.demo import free_udp_port
 from offboard.interfaces import Command
@@ -23,7 +24,6 @@ from offboard.link.connection import Connection
 from offboard.link.session import Session, SessionSettings
 from offboard.protocol.dialect import mavlink
 
-SITL = Path(__file__).resolve().parents[2] / "shared" / "sitl" / "arducopter" / "run.sh"
 NEEDED = ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "SYS_STATUS", "COMMAND_ACK")
 ENV = {**os.environ, "MAVLINK20": "1"}
 
@@ -99,11 +99,12 @@ def handshake(url: str, hover: float, timeout_s: float) -> dict:
 
 
 def test_handshake_matches_real_arducopter(tmp_path: Path) -> None:
-    if not SITL.exists():
-        pytest.skip(f"no ArduCopter SITL at {SITL} (a fresh clone has none)")
+    sitl_run = arducopter_run_sh()
+    if sitl_run is None:
+        pytest.skip(skip_reason("arducopter") or "no ArduCopter SITL")
     port = free_udp_port()
     sitl = subprocess.Popen(
-        [str(SITL), str(tmp_path / "sitl"), "--serial0", f"udpclient:127.0.0.1:{port}"],
+        [str(sitl_run), str(tmp_path / "sitl"), "--serial0", f"udpclient:127.0.0.1:{port}"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,

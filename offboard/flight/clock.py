@@ -42,6 +42,11 @@ class SessionClock:
         silent_s = wall_s - self._wall_last_s
         return self._base_s + (silent_s if silent_s > self.stall_s else 0.0)
 
+    @property
+    def started(self) -> bool:
+        """A sample has come: the vehicle's clock runs (lockstep)."""
+        return self._t_last_s is not None
+
     def stalled(self, wall_s: float) -> bool:
         """Lockstep: no new sample for more than stall_s of wall time (the wall drives now)."""
         return self.lockstep and wall_s - self._wall_last_s > self.stall_s

@@ -110,6 +110,11 @@ class SessionSettings:
     # No packet of any kind from the vehicle for this long, in any phase after connecting: it is
     # gone (refused before control, the failsafe while flying, failed on the way out).
     silent_timeout_s: float = 3.0
+    # A HEARTBEAT that contradicts the phase (disarmed, or out of offboard, while arming or
+    # flying) is believed when a second one at least this much later says so too with none
+    # agreeing in between: HEARTBEAT carries no time stamp, and a link (or a stub that answers
+    # commands at once while its telemetry queues) may deliver an older one after a newer one.
+    contradiction_confirm_s: float = 0.2
     land: bool = False  # end (and fail safe) by landing and disarming instead of holding
     read_hover_param: bool = True  # ask for MPC_THR_HOVER / MOT_THST_HOVER (a prior)
     # ArduPilot: wait (streaming hover setpoints) for the SYS_STATUS pre-arm bit and the first
@@ -138,6 +143,8 @@ class Counters:
     bad_signatures: int = 0
     replayed_signatures: int = 0
     unsigned_rejected: int = 0
+    doubted_heartbeats: int = 0
+    """HEARTBEATs that contradicted the phase, waiting for a second to confirm them."""
 
 
 @dataclass(frozen=True)
@@ -203,6 +210,7 @@ class Session:
         self._signature_verified = False  # a packet passed the signature check (we sign)
         self._accepted_at: float | None = None  # the ACK of the confirm-awaiting request
         self._stale_warned = False
+        self._contradicted_at: float | None = None  # first HEARTBEAT contradicting the phase
         self._last_command: Command | None = None
         self._interrupted = False
         self._landing_disarm_sent = False
@@ -373,9 +381,11 @@ class Session:
     def hover(self, t_s: float) -> Command:
         return Command(t_s, self.hover_thrust, np.zeros(3))
 
-    def poll(self, now: float) -> Output:
+    def poll(self, now: float, keepalive: bool = True) -> Output:
         """Let time pass to ``now`` (timers, retries, keep-alive); returns all there is to send
-        and to tell, in order."""
+        and to tell, in order. ``keepalive=False``: no keep-alive setpoint this time (a lockstep
+        vehicle whose clock has not started has no frame to answer: a setpoint then would
+        race its first frames)."""
         if self._started is None:
             self.start(now)
         if not self.finished:
@@ -384,7 +394,8 @@ class Session:
                 self._outbox.append(convert.heartbeat())
             self._timers(now)
             self._commands(now)
-            self._keepalive(now)
+            if keepalive:
+                self._keepalive(now)
         # Setpoints last: a lockstep vehicle advances its clock on the setpoint, so a command
         # of the same pass must reach it first to take effect at the same frame on every run.
         setpoints = [m for m in self._outbox if m.get_type() == "SET_ATTITUDE_TARGET"]
@@ -405,6 +416,7 @@ class Session:
         old = self._phase
         self._phase = next_phase(old, trigger, target)
         self._phase_since = now
+        self._contradicted_at = None
         self._event(PhaseChanged(old, target, trigger, vehicle, self.s.land))
 
     def _view(self) -> VehicleView | None:
@@ -584,18 +596,24 @@ class Session:
         elif ph == Phase.OFFBOARD and v.offboard:
             self._offboard_confirmed(now)
         elif ph == Phase.ARMING:
-            if not v.offboard:
+            if v.offboard:
+                self._contradicted_at = None
+                if v.armed:
+                    self._armed(now)
+            elif self._contradiction_confirmed(now):
                 self._refuse(
                     now,
                     Trigger.LEFT_OFFBOARD,
                     Refused(Why.LEFT_OFFBOARD, Step.ARM, ph, mode=v.mode, kind=v.kind),
                 )
-            elif v.armed:
-                self._armed(now)
         elif ph == Phase.ACTIVE:
-            if not v.armed:
+            if v.armed and v.offboard:
+                self._contradicted_at = None
+            elif not self._contradiction_confirmed(now):
+                pass
+            elif not v.armed:
                 self._failsafe(now, Trigger.DISARMED, Failsafe(Cause.DISARMED, v.mode, v.kind))
-            elif not v.offboard:
+            else:
                 self._failsafe(
                     now, Trigger.LEFT_OFFBOARD, Failsafe(Cause.LEFT_OFFBOARD, v.mode, v.kind)
                 )
@@ -606,6 +624,15 @@ class Session:
                 self._finish(now, Trigger.LEFT_OFFBOARD, Outcome.OK)
         elif ph == Phase.LANDING:
             self._check_landed(now)
+
+    def _contradiction_confirmed(self, now: float) -> bool:
+        """A HEARTBEAT contradicts the phase: believed only when one came at least
+        contradiction_confirm_s before it with none agreeing since (SessionSettings)."""
+        if self._contradicted_at is None:
+            self._contradicted_at = now
+            self.counters.doubted_heartbeats += 1
+            return False
+        return now - self._contradicted_at >= self.s.contradiction_confirm_s - 1e-9
 
     def _since(self, since: Since) -> float | None:
         """When a deadline's clock started; None: it has not."""
@@ -710,6 +737,10 @@ class Session:
     def _connected(self, now: float) -> None:
         v = self.vehicle
         self._go(Trigger.HEARTBEAT, Phase.STREAMING, now, VehicleView.of(v))
+        # Greet the vehicle at once: a udpin link had nobody to send our first HEARTBEAT to,
+        # and a lockstep vehicle starts its clock on our first packet (waiting a second for
+        # the next one was 1-3 s of every lockstep flight, a vehicle clock standing still).
+        self._last_heartbeat_sent = -1e9
         if v.kind is None:
             unknown = Refused(
                 Why.UNKNOWN_AUTOPILOT, Step.CONNECT, self._phase, autopilot=v.autopilot
