@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -297,8 +298,12 @@ def identify(
     window_s: float = 0.5,
     gravity_m_s2: float = GRAVITY_M_S2,
     x0: np.ndarray | None = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> Fit:
-    """Least-squares fit of PARAMS to the flight; see the module docstring."""
+    """Least-squares fit of PARAMS to the flight; see the module docstring.
+
+    progress(done, total): model evaluations against the budget (scipy's default of 100 per
+    parameter for each start); each finished start completes its share."""
     from scipy.optimize import least_squares
 
     if d.t_s.size < 50:
@@ -309,10 +314,22 @@ def identify(
     if x0 is None:
         start[0] = float(np.clip(np.mean(d.cmd_thrust), LOWER[0] + 0.01, UPPER[0] - 0.01))
     best = None
-    for lat0 in (start[6],) if x0 is not None else (0.0, 0.03, 0.08):
+    starts = (start[6],) if x0 is not None else (0.0, 0.03, 0.08)
+    budget = 100 * start.size  # least_squares' max_nfev for "trf" when none is given
+    for i, lat0 in enumerate(starts):
         s = start.copy()
         s[6] = lat0
-        res = least_squares(model.residuals, s, bounds=(LOWER, UPPER), x_scale="jac")
+        calls = [0]
+
+        def residuals(x: np.ndarray, i: int = i, calls: list[int] = calls) -> np.ndarray:
+            calls[0] += 1
+            if progress is not None:
+                progress(i * budget + min(calls[0], budget - 1), len(starts) * budget)
+            return model.residuals(x)
+
+        res = least_squares(residuals, s, bounds=(LOWER, UPPER), x_scale="jac")
+        if progress is not None:
+            progress((i + 1) * budget, len(starts) * budget)
         if best is None or res.cost < best.cost:
             best = res
     assert best is not None

@@ -102,3 +102,15 @@ def test_too_short_is_refused() -> None:
     )
     with pytest.raises(IdentifyError, match="at least 50"):
         identify(short)
+
+
+def test_progress_counts_evaluations_up_to_the_budget_and_ends_complete() -> None:
+    seen: list[tuple[int, int]] = []
+    data = flight_data(FIXTURES / "pid" / "offboard.tlog")
+    plain = identify(data)
+    tracked = identify(data, progress=lambda done, total: seen.append((done, total)))
+    assert tracked.values == plain.values  # watching does not change the fit
+    totals = {t for _, t in seen}
+    assert totals == {3 * 100 * len(PARAMS)}
+    dones = [d for d, _ in seen]
+    assert dones == sorted(dones) and dones[-1] == seen[-1][1] and len(seen) > 3

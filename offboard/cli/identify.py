@@ -20,6 +20,7 @@ from offboard.cli.args import (
     positive_float,
     write_json_output,
 )
+from offboard.cli.progress import ProgressBar
 from offboard.config import Config
 from offboard.flight.provenance import RunRecord, RunRecordError, find_run_json
 from offboard.identify import (
@@ -90,7 +91,16 @@ def run(args: argparse.Namespace) -> int:
     base, origin = _base_config(args, path)
     try:
         data = flight_data(path, args.system)
-        fit = identify(data, window_s=args.window, gravity_m_s2=base.vehicle.gravity_m_s2)
+        bar = ProgressBar("offboard identify", "evaluations", args.quiet)
+        try:
+            fit = identify(
+                data,
+                window_s=args.window,
+                gravity_m_s2=base.vehicle.gravity_m_s2,
+                progress=bar,
+            )
+        finally:
+            bar.close()
     except IdentifyError as exc:
         sys.stderr.write(f"offboard identify: error: {exc}\n")
         return EXIT_BAD_LOG
