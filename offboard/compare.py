@@ -16,13 +16,11 @@ dask.distributed cluster (``--scheduler``), with the same figures on each.
 from __future__ import annotations
 
 import dataclasses
-import math
-import time
 import uuid
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import numpy as np
 
@@ -260,42 +258,6 @@ class FlightRunner:
         return [f for f in figures if f is not None]
 
 
-class ProgressLine:
-    """``done/total flights, elapsed, ETA`` rewritten in place on a terminal (nothing elsewhere).
-
-    The ETA is the mean time per finished flight so far times the flights left.
-    """
-
-    def __init__(self, stream: TextIO, enabled: bool, what: str = "flights") -> None:
-        self.stream, self.enabled, self.what = stream, enabled, what
-        self.t0 = time.perf_counter()
-        self.shown = False
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled:
-            return
-        elapsed = time.perf_counter() - self.t0
-        eta = elapsed / done * (total - done) if done else math.nan
-        self.stream.write(
-            f"\r{done}/{total} {self.what}, {_duration(elapsed)} elapsed, ETA {_duration(eta)}  "
-        )
-        self.stream.flush()
-        self.shown = True
-
-    def close(self) -> None:
-        if self.shown:
-            self.stream.write("\n")
-            self.stream.flush()
-            self.shown = False
-
-
-def _duration(s: float) -> str:
-    if not math.isfinite(s):
-        return "?"
-    s = round(s)
-    return f"{s // 60}:{s % 60:02d}" if s >= 60 else f"{s} s"
-
-
 def aggregate(per_seed: list[dict[str, Any]], seed: int = stats.BOOTSTRAP_SEED) -> dict[str, Any]:
     """{reached_fraction, reached_interval, FIGURE: {mean, worst, interval}} over the seeds.
 
@@ -392,27 +354,6 @@ def run_comparison(
             if kept:
                 paths.setdefault(c, {})[sc.name] = kept[0]
     return Comparison(results, per_seed, paired_tests(per_seed), paths)
-
-
-def format_table(results: dict[str, dict[str, Any]]) -> str:
-    """A plain-text table: one row per scenario and controller."""
-    head = (
-        f"{'scenario':9s} {'controller':10s} {'reached':>7s} {'t_mean':>7s} {'t_worst':>7s} "
-        f"{'rms_path':>8s} {'final':>7s} {'thr_max':>7s} {'sat':>6s} {'TV/s':>7s} {'ms':>6s}"
-    )
-    lines = [head]
-    scen = next(iter(results.values())).keys() if results else []
-    for name in scen:
-        for c, by_s in results.items():
-            r = by_s[name]
-            lines.append(
-                f"{name:9s} {c:10s} {r['reached_fraction']:7.2f} "
-                f"{r['time_to_target_s']['mean']:7.2f} {r['time_to_target_s']['worst']:7.2f} "
-                f"{r['rms_path_error_m']['mean']:8.3f} {r['final_distance_m']['mean']:7.3f} "
-                f"{r['max_thrust']['worst']:7.3f} {r['saturated_fraction']['mean']:6.3f} "
-                f"{r['input_total_variation']['mean']:7.2f} {r['controller_step_ms']['mean']:6.2f}"
-            )
-    return "\n".join(lines)
 
 
 def format_paired(paired: dict[str, dict[str, dict[str, Any]]]) -> str:

@@ -25,12 +25,11 @@ import argparse
 import csv
 import datetime as _dt
 import math
-import sys
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import numpy as np
 
@@ -495,29 +494,6 @@ def write_csv(path: Path, rows: list[Row]) -> int:
             w.writerow(r)
             n += 1
     return n
-
-
-class Progress:
-    """A progress bar on stderr, only when stderr is a terminal."""
-
-    def __init__(self, label: str, stream: TextIO | None = None) -> None:
-        self.stream = stream or sys.stderr
-        self.label = label
-        self.enabled = bool(getattr(self.stream, "isatty", lambda: False)())
-        self._last = -1
-
-    def __call__(self, done: int, total: int) -> None:
-        if not self.enabled or total <= 0:
-            return
-        pct = int(100 * done / total)
-        if pct == self._last:
-            return
-        self._last = pct
-        bar = "#" * (pct // 4)
-        self.stream.write(f"\r{self.label} [{bar:<25}] {pct:3d}% ({done}/{total})")
-        if done >= total:
-            self.stream.write("\n")
-        self.stream.flush()
 
 
 def default_out_dir(path: Path, base: Path = Path("runs")) -> Path:

@@ -20,6 +20,7 @@ from offboard.cli.args import (
     probability,
 )
 from offboard.config import Config, ConfigError, load_config
+from offboard.entry import guarded, memory_gb
 from sitl_stub import ardupilot, autopilot
 from sitl_stub.ardupilot import CopterParams
 from sitl_stub.autopilot import AutopilotParams
@@ -210,7 +211,7 @@ def build_parser() -> argparse.ArgumentParser:
         p.add_argument(flag, action="store_true", help=text)
     p.add_argument(
         resources.FLAG_MAX_MEMORY_GB,
-        type=_memory_gb,
+        type=memory_gb,
         metavar="GB",
         help="refuse a --replay log or --config whose estimated memory exceeds GB "
         f"(default: half this machine's RAM, or ${resources.ENV_MAX_MEMORY_GB})",
@@ -297,27 +298,10 @@ def _check_params(vopts: VehicleOptions, sets: list[tuple[str, float]]) -> None:
     vopts.initial_params = tuple(sets)
 
 
-def _memory_gb(text: str) -> float:
-    try:
-        return resources.parse_memory_gb(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     """The entry point: exit 0 done, 1 socket or run-time problem, 2 bad input, 70 a bug
-    (one line, ``offboard.cli.internal_error``), 130 interrupted."""
-    try:
-        return _main(argv)
-    except KeyboardInterrupt:
-        sys.stderr.write("interrupted\n")
-        return 130
-    except (SystemExit, GeneratorExit):
-        raise
-    except Exception as exc:  # the documented last resort
-        from offboard.cli import internal_error
-
-        return internal_error(PROG, exc)
+    (one line, ``offboard.entry.internal_error``), 130 interrupted."""
+    return guarded(PROG, _main, argv)
 
 
 def _main(argv: Sequence[str] | None) -> int:

@@ -295,29 +295,6 @@ def test_no_progress_bar_when_stderr_is_not_a_terminal(tmp_path, capsys):
     assert "\r" not in capsys.readouterr().err
 
 
-def test_progress_bar_on_a_terminal():
-    from offboard.replay import Progress
-
-    class Tty:
-        def __init__(self) -> None:
-            self.text = ""
-
-        def isatty(self) -> bool:
-            return True
-
-        def write(self, s: str) -> None:
-            self.text += s
-
-        def flush(self) -> None:
-            pass
-
-    t = Tty()
-    p = Progress("replay", t)  # type: ignore[arg-type]
-    for i in range(101):
-        p(i, 100)
-    assert t.text.count("\r") == 101 and t.text.endswith("(100/100)\n")
-
-
 def test_unwritable_output_is_one_line_not_a_traceback(tmp_path, capsys):
     tlog = write_tlog(tmp_path / "p.tlog", flight_records(1.0))
     blocker = tmp_path / "file"

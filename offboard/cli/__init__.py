@@ -20,7 +20,6 @@ import contextlib  # noqa: E402
 import importlib  # noqa: E402
 import os  # noqa: E402
 import sys  # noqa: E402
-import traceback  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
 
 from offboard import __version__, resources  # noqa: E402
@@ -32,6 +31,12 @@ from offboard.cli.args import (  # noqa: E402
     positive_int,
 )
 from offboard.config import ConfigError  # noqa: E402
+from offboard.entry import (  # noqa: E402
+    EXIT_INTERNAL_ERROR,
+    guarded,
+    internal_error,
+    memory_gb,
+)
 
 __all__ = [
     "COMMANDS",
@@ -44,8 +49,6 @@ __all__ = [
     "positive_int",
 ]
 
-EXIT_INTERNAL_ERROR = 70  # EX_SOFTWARE: a bug, not an input
-DEBUG_ENV = "OFFBOARD_DEBUG"
 
 COMMANDS: dict[str, str] = {
     "simulate": "fly the controller core headless against the model",
@@ -75,7 +78,7 @@ def build_parser() -> OneLineParser:
         module.add_arguments(p)
         p.add_argument(
             resources.FLAG_MAX_MEMORY_GB,
-            type=_memory_gb,
+            type=memory_gb,
             metavar="GB",
             help="refuse a run whose estimated memory exceeds GB (default: half this machine's "
             f"RAM, or ${resources.ENV_MAX_MEMORY_GB})",
@@ -84,36 +87,8 @@ def build_parser() -> OneLineParser:
     return parser
 
 
-def _memory_gb(text: str) -> float:
-    try:
-        return resources.parse_memory_gb(text)
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def internal_error(prog: str, exc: BaseException) -> int:
-    """The last resort of an entry point: one line naming the exception (its traceback too
-    when OFFBOARD_DEBUG is set to anything but 0), exit 70."""
-    if os.environ.get(DEBUG_ENV, "0") not in ("", "0"):
-        traceback.print_exception(exc, file=sys.stderr)
-    msg = " ".join(str(exc).split())[:300]
-    sys.stderr.write(
-        f"{prog}: internal error: {type(exc).__name__}: {msg} "
-        f"(please report; run with {DEBUG_ENV}=1 for the traceback)\n"
-    )
-    return EXIT_INTERNAL_ERROR
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    try:
-        return _main(argv)
-    except KeyboardInterrupt:
-        sys.stderr.write("interrupted\n")
-        return 130
-    except (SystemExit, GeneratorExit):
-        raise
-    except Exception as exc:  # the documented last resort
-        return internal_error("offboard", exc)
+    return guarded("offboard", _main, argv)
 
 
 def subparser(parser: argparse.ArgumentParser, command: str) -> OneLineParser:
