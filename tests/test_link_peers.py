@@ -9,11 +9,8 @@ from __future__ import annotations
 
 import json
 import os
-import queue
 import select
 import socket
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -22,6 +19,8 @@ from types import SimpleNamespace
 import pytest
 
 os.environ["MAVLINK20"] = "1"
+
+from flights import Fly, stop, stub
 
 from offboard.demo import free_udp_port
 from offboard.link import convert
@@ -324,73 +323,25 @@ class PortHopper:
 
 
 def test_a_flight_survives_the_vehicle_changing_source_port(tmp_path: Path) -> None:
-
     port = free_udp_port()
-    env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
-    fly = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "offboard",
-            "fly",
-            "--target",
-            "20,0,-5",
-            "--connect",
-            f"udpin:127.0.0.1:{port}",
-            "--log",
-            str(tmp_path / "log"),
-            "--json",
-            str(tmp_path / "summary.json"),
-            "--connect-timeout",
-            "30",
-            "--duration",
-            "4",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        text=True,
-        env=env,
-    )
-    q: queue.Queue[str] = queue.Queue()
-    lines: list[str] = []
-
-    def read() -> None:
-        assert fly.stdout is not None
-        for line in fly.stdout:
-            lines.append(line)
-            q.put(line)
-
-    threading.Thread(target=read, daemon=True).start()
-    relay = PortHopper(port)
-    stub = subprocess.Popen(
-        [sys.executable, "-m", "sitl_stub", "--connect", f"udpout:127.0.0.1:{relay.port}"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        stdin=subprocess.DEVNULL,
-        env=env,
-    )
-    try:
-        end = time.monotonic() + 120
-        armed = False
-        while time.monotonic() < end and not armed:
-            try:
-                armed = "armed" in q.get(timeout=0.1)
-            except queue.Empty:
-                continue
-        assert armed, "".join(lines)
-        time.sleep(1.0)
-        relay.hop()
-        fly.wait(240)
-    finally:
-        if fly.poll() is None:
-            fly.kill()
-            fly.wait(10)
-        stub.terminate()
-        stub.wait(20)
-        relay.close()
-    text = "".join(lines)
-    assert fly.returncode == 0, text
+    relay = None
+    vehicle = None
+    with Fly(
+        port, tmp_path / "log", "--json", str(tmp_path / "summary.json"), "--duration", "4"
+    ) as fly:
+        try:
+            relay = PortHopper(port)
+            vehicle = stub("--connect", f"udpout:127.0.0.1:{relay.port}")
+            fly.wait_line("armed", 120)
+            time.sleep(1.0)
+            relay.hop()
+            fly.proc.wait(240)
+        finally:
+            stop(vehicle)
+            if relay is not None:
+                relay.close()
+    text = fly.text
+    assert fly.proc.returncode == 0, text
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["failsafe"] is None, s
     assert text.count("now sends from") == 1, text  # warned once

@@ -12,11 +12,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import queue
 import socket
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
 
@@ -26,6 +22,7 @@ from hypothesis import strategies as st
 
 os.environ["MAVLINK20"] = "1"
 
+from flights import Fly, stop, stub
 from stub_helpers import Client, stub_thread
 
 from offboard.demo import free_udp_port
@@ -334,97 +331,28 @@ def test_replays_are_counted_apart_and_are_not_a_key_mismatch() -> None:
 # --- end to end: a signed flight with forged far-future HEARTBEATs on our port -----------------
 
 
-def _lines(proc: subprocess.Popen) -> queue.Queue[str]:
-    """stdout and stderr lines of proc, as they come (collected in ``proc.collected``)."""
-    q: queue.Queue[str] = queue.Queue()
-    proc.collected = []  # type: ignore[attr-defined]
-
-    def read(stream) -> None:
-        for line in stream:
-            proc.collected.append(line)  # type: ignore[attr-defined]
-            q.put(line)
-
-    for stream in (proc.stdout, proc.stderr):
-        threading.Thread(target=read, args=(stream,), daemon=True).start()
-    return q
-
-
-def _wait_line(q: queue.Queue[str], word: str, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        try:
-            if word in q.get(timeout=0.1):
-                return True
-        except queue.Empty:
-            continue
-    return False
-
-
 def test_signed_flight_survives_forged_far_future_heartbeats(tmp_path: Path) -> None:
     port = free_udp_port()
     passphrase = "correct horse"
-    fly = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "offboard",
-            "fly",
-            "--target",
-            "20,0,-5",
-            "--connect",
-            f"udpin:127.0.0.1:{port}",
-            "--log",
-            str(tmp_path / "log"),
-            "--json",
-            str(tmp_path / "summary.json"),
-            "--connect-timeout",
-            "30",
-            "--signing-passphrase",
-            passphrase,
-            "--duration",
-            "3",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        stdin=subprocess.DEVNULL,
-        text=True,
-        env={**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"},
-    )
-    lines = _lines(fly)
     attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     forged = signed(WRONG, MAX_TIMESTAMP)  # the vehicle's (sysid 1, compid 1, link 0) stream
-    stub = None
-    try:
-        assert _wait_line(lines, "waiting for a vehicle", 60), "".join(fly.collected)  # type: ignore[attr-defined]
-        attacker.sendto(forged, ("127.0.0.1", port))  # before the vehicle is there
-        stub = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "sitl_stub",
-                "--connect",
-                f"udpout:127.0.0.1:{port}",
-                "--lockstep",
-                "--signing-passphrase",
-                passphrase,
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            stdin=subprocess.DEVNULL,
-        )
-        assert _wait_line(lines, "armed", 120), "".join(fly.collected)  # type: ignore[attr-defined]
-        attacker.sendto(forged, ("127.0.0.1", port))  # in flight
-        fly.wait(240)
-    finally:
-        attacker.close()
-        if fly.poll() is None:
-            fly.kill()
-            fly.wait(10)
-        if stub is not None:
-            stub.terminate()
-            stub.wait(20)
-    text = "".join(fly.collected)  # type: ignore[attr-defined]
-    assert fly.returncode == EXIT_OK, text
+    vehicle = None
+    json_args = ("--json", str(tmp_path / "summary.json"))
+    with Fly(port, tmp_path / "log", *json_args, "--signing-passphrase", passphrase,
+             "--duration", "3") as fly:  # fmt: skip
+        try:
+            fly.wait_line("waiting for a vehicle", 60)
+            attacker.sendto(forged, ("127.0.0.1", port))  # before the vehicle is there
+            vehicle = stub("--connect", f"udpout:127.0.0.1:{port}", "--lockstep",
+                           "--signing-passphrase", passphrase)  # fmt: skip
+            fly.wait_line("armed", 120)
+            attacker.sendto(forged, ("127.0.0.1", port))  # in flight
+            fly.proc.wait(240)
+        finally:
+            attacker.close()
+            stop(vehicle)
+    text = fly.text
+    assert fly.proc.returncode == EXIT_OK, text
     assert "Traceback" not in text
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["failsafe"] is None and s["steps"] > 50, s

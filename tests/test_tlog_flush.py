@@ -8,13 +8,11 @@ compares the tlog's last record stamp with the wall time of the kill.
 from __future__ import annotations
 
 import os
-import queue
 import signal
-import subprocess
-import sys
-import threading
 import time
 from pathlib import Path
+
+from flights import Fly, stop, stub
 
 from offboard.demo import free_udp_port
 from offboard.protocol import tlog as tlog_format
@@ -93,75 +91,22 @@ def test_flush_s_none_flushes_only_when_asked(tmp_path: Path) -> None:
     w.close()
 
 
-def _wait_line(q: queue.Queue[str], word: str, timeout_s: float) -> bool:
-    end = time.monotonic() + timeout_s
-    while time.monotonic() < end:
-        try:
-            if word in q.get(timeout=0.1):
-                return True
-        except queue.Empty:
-            continue
-    return False
-
-
 def test_kill_9_mid_flight_loses_less_than_a_quarter_second_of_tlog(tmp_path: Path) -> None:
     """Coarse on purpose (a shared machine may not schedule the killed process for a while):
     before issue 12 the loss was up to 0.25 s."""
     port = free_udp_port()
-    env = {**os.environ, "MAVLINK20": "1", "PYTHONUNBUFFERED": "1"}
     log = tmp_path / "log"
-    fly = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "offboard",
-            "fly",
-            "--target",
-            "20,0,-5",
-            "--connect",
-            f"udpin:127.0.0.1:{port}",
-            "--log",
-            str(log),
-            "--connect-timeout",
-            "30",
-            "--duration",
-            "60",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        stdin=subprocess.DEVNULL,
-        text=True,
-        env=env,
-    )
-    q: queue.Queue[str] = queue.Queue()
-    lines: list[str] = []
-
-    def read() -> None:
-        assert fly.stdout is not None
-        for line in fly.stdout:
-            lines.append(line)
-            q.put(line)
-
-    threading.Thread(target=read, daemon=True).start()
-    stub = subprocess.Popen(
-        [sys.executable, "-m", "sitl_stub", "--connect", f"udpout:127.0.0.1:{port}"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        stdin=subprocess.DEVNULL,
-        env=env,
-    )
-    try:
-        assert _wait_line(q, "armed", 120), "".join(lines)
-        time.sleep(1.0)  # flying
-        killed_at = time.time()
-        os.kill(fly.pid, signal.SIGKILL)
-        fly.wait(10)
-    finally:
-        if fly.poll() is None:
-            fly.kill()
-            fly.wait(10)
-        stub.terminate()
-        stub.wait(20)
+    vehicle = None
+    with Fly(port, log, "--duration", "60") as fly:
+        try:
+            vehicle = stub("--connect", f"udpout:127.0.0.1:{port}")
+            fly.wait_line("armed", 120)
+            time.sleep(1.0)  # flying
+            killed_at = time.time()
+            os.kill(fly.proc.pid, signal.SIGKILL)
+            fly.proc.wait(10)
+        finally:
+            stop(vehicle)
     records = list(tlog_format.read_records(log / "offboard.tlog"))
     assert len(records) > 100
     lost_s = killed_at - records[-1].t_s
