@@ -517,3 +517,31 @@ def test_fuzzed_sessions_never_raise_and_send_only_finite_setpoints(events, land
         assert np.all(np.isfinite(m.q)) and np.isfinite(m.body_roll_rate)
     if s.finished:
         assert exit_code(s.outcome) is not None
+
+
+def test_a_keepalive_never_claims_a_sample_the_controller_has_not_answered():
+    """The controller's first step runs in a worker thread while the keep-alive goes on: a
+    keep-alive bearing the newest sample's time would be read back (offboard.link.tlog's
+    pair_samples) as the answer to that sample, and replay would skip the sample the controller
+    did step on (seen on ArduCopter SITL under load)."""
+    s, v, clock = Session(0.5), Vehicle(), Clock()
+    s.start(0.0)
+    answered_ms = 0  # the newest sample that got a setpoint of its own
+    kept: list = []
+    while clock.now < 5.0 and not s.finished:
+        clock.now = round(clock.now + 0.01, 6)
+        incoming = [v.attitude(), v.position()]
+        if round(clock.now * 100) % 10 == 0:
+            incoming.append(v.heartbeat())
+        for msg in incoming:
+            obs = s.receive(msg, clock.now)
+            if obs is not None and s.answer(obs, clock.now):
+                answered_ms = round(obs.t_s * 1000)
+        out = clock.poll(s)  # in ACTIVE the controller never answers: it is still stepping
+        if s.phase == Phase.ACTIVE:
+            kept += [(m.time_boot_ms, answered_ms) for m in setpoints(out)]
+        for c in commands(out):
+            s.receive(v.ack(c.command), clock.now)
+            obey(v, c)
+    assert s.phase == Phase.ACTIVE and len(kept) > 50
+    assert all(t_ms == last_ms for t_ms, last_ms in kept), kept[:5]

@@ -211,6 +211,7 @@ class Session:
         self._accepted_at: float | None = None  # the ACK of the confirm-awaiting request
         self._stale_warned = False
         self._contradicted_at: float | None = None  # first HEARTBEAT contradicting the phase
+        self._answered_t_s = 0.0  # the sample time of the last setpoint answering a sample
         self._last_command: Command | None = None
         self._interrupted = False
         self._landing_disarm_sent = False
@@ -351,6 +352,7 @@ class Session:
         else:
             msg = convert.set_attitude_target(self.hover(obs.t_s), v.system_id, v.component_id)
         self._send_setpoint(msg, now)
+        self._answered_t_s = obs.t_s
         return True
 
     def command(self, cmd: Command, now: float) -> None:
@@ -358,6 +360,7 @@ class Session:
         v = self.vehicle
         self._last_command = cmd
         self._send_setpoint(convert.set_attitude_target(cmd, v.system_id, v.component_id), now)
+        self._answered_t_s = cmd.t_s
 
     def note(self, event: ControllerFailed) -> None:
         """Queue an event of the caller's for the user, in order with the session's own."""
@@ -561,7 +564,10 @@ class Session:
             return
         v = self.vehicle
         obs = self.telemetry.last_observation
-        t_s = obs.t_s if obs is not None else 0.0
+        # A keep-alive carries the time of the last sample answered, never a newer one: the
+        # controller may be stepping on that one (in a worker thread), and a log reader pairs
+        # each sample with the first setpoint bearing its time (offboard.link.tlog).
+        t_s = self._answered_t_s
         age = self.telemetry_age_s(now)
         if self._phase in (Phase.ACTIVE, Phase.LEAVING) and age > self.s.stale_hover_s:
             if not self._stale_warned:
