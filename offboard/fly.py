@@ -180,13 +180,6 @@ class FlightRecord:
         return (self.samples_in_control - 1) / (last - first)
 
 
-def sample_rate_hz(t_s: list[float]) -> float | None:
-    """Samples per second of vehicle time over t_s (s, increasing); None below 2 samples."""
-    if len(t_s) < 2 or t_s[-1] <= t_s[0]:
-        return None
-    return (len(t_s) - 1) / (t_s[-1] - t_s[0])
-
-
 @dataclass
 class FlightResult:
     exit_code: int
