@@ -31,6 +31,7 @@ from offboard.config import config_from_dict
 from offboard.controller import make_controller
 from offboard.demo import free_udp_port
 from offboard.link import convert
+from offboard.link.session import SessionSettings
 from offboard.link.tlog import read_flight
 
 pytestmark = pytest.mark.skipif(
@@ -148,11 +149,12 @@ def summary(tmp: Path) -> dict:
     return json.loads((tmp / "summary.json").read_text())
 
 
-def sent_setpoint_times(tlog: Path) -> list[float]:
+def sent_setpoint_times(tlog: Path, type_mask: int | None = None) -> list[float]:
+    """When our SET_ATTITUDE_TARGETs (of ``type_mask`` only, when given) were logged."""
     conn = mavutil.mavlink_connection(str(tlog))
     out = []
     while (m := conn.recv_match(type="SET_ATTITUDE_TARGET")) is not None:
-        if m.get_srcSystem() == convert.OWN_SYSTEM_ID:
+        if m.get_srcSystem() == convert.OWN_SYSTEM_ID and type_mask in (None, m.type_mask):
             out.append(m._timestamp)
     return out
 
@@ -348,9 +350,16 @@ def test_third_party_mode_switch_stops_commanding_within_half_a_second(tmp_path)
     assert code == 5, f.stderr
     assert "left OFFBOARD" in f.stderr
     assert "left OFFBOARD (now AUTO.LOITER)" in summary(tmp_path)["failsafe"]
-    times = sent_setpoint_times(tmp_path / "log" / "offboard.tlog")
-    print(f"last setpoint {times[-1] - t_switch:.3f} s after the switch")
-    assert times and times[-1] - t_switch < 0.5, times[-1] - t_switch
+    tlog = tmp_path / "log" / "offboard.tlog"
+    # The controller stops at the first HEARTBEAT showing the switch; the level-hover stream
+    # ends when a second one, contradiction_confirm_s later, confirms it (a HEARTBEAT alone
+    # may be an older one delivered late: test_link_session).
+    rates = sent_setpoint_times(tlog, convert.TYPE_MASK_RATES)
+    times = sent_setpoint_times(tlog)
+    print(f"last command {rates[-1] - t_switch:.3f} s, last setpoint {times[-1] - t_switch:.3f} s")
+    assert rates and rates[-1] - t_switch < 0.5, rates[-1] - t_switch
+    doubt_s = SessionSettings().contradiction_confirm_s
+    assert times[-1] - t_switch < 0.5 + doubt_s, times[-1] - t_switch
 
 
 def test_ctrl_c_leaves_offboard_and_exits_130(tmp_path):
