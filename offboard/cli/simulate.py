@@ -9,7 +9,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 from offboard.cli.args import (
     JSON_HELP,
@@ -83,13 +85,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = config_from_args(args)
     result = simulate(cfg, args.target, args.seed, args.duration, args.start)
     s = result.summary
-    try:
-        if args.json:
-            write_json_output(args, s)
-        if args.csv:
-            write_csv(result, args.csv)
-    except OSError as exc:
-        sys.stderr.write(f"offboard simulate: error: cannot write output: {exc}\n")
+    if not _write_outputs(args, s, lambda path: write_csv(result, path)):
         return 1
     note = plot_simulation(Path(args.plot), result, cfg) if args.plot else None
     if not args.quiet:
@@ -109,6 +105,21 @@ def run(args: argparse.Namespace) -> int:
         if note:
             print(note)
     return 0
+
+
+def _write_outputs(
+    args: argparse.Namespace, summary: dict[str, Any], csv: Callable[[str], object]
+) -> bool:
+    """--json and --csv; False (said in one line) when one cannot be written."""
+    try:
+        if args.json:
+            write_json_output(args, summary)
+        if args.csv:
+            csv(args.csv)
+    except OSError as exc:
+        sys.stderr.write(f"offboard simulate: error: cannot write output: {exc}\n")
+        return False
+    return True
 
 
 def run_paper_linear(args: argparse.Namespace) -> int:
@@ -140,13 +151,7 @@ def run_paper_linear(args: argparse.Namespace) -> int:
     keep = tuple(k for k in (*FIG4_STEPS, steps - 1) if k < steps)
     r = simulate_paper_linear_ned(lit, args.target, args.seed, args.duration, args.start, keep)
     s = r.summary
-    try:
-        if args.json:
-            write_json_output(args, s)
-        if args.csv:
-            write_literal_csv(r, args.csv)
-    except OSError as exc:
-        sys.stderr.write(f"offboard simulate: error: cannot write output: {exc}\n")
+    if not _write_outputs(args, s, lambda path: write_literal_csv(r, path)):
         return 1
     plot_line = None
     if args.plot:
