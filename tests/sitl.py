@@ -243,3 +243,18 @@ def wait_for_line(proc: subprocess.Popen[str], text: str, timeout_s: float) -> l
         if text in line:
             return lines
     raise AssertionError(f"no '{text}' within {timeout_s:g} s: {''.join(lines)[-2000:]}")
+
+
+def assert_replay_reproduces(tlog: Path, out_dir: Path, min_commands: int) -> None:
+    """``offboard replay`` of our own SITL flight: exit 0, every one of at least min_commands
+    recomputed commands equal to the recorded one."""
+    import json
+
+    from offboard.cli import main
+
+    out = out_dir / "replay.json"
+    code = main(["replay", str(tlog), "--out", str(out_dir), "--json", str(out), "--quiet"])
+    r = json.loads(out.read_text())
+    assert code == 0
+    assert r["commands_compared"] > min_commands
+    assert r["commands_matched"] == r["commands_compared"]

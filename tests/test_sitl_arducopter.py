@@ -71,22 +71,7 @@ def test_flight_reaches_the_target(flight: Path) -> None:
 
 
 def test_replay_reproduces_every_command(flight: Path, tmp_path: Path) -> None:
-    out = tmp_path / "replay.json"
-    code = main(
-        [
-            "replay",
-            str(flight / "offboard.tlog"),
-            "--out",
-            str(tmp_path),
-            "--json",
-            str(out),
-            "--quiet",
-        ]
-    )
-    r = json.loads(out.read_text())
-    assert code == 0
-    assert r["commands_compared"] > 500
-    assert r["commands_matched"] == r["commands_compared"]
+    sitl.assert_replay_reproduces(flight / "offboard.tlog", tmp_path, 500)
 
 
 def test_identify_on_the_flight(flight: Path, tmp_path: Path) -> None:
