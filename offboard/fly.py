@@ -317,6 +317,7 @@ def summarize(
         "bad_packets": session.counters.bad_packets,
         "bad_signatures": session.counters.bad_signatures,
         "replayed_signatures": session.counters.replayed_signatures,
+        "stale_signatures": session.counters.stale_signatures,
         **_latency_figures(rec),
         "clock_jumps": tel.clock_jumps,
         "clock_jump_samples": tel.jump_samples,

@@ -26,7 +26,7 @@ from flights import Fly, stop, stub
 from stub_helpers import Client, stub_thread
 
 from offboard.demo import free_udp_port
-from offboard.flight.outcome import EXIT_NO_VEHICLE, EXIT_OK, exit_code, reason_text
+from offboard.flight.outcome import EXIT_NO_VEHICLE, EXIT_OK, EXIT_REFUSED, exit_code, reason_text
 from offboard.link import convert
 from offboard.link.connection import install_verifier
 from offboard.link.session import Phase, Session, SessionSettings
@@ -326,6 +326,20 @@ def test_replays_are_counted_apart_and_are_not_a_key_mismatch() -> None:
         s.poll(0.1 * i)
     assert s.counters.replayed_signatures == 40 and s.counters.bad_signatures == 0
     assert s.phase == Phase.CONNECTING  # still waiting for the vehicle, no refusal yet
+
+
+def test_a_vehicle_signing_clock_over_a_minute_behind_is_named_not_no_heartbeat() -> None:
+    """Our key, but timestamps older than a new stream may be: the refusal says the vehicle's
+    signing clock is behind (exit 4), not that no heartbeat came (exit 3)."""
+    s = Session(0.5, SessionSettings(connect_timeout_s=4.0), signing=True)
+    s.start(0.0)
+    stale = _bad(signed(KEY, NOW - 2 * 6_000_000), "Invalid signature (replayed_new_stream)")
+    for i in range(60):
+        s.receive(stale, 0.1 * i)
+        s.poll(0.1 * i)
+    assert s.counters.stale_signatures == 60 and s.counters.replayed_signatures == 0
+    assert exit_code(s.outcome) == EXIT_REFUSED
+    assert "signing clock is behind" in reason_text(s)
 
 
 # --- end to end: a signed flight with forged far-future HEARTBEATs on our port -----------------

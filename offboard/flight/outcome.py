@@ -132,6 +132,12 @@ def refusal_text(r: Refused) -> str:
             "does not match our key: the signing keys differ (check --signing-key / "
             "--signing-passphrase against the vehicle's)"
         )
+    if w == Why.SIGNING_CLOCK_BEHIND:
+        return (
+            f"refused: {r.packets} packets from the vehicle carry our key's signature but a "
+            "timestamp more than a minute behind our clock: the vehicle's signing clock is "
+            "behind (set its clock, or restart its signing stream)"
+        )
     if w == Why.UNSIGNED_REJECTED:
         return (
             f"refused: {r.packets} unsigned packets from the vehicle were rejected "

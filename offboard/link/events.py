@@ -42,6 +42,7 @@ class Why(StrEnum):
 
     NO_HEARTBEAT = "no heartbeat"
     SIGNATURES_DIFFER = "signatures differ"
+    SIGNING_CLOCK_BEHIND = "signing clock behind"  # our key, timestamps over a minute old
     UNSIGNED_REJECTED = "unsigned rejected"
     UNKNOWN_AUTOPILOT = "unknown autopilot"
     ALREADY_ARMED = "already armed"

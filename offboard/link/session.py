@@ -53,6 +53,7 @@ from offboard.link.requests import Completed, RequestQueue, Send
 from offboard.link.telemetry import TelemetryAssembler
 from offboard.protocol import ids
 from offboard.protocol.modes import CopterMode, Px4Main, Px4Sub
+from offboard.protocol.signing import Verdict
 
 __all__ = ["Counters", "Output", "Phase", "Session", "SessionSettings"]
 
@@ -128,7 +129,8 @@ class SessionSettings:
 @dataclass
 class Counters:
     """What the session counted (bad_signatures: wrongly signed; replayed_signatures: signed
-    with our key but not newer than their stream; unsigned_rejected: unsigned while we sign)."""
+    with our key but not newer than their stream; stale_signatures: signed with our key, a new
+    stream more than a minute behind our clock; unsigned_rejected: unsigned while we sign)."""
 
     setpoints: int = 0
     """SET_ATTITUDE_TARGETs sent, of which:"""
@@ -142,6 +144,7 @@ class Counters:
     """Packets that did not decode, of which signature rejections:"""
     bad_signatures: int = 0
     replayed_signatures: int = 0
+    stale_signatures: int = 0
     unsigned_rejected: int = 0
     doubted_heartbeats: int = 0
     """HEARTBEATs that contradicted the phase, waiting for a second to confirm them."""
@@ -326,7 +329,10 @@ class Session:
             return
         data = bytes(msg.get_msgbuf())
         signed = len(data) > 2 and data[0] == 0xFD and data[2] & 1
-        if signed and "replayed" in reason:  # our key: a replay or reordered, not another key
+        if signed and Verdict.TOO_OLD.value in reason:  # our key, the vehicle's clock is behind
+            self.counters.stale_signatures += 1
+            return
+        if signed and Verdict.REPLAYED.value in reason:  # our key: a replay or reordered
             self.counters.replayed_signatures += 1
             return
         if signed:
@@ -706,6 +712,11 @@ class Session:
         elif ph == Phase.CONNECTING:
             if self._first_bad_signature_at is not None and not self._signature_verified:
                 self._refuse(now, trigger, self._signature_refusal())
+            elif self.counters.stale_signatures and not self._signature_verified:
+                packets = self.counters.stale_signatures
+                self._refuse(
+                    now, trigger, Refused(Why.SIGNING_CLOCK_BEHIND, step, ph, packets=packets)
+                )
             else:
                 self._refuse(now, trigger, Refused(Why.NO_HEARTBEAT, step, ph, limit_s=limit))
         elif ph == Phase.ACTIVE:
