@@ -119,6 +119,21 @@ def _knobs() -> tuple[tuple[str, Callable[[str], Any], Any, str, str], ...]:
             "S",
             "lockstep: wall time to wait for an answer before free-running (0.5)",
         ),
+        (
+            "--lockstep-start-timeout-s",
+            positive,
+            3.0,
+            "S",
+            "lockstep: wall time to wait for a first packet before running alone (3.0)",
+        ),
+        (
+            "--lockstep-pause-s",
+            nonneg,
+            30.0,
+            "S",
+            "lockstep: once a controller has answered, S simulated seconds without an answer "
+            "pause the clock until a peer sends again (the controller is gone; 0: never; 30)",
+        ),
     )
 
 
@@ -270,6 +285,8 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, ServerO
         gcs=tuple(connects[1:]) + tuple(args.gcs),
         lockstep=args.lockstep,
         lockstep_timeout_s=args.lockstep_timeout_s,
+        lockstep_start_timeout_s=args.lockstep_start_timeout_s,
+        lockstep_pause_s=args.lockstep_pause_s or None,
         duration_s=args.duration,
         log_dir=args.log,
         json_path=args.json,

@@ -28,21 +28,31 @@ FRAMES_KEPT = 64  # lockstep: frames remembered to tell a stale answer
 @dataclass(frozen=True)
 class Plan:
     """What the loop does now: start the clock, count a lockstep fallback, run up to ``ticks``
-    physics steps; ``realtime``: they catch up with the wall clock (then call ``settle``)."""
+    physics steps; ``realtime``: they catch up with the wall clock (then call ``settle``);
+    ``paused``: the clock has just paused (lockstep, the controller gone)."""
 
     start: bool = False
     fell_back: bool = False
     ticks: int = 0
     realtime: bool = False
+    paused: bool = False
 
 
 class Clock:
     """Lockstep or real-time pacing of one vehicle; wall0: monotonic s at creation."""
 
     def __init__(
-        self, lockstep: bool, answer_timeout_s: float, start_timeout_s: float, wall0: float
+        self,
+        lockstep: bool,
+        answer_timeout_s: float,
+        start_timeout_s: float,
+        wall0: float,
+        pause_after_us: int | None = None,
     ) -> None:
         self.lockstep = lockstep
+        self.pause_after_us = pause_after_us  # None: never pause
+        self.last_answer_us: int | None = None  # simulated time of the last answer
+        self.paused = False
         self.answer_timeout_s = answer_timeout_s
         self.start_timeout_s = start_timeout_s
         self.wall0 = wall0
@@ -82,13 +92,36 @@ class Clock:
             return False  # 0: the sender does not say which frame it answers
         return time_boot_ms != self.frames[-1] and time_boot_ms in self.frames
 
-    def answered(self, time_boot_ms: int) -> None:
-        """A valid setpoint arrived: in lockstep (unless stale) it releases the clock."""
+    def answered(self, time_boot_ms: int, t_us: int = 0) -> None:
+        """A valid setpoint arrived (the vehicle at t_us): in lockstep (unless stale) it
+        releases the clock."""
         if not self.lockstep or self.is_stale(time_boot_ms):
             return
         self.unanswered = False
         self.waiting = False
         self.free_run = False
+        self.paused = False
+        self.last_answer_us = t_us
+
+    def gone(self, t_us: int) -> bool:
+        """Lockstep: a controller answered once, and not for pause_after_us since."""
+        return (
+            self.lockstep
+            and self.pause_after_us is not None
+            and self.last_answer_us is not None
+            and t_us - self.last_answer_us >= self.pause_after_us
+        )
+
+    def resume(self, t_us: int) -> None:
+        """A packet from a peer while paused (the vehicle at t_us): lockstep again from the
+        next frame (it waits for that frame's answer, or answer_timeout_s, as at the start);
+        paused again after pause_after_us without an answer."""
+        if not self.paused:
+            return
+        self.paused = False
+        self.free_run = False
+        self.waiting = False
+        self.last_answer_us = t_us
 
     def wait_for_answer(self, now: float) -> None:
         self.waiting = True
@@ -107,6 +140,12 @@ class Clock:
         """What to do at wall time now, the vehicle at t_us with steps of tick_us."""
         if not self.started:
             return Plan(start=now - self.wall0 >= self.start_timeout_s)
+        if self.paused:
+            return Plan()
+        if self.gone(t_us):
+            self.paused = True
+            self.waiting = False
+            return Plan(paused=True)
         if self.free_run:
             n = (self.target_us(now) - t_us) // tick_us
             return Plan(ticks=min(max(n, 0), MAX_TICKS_PER_CALL), realtime=True)
@@ -127,7 +166,7 @@ class Clock:
     def wait_s(self, now: float, t_us: int, tick_us: int, next_event_us: int) -> float:
         """How long the loop may sleep (packets wake it earlier); next_event_us: when the
         next message or delayed packet is due on the simulated clock."""
-        if not self.started:
+        if not self.started or self.paused:
             return MAX_WAIT_S
         if self.free_run:
             event_us = max(next_event_us, t_us + tick_us)

@@ -72,6 +72,7 @@ class Stats:
     link_duplicated_in: int = 0
     link_duplicated_out: int = 0
     lockstep_fallbacks: int = 0
+    lockstep_pauses: int = 0  # the clock paused: the controller gone (sitl_stub.clock)
     pack_errors: int = 0
     peers: dict[str, PeerStats] = field(default_factory=dict)
 
@@ -105,6 +106,7 @@ class Stats:
             link_duplicated_in=self.link_duplicated_in,
             link_duplicated_out=self.link_duplicated_out,
             lockstep_fallbacks=self.lockstep_fallbacks,
+            lockstep_pauses=self.lockstep_pauses,
             pack_errors=self.pack_errors,
         )
         if len(self.peers) > 1:  # one peer: the totals above are its counters

@@ -13,7 +13,10 @@ one valid SET_ATTITUDE_TARGET answering it. A setpoint whose time_boot_ms names 
 (not 0) is stale: a duplicate or a late answer, it is counted as rejected ('stale_lockstep') and
 not applied, so arrival order cannot change the trajectory. If no answer comes within
 ``lockstep_timeout_s`` of wall time, the vehicle free-runs in real time until a setpoint
-arrives, so a dead controller still trips the offboard-loss failsafe in simulated time.
+arrives, so a dead controller still trips the offboard-loss failsafe in simulated time; once a
+controller has answered, ``lockstep_pause_s`` of simulated time without an answer (it is gone)
+pauses the clock until the next packet other than a HEARTBEAT (a new controller connecting),
+instead of free-running for ever (``sitl_stub.clock``).
 """
 
 from __future__ import annotations
@@ -60,6 +63,7 @@ class ServerOptions:
     lockstep: bool = False
     lockstep_timeout_s: float = 0.5
     lockstep_start_timeout_s: float = 3.0
+    lockstep_pause_s: float | None = 30.0  # simulated s without an answer: paused (None: never)
     duration_s: float | None = None  # simulated seconds
     log_dir: Path | None = None
     json_path: Path | None = None
@@ -127,9 +131,15 @@ class Server:
             self._truth = TruthWriter(sopts.log_dir / "truth.csv", list(TRUTH_COLUMNS))
         self._unix0_us = int(time.time() * 1e6)
         wall0 = time.monotonic()
+        pause = sopts.lockstep_pause_s
         self.clock = Clock(
-            sopts.lockstep, sopts.lockstep_timeout_s, sopts.lockstep_start_timeout_s, wall0
+            sopts.lockstep,
+            sopts.lockstep_timeout_s,
+            sopts.lockstep_start_timeout_s,
+            wall0,
+            pause_after_us=round(pause * 1e6) if pause is not None else None,
         )
+        self.on_line = print_line  # the stub's news on stderr (a test may collect them)
         self._last_flush = wall0
         self._finished = False
 
@@ -237,6 +247,13 @@ class Server:
             self._start_clock()
         if plan.fell_back:
             self.stats.lockstep_fallbacks += 1
+        if plan.paused:
+            self.stats.lockstep_pauses += 1
+            self.on_line(
+                f"sitl-stub: lockstep: no setpoint for {self.sopts.lockstep_pause_s:g} s of "
+                f"simulated time (t = {v.t_us / 1e6:.2f} s): the controller is gone, the "
+                "clock pauses until a peer sends again"
+            )
         for _ in range(plan.ticks):
             boundary = self._tick()
             if self._duration_reached():
@@ -258,7 +275,7 @@ class Server:
 
     def _answered(self, time_boot_ms: int) -> None:
         """A valid setpoint arrived: in lockstep it releases the clock."""
-        self.clock.answered(time_boot_ms)
+        self.clock.answered(time_boot_ms, self.vehicle.t_us)
 
     def _wall_heartbeat(self, now: float) -> None:
         """In lockstep, a HEARTBEAT at least every wall second (discovery, link keep-alive)."""
@@ -461,6 +478,8 @@ class Server:
                 self._tlog.write(self._log_us(), strip_signature(piece.data))
             if not self.clock.started:
                 self._start_clock()
+            elif self.clock.paused and msg.get_msgId() != ids.MSG_HEARTBEAT:
+                self.clock.resume(self.vehicle.t_us)  # a controller (again), not a GCS's ping
             self._send_all(replies, reply=True, to=(ep, addr))
             if answer and is_sp:
                 self._answered(int(msg.time_boot_ms))

@@ -135,3 +135,43 @@ def test_lockstep_heartbeat_once_a_wall_second() -> None:
     assert not clock.heartbeat_due(5.9)
     assert clock.heartbeat_due(6.0)
     assert not realtime().heartbeat_due(100.0)  # real time: the vehicle's own 1 Hz
+
+
+def test_lockstep_pauses_when_its_controller_is_gone_and_resumes_on_a_packet() -> None:
+    """Once answered, pause_after_us of simulated time without an answer pauses the clock (no
+    ticks, the loop sleeps); resume() runs to the next frame and waits for its answer."""
+    clock = Clock(True, answer_timeout_s=0.5, start_timeout_s=3.0, wall0=0.0, pause_after_us=2_000)
+    clock.begin(has_peer=True)
+    clock.frame_sent(0)
+    clock.running(1.0, 0)
+    assert clock.plan(1.1, 0, TICK_US) == Plan()  # waiting for the first answer: never gone
+    assert not clock.gone(10**9)  # nobody has answered yet: not gone, however long
+    clock.answered(0, t_us=0)
+    assert clock.plan(1.2, 0, TICK_US) == Plan(ticks=MAX_TICKS_PER_CALL)
+    clock.frame_sent(10)
+    clock.wait_for_answer(1.2)
+    assert clock.plan(1.7, 1_000, TICK_US) == Plan(fell_back=True)  # free-runs for the failsafe
+    assert clock.plan(1.701, 1_000, TICK_US).ticks == 1
+    assert clock.plan(1.702, 2_000, TICK_US) == Plan(paused=True)  # 2 ms since the answer
+    assert clock.paused
+    assert clock.plan(9.0, 2_000, TICK_US) == Plan()  # stays paused, however late
+    assert clock.wait_s(9.0, 2_000, TICK_US, next_event_us=2_000) == MAX_WAIT_S
+    clock.resume(t_us=2_000)
+    assert not clock.paused and not clock.free_run
+    assert clock.plan(9.1, 2_000, TICK_US) == Plan(ticks=MAX_TICKS_PER_CALL)
+    clock.frame_sent(20)
+    assert clock.must_wait(boundary=True)  # the next frame waits for its answer again
+    clock.wait_for_answer(9.1)
+    assert clock.plan(9.6, 3_000, TICK_US) == Plan(fell_back=True)
+    assert clock.plan(9.601, 3_000, TICK_US).ticks == 1
+    assert clock.plan(9.602, 4_000, TICK_US) == Plan(paused=True)  # nobody answered: again
+
+
+def test_a_clock_without_pause_after_never_pauses() -> None:
+    clock = lockstep_waiting(now=0.0)
+    clock.answered(0, t_us=0)
+    clock.frame_sent(10)
+    clock.wait_for_answer(0.0)
+    assert clock.plan(0.5, 0, TICK_US) == Plan(fell_back=True)
+    assert not clock.gone(10**12)
+    assert clock.plan(100.0, 0, TICK_US).realtime
