@@ -17,6 +17,9 @@ from pathlib import Path
 
 EXIT_STUB = 1
 LOCKSTEP_PATIENCE_S = 5.0  # wall s the stub (and our session clock) wait before running alone
+# wall s the lockstep stub waits for our first packet: it starts before the controller is built
+# (a first build compiles the kernel: many seconds), and its clock must not start without us
+LOCKSTEP_START_PATIENCE_S = 60.0
 
 
 def free_udp_port() -> int:
@@ -47,6 +50,7 @@ def stub_command(
         # a loaded machine may pause either program for a while: the stub then waits for our
         # answer instead of free-running, so the same seed flies the same flight
         cmd += ["--lockstep", "--lockstep-timeout-s", str(LOCKSTEP_PATIENCE_S)]
+        cmd += ["--lockstep-start-timeout-s", str(LOCKSTEP_START_PATIENCE_S)]
     return cmd + list(extra or [])
 
 

@@ -22,6 +22,9 @@ MAX_WAIT_S = 0.05  # longest sleep in the loop (signals, stop requests)
 MAX_TICKS_PER_CALL = 2000  # keep the socket serviced when the clock runs ahead
 REALTIME_SLIP_S = 0.25
 HEARTBEAT_WALL_PERIOD_S = 1.0  # lockstep: a HEARTBEAT at least this often in wall time
+# lockstep, before the clock starts: a controller starting with us (offboard demo) binds its
+# socket a moment after our first HEARTBEAT may have gone to nobody; it should not wait 1 s
+DISCOVERY_HEARTBEAT_PERIOD_S = 0.05
 FRAMES_KEPT = 64  # lockstep: frames remembered to tell a stale answer
 
 
@@ -181,5 +184,7 @@ class Clock:
         self.last_heartbeat_wall = now
 
     def heartbeat_due(self, now: float) -> bool:
-        """Lockstep: a HEARTBEAT is owed on the wall clock (discovery, link keep-alive)."""
-        return self.lockstep and now - self.last_heartbeat_wall >= HEARTBEAT_WALL_PERIOD_S
+        """Lockstep: a HEARTBEAT is owed on the wall clock (discovery, link keep-alive): every
+        DISCOVERY_HEARTBEAT_PERIOD_S until the clock starts, then every HEARTBEAT_WALL_PERIOD_S."""
+        period = HEARTBEAT_WALL_PERIOD_S if self.started else DISCOVERY_HEARTBEAT_PERIOD_S
+        return self.lockstep and now - self.last_heartbeat_wall >= period

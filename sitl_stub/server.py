@@ -50,6 +50,10 @@ from sitl_stub.vehicle import TRUTH_COLUMNS, Vehicle, VehicleOptions
 __all__ = ["ConnectError", "Server", "ServerOptions", "parse_connect", "print_line"]
 
 RECEIVE_BUFFER_BYTES = 1 << 20
+# Lockstep: the packets a peer gets at one moment (a frame's telemetry, the replies to one
+# datagram) leave in datagrams of up to this many bytes, as PX4 fills a UDP packet: one wake-up
+# of the controller per frame instead of one per message (half the lockstep frame's cost).
+BATCH_BYTES = 1400
 # Replies that every peer is told (the vehicle's news); the others go to the asker only.
 BROADCAST_REPLIES = frozenset({ids.MSG_HEARTBEAT, ids.MSG_STATUSTEXT, ids.MSG_PARAM_VALUE})
 
@@ -142,6 +146,7 @@ class Server:
         self.on_line = print_line  # the stub's news on stderr (a test may collect them)
         self._last_flush = wall0
         self._finished = False
+        self._batch: list[Outgoing] | None = [] if sopts.lockstep else None
 
     @property
     def peer(self) -> Address | None:
@@ -176,8 +181,10 @@ class Server:
                 self._poll(self._timeout())
                 now = time.monotonic()
                 self._release_in()
+                self._send_batch()  # the replies, before any tick
                 self._advance(now)
                 self._wall_heartbeat(now)
+                self._send_batch()
                 if now - self._last_flush > 1.0:
                     self._flush()
                     self._last_flush = now
@@ -191,6 +198,7 @@ class Server:
         """Write and close all records (idempotent)."""
         if self._finished:
             return
+        self._send_batch()
         self._finished = True
         if self._tlog is not None:
             self._tlog.close()
@@ -228,6 +236,7 @@ class Server:
     def _start_clock(self) -> None:
         self.clock.begin(has_peer=self.peer is not None)
         self._send_all(self.vehicle.start())
+        self._send_batch()
         self._truth_row()
         self.clock.running(time.monotonic(), self.vehicle.t_us)
 
@@ -269,6 +278,7 @@ class Server:
         self._release_in()
         self._send_all(msgs)
         self._release_out()
+        self._send_batch()  # the frame is on the wire before the clock may wait for its answer
         if boundary:
             self._truth_row()
         return boundary
@@ -338,17 +348,54 @@ class Server:
         for out in self._out.due(self.vehicle.t_us):
             self._wire_out(out)
 
+    def _targets(self, out: Outgoing) -> list[tuple[int, Address]]:
+        if out.to is not None:
+            return [out.to]
+        return [(i, a) for i, ep in enumerate(self.endpoints) for a in ep.peers()]
+
     def _wire_out(self, out: Outgoing) -> None:
+        if self._batch is not None:
+            self._batch.append(out)  # lockstep: sent together by _send_batch
+            return
         sent = 0
-        targets = (
-            [(i, a) for i, ep in enumerate(self.endpoints) for a in ep.peers()]
-            if out.to is None
-            else [out.to]
-        )
-        for i, addr in targets:
+        for i, addr in self._targets(out):
             if self.endpoints[i].send_to(out.wire, addr):
                 sent += 1
                 self.stats.peer(self._peer_name(i, addr)).sent += 1
+        self._wire_sent(out, sent)
+
+    def _send_batch(self) -> None:
+        """Lockstep: the packets queued by _wire_out, in order, in as few datagrams per peer
+        as fit in BATCH_BYTES; counted and logged as if each had been sent alone."""
+        batch = self._batch
+        if not batch:
+            return
+        self._batch = []
+        per_target: dict[tuple[int, Address], list[int]] = {}
+        for k, out in enumerate(batch):
+            for target in self._targets(out):
+                per_target.setdefault(target, []).append(k)
+        sent = [0] * len(batch)
+        for (i, addr), ks in per_target.items():
+            chunk: list[int] = []
+            size = 0
+            for k in [*ks, -1]:
+                n = len(batch[k].wire) if k >= 0 else 0
+                if chunk and (k < 0 or size + n > BATCH_BYTES):
+                    data = b"".join(batch[j].wire for j in chunk)
+                    if self.endpoints[i].send_to(data, addr):
+                        self.stats.peer(self._peer_name(i, addr)).sent += len(chunk)
+                        for j in chunk:
+                            sent[j] += 1
+                    chunk, size = [], 0
+                if k >= 0:
+                    chunk.append(k)
+                    size += n
+        for out, n in zip(batch, sent, strict=True):
+            self._wire_sent(out, n)
+
+    def _wire_sent(self, out: Outgoing, sent: int) -> None:
+        """A packet went to ``sent`` peers: counted, logged, and a frame it wants answered."""
         if not sent:
             return
         self.stats.packets_sent += 1

@@ -4,7 +4,13 @@ from __future__ import annotations
 
 import math
 
-from sitl_stub.clock import MAX_TICKS_PER_CALL, MAX_WAIT_S, Clock, Plan
+from sitl_stub.clock import (
+    DISCOVERY_HEARTBEAT_PERIOD_S,
+    MAX_TICKS_PER_CALL,
+    MAX_WAIT_S,
+    Clock,
+    Plan,
+)
 
 TICK_US = 1000  # 1 kHz physics
 
@@ -175,3 +181,12 @@ def test_a_clock_without_pause_after_never_pauses() -> None:
     assert clock.plan(0.5, 0, TICK_US) == Plan(fell_back=True)
     assert not clock.gone(10**12)
     assert clock.plan(100.0, 0, TICK_US).realtime
+
+
+def test_lockstep_heartbeat_fast_until_the_clock_starts() -> None:
+    clock = Clock(lockstep=True, answer_timeout_s=0.5, start_timeout_s=3.0, wall0=0.0)
+    clock.heartbeat_sent(1.0)
+    assert not clock.heartbeat_due(1.0 + DISCOVERY_HEARTBEAT_PERIOD_S / 2)
+    assert clock.heartbeat_due(1.0 + DISCOVERY_HEARTBEAT_PERIOD_S)
+    clock.begin(has_peer=True)
+    assert not clock.heartbeat_due(1.5)  # started: once a wall second

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import signal
-import time
 
 import numpy as np
 
@@ -70,12 +69,6 @@ def run(args: argparse.Namespace) -> int:
     # the stub is the paper's vehicle: its hover thrust is known, not a prior to read from it
     opts.thrust_scale_given = True
     opts.lockstep_stall_s = LOCKSTEP_PATIENCE_S
-    # The controller is built (and its kernel compiled) before the stub starts its clock.
-    controller = make_controller(opts.cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed)
-    built_for = opts.cfg  # fly may rebuild it for the vehicle's hover thrust (no --profile)
-    opts.controller_factory = lambda cfg, target, seed: (
-        controller if cfg == built_for else make_controller(cfg, target, seed)
-    )
     port = free_udp_port()
     opts.url = f"udpin:127.0.0.1:{port}"
     cmd = stub_command(port, opts.seed, log_dir, args.lockstep)
@@ -84,13 +77,22 @@ def run(args: argparse.Namespace) -> int:
         f"on udp 127.0.0.1:{port}"
     )
     stub_log = log_dir / "vehicle.log"
+    # The stub starts first: its interpreter and imports run while the controller is built
+    # (and its kernel loaded) here, on the other core. In lockstep its clock stands still until
+    # our first packet, so the flight is the same whichever of the two is ready first.
     try:
         proc = start_stub(cmd, stub_log)
     except OSError as exc:
         out.error(f"cannot start the stub vehicle: {exc.strerror or exc}")
         return EXIT_STUB
     try:
-        time.sleep(0.2)
+        controller = make_controller(
+            opts.cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed
+        )
+        built_for = opts.cfg  # fly may rebuild it for the vehicle's hover thrust (no --profile)
+        opts.controller_factory = lambda cfg, target, seed: (
+            controller if cfg == built_for else make_controller(cfg, target, seed)
+        )
         if proc.poll() is not None:
             out.error(f"the stub vehicle exited at once ({proc.returncode}): {tail(stub_log)}")
             return EXIT_STUB
