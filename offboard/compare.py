@@ -158,6 +158,14 @@ def _fly_task(task: FlightTask) -> dict[str, Any]:
     return fly(*task)
 
 
+def longest_first(tasks: Sequence[FlightTask]) -> list[int]:
+    """The indices of tasks, the longest flights (simulated seconds) first, else in order: a
+    40 s flight started last would keep one worker busy alone at the end of a sweep."""
+    return sorted(
+        range(len(tasks)), key=lambda i: -(tasks[i][2] or tasks[i][1].scenario.duration_s)
+    )
+
+
 def run_flights(
     tasks: Sequence[FlightTask],
     executor: Executor | None = None,
@@ -241,15 +249,15 @@ class FlightRunner:
             batch = uuid.uuid4().hex[:8]
             futures = {
                 self._client.submit(
-                    _fly_task, task, key=f"flight-{batch}-{i}", retries=self.executor.retries
+                    _fly_task, tasks[i], key=f"flight-{batch}-{i}", retries=self.executor.retries
                 ): i
-                for i, task in enumerate(tasks)
+                for i in longest_first(tasks)
             }
             for fut in dask_as_completed(futures):
                 finished(futures[fut], fut.result())
                 fut.release()
         elif self._pool is not None:
-            pool_futures = {self._pool.submit(_fly_task, task): i for i, task in enumerate(tasks)}
+            pool_futures = {self._pool.submit(_fly_task, tasks[i]): i for i in longest_first(tasks)}
             for pf in as_completed(pool_futures):
                 finished(pool_futures[pf], pf.result())
         else:

@@ -208,3 +208,15 @@ def test_compare_bad_names_are_one_line_errors(
     r = offboard(capsys, "compare", flag, value)
     assert r.returncode == 2
     assert len(r.stderr.strip().splitlines()) == 1 and needle in r.stderr
+
+
+def test_longest_flights_go_to_the_workers_first_in_order_otherwise() -> None:
+    from offboard.compare import Flight, longest_first
+    from offboard.config import Config
+    from offboard.sim.scenarios import SCENARIOS
+
+    cfg = Config()
+    flights = [Flight("pid", SCENARIOS[n], 0) for n in ("paper", "far", "wind", "envelope")]
+    tasks = [(cfg, f, None) for f in flights]
+    assert longest_first(tasks) == [1, 3, 0, 2]  # 40 s, 25 s, then the 20 s ones in order
+    assert longest_first([(cfg, f, 1.0) for f in flights]) == [0, 1, 2, 3]  # --duration
