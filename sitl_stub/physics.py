@@ -18,7 +18,6 @@ import numpy as np
 
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
-from sitl_stub import physics_kernel
 
 # Layout of the integrated state vector (17,): pos NED m, vel NED m/s, quaternion (w, x, y, z),
 # body rates FRD rad/s, rotor speeds rad/s.
@@ -88,11 +87,6 @@ def mix_prioritized(wrench_cmd: np.ndarray, p: VehicleParams) -> np.ndarray:
 
 
 _COLUMNS: dict[VehicleParams, tuple[list[float], list[float]]] = {}
-
-
-def _f64(a: np.ndarray) -> np.ndarray:
-    """a as the C-contiguous float64 vector the compiled stages take (no copy if it is one)."""
-    return np.ascontiguousarray(a, dtype=np.float64)
 
 
 def _columns(p: VehicleParams) -> tuple[list[float], list[float]]:
@@ -169,7 +163,6 @@ class Plant:
         self.on_ground = bool(self.s[2] >= 0.0)
         self.s[2] = min(self.s[2], 0.0)
         self._c = _Coeffs(p)
-        self._consts = physics_kernel.pack(p)
 
     # ---- views -------------------------------------------------------------------------
     @property
@@ -287,21 +280,28 @@ class Plant:
     def step(self, dt_s: float, rotor_cmd: np.ndarray, dist: Disturbance) -> None:
         """Advance by dt_s with one classical RK4 step, then apply ground contact.
 
-        The stages are ``physics_kernel.rk4_stages`` (compiled; bit for bit ``_rk4_stages``,
-        the same on Python floats with numpy's elementwise order: s0 + (h k) per component,
-        k1 + 2 k2 + 2 k3 + k4 left to right), the quaternion norm is numpy's (sqrt of its
-        dot): bit for bit the numpy formulation."""
+        The stages run on Python floats with numpy's elementwise order (s0 + (h k) per
+        component, k1 + 2 k2 + 2 k3 + k4 left to right), the quaternion norm is numpy's
+        (sqrt of its dot): bit for bit the numpy formulation, at a third of its cost."""
         s_max = self.p.max_rotor_speed_rad_s
-        cmd = np.array([min(max(v, 0.0), s_max) for v in np.asarray(rotor_cmd).tolist()])
+        cmd = [min(max(v, 0.0), s_max) for v in np.asarray(rotor_cmd).tolist()]
+        wind = dist.wind_ned_m_s.tolist()
+        accel = dist.accel_ned_m_s2.tolist()
+        ang = dist.ang_accel_frd_rad_s2.tolist()
+        f = self._derivative
         s0 = self.s
-        s1 = physics_kernel.rk4_stages(
-            s0,
-            cmd,
-            _f64(dist.wind_ned_m_s),
-            _f64(dist.accel_ned_m_s2),
-            _f64(dist.ang_accel_frd_rad_s2),
-            float(dt_s),
-            self._consts,
+        x0 = s0.tolist()
+        h2 = 0.5 * dt_s
+        k1 = f(x0, cmd, wind, accel, ang)
+        k2 = f([a + h2 * b for a, b in zip(x0, k1, strict=True)], cmd, wind, accel, ang)
+        k3 = f([a + h2 * b for a, b in zip(x0, k2, strict=True)], cmd, wind, accel, ang)
+        k4 = f([a + dt_s * b for a, b in zip(x0, k3, strict=True)], cmd, wind, accel, ang)
+        h6 = dt_s / 6.0
+        s1 = np.array(
+            [
+                a + h6 * (((b + 2.0 * c) + 2.0 * d) + e)
+                for a, b, c, d, e in zip(x0, k1, k2, k3, k4, strict=True)
+            ]
         )
         q = s1[QUAT]
         q /= math.sqrt(q.dot(q))  # np.linalg.norm's value
@@ -310,26 +310,6 @@ class Plant:
             s1 = s0.copy()
         self.s = s1
         self._ground_contact(dist, s0)
-
-    def _rk4_stages(
-        self, x0: list[float], cmd: list[float], dist: Disturbance, dt_s: float
-    ) -> list[float]:
-        """The RK4 stages on Python floats: the reference ``physics_kernel.rk4_stages`` is
-        tested against (tests/test_stub_physics_kernel.py)."""
-        wind = dist.wind_ned_m_s.tolist()
-        accel = dist.accel_ned_m_s2.tolist()
-        ang = dist.ang_accel_frd_rad_s2.tolist()
-        f = self._derivative
-        h2 = 0.5 * dt_s
-        k1 = f(x0, cmd, wind, accel, ang)
-        k2 = f([a + h2 * b for a, b in zip(x0, k1, strict=True)], cmd, wind, accel, ang)
-        k3 = f([a + h2 * b for a, b in zip(x0, k2, strict=True)], cmd, wind, accel, ang)
-        k4 = f([a + dt_s * b for a, b in zip(x0, k3, strict=True)], cmd, wind, accel, ang)
-        h6 = dt_s / 6.0
-        return [
-            a + h6 * (((b + 2.0 * c) + 2.0 * d) + e)
-            for a, b, c, d, e in zip(x0, k1, k2, k3, k4, strict=True)
-        ]
 
     def _ground_contact(self, dist: Disturbance, before: np.ndarray) -> None:
         """The ground at d = 0 stops the vehicle; resting on it, the vehicle sits level."""
