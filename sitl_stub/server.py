@@ -52,7 +52,8 @@ __all__ = ["ConnectError", "Server", "ServerOptions", "parse_connect", "print_li
 RECEIVE_BUFFER_BYTES = 1 << 20
 # Lockstep: the packets a peer gets at one moment (a frame's telemetry, the replies to one
 # datagram) leave in datagrams of up to this many bytes, as PX4 fills a UDP packet: one wake-up
-# of the controller per frame instead of one per message (half the lockstep frame's cost).
+# of the controller per frame instead of one per message (no CPU change measurable on the
+# shared machine, docs/benchmarks.md; the frame's ATTITUDE and LOCAL_POSITION_NED arrive together).
 BATCH_BYTES = 1400
 # Replies that every peer is told (the vehicle's news); the others go to the asker only.
 BROADCAST_REPLIES = frozenset({ids.MSG_HEARTBEAT, ids.MSG_STATUSTEXT, ids.MSG_PARAM_VALUE})
