@@ -13,7 +13,10 @@ one valid SET_ATTITUDE_TARGET answering it. A setpoint whose time_boot_ms names 
 (not 0) is stale: a duplicate or a late answer, it is counted as rejected ('stale_lockstep') and
 not applied, so arrival order cannot change the trajectory. If no answer comes within
 ``lockstep_timeout_s`` of wall time, the vehicle free-runs in real time until a setpoint
-arrives, so a dead controller still trips the offboard-loss failsafe in simulated time.
+arrives, so a dead controller still trips the offboard-loss failsafe in simulated time; once a
+controller has answered, ``lockstep_pause_s`` of simulated time without an answer (it is gone)
+pauses the clock until the next packet other than a HEARTBEAT (a new controller connecting),
+instead of free-running for ever (``sitl_stub.clock``).
 """
 
 from __future__ import annotations
@@ -47,6 +50,11 @@ from sitl_stub.vehicle import TRUTH_COLUMNS, Vehicle, VehicleOptions
 __all__ = ["ConnectError", "Server", "ServerOptions", "parse_connect", "print_line"]
 
 RECEIVE_BUFFER_BYTES = 1 << 20
+# Lockstep: the packets a peer gets at one moment (a frame's telemetry, the replies to one
+# datagram) leave in datagrams of up to this many bytes, as PX4 fills a UDP packet: one wake-up
+# of the controller per frame instead of one per message (no CPU change measurable on the
+# shared machine, docs/benchmarks.md; the frame's ATTITUDE and LOCAL_POSITION_NED arrive together).
+BATCH_BYTES = 1400
 # Replies that every peer is told (the vehicle's news); the others go to the asker only.
 BROADCAST_REPLIES = frozenset({ids.MSG_HEARTBEAT, ids.MSG_STATUSTEXT, ids.MSG_PARAM_VALUE})
 
@@ -60,6 +68,7 @@ class ServerOptions:
     lockstep: bool = False
     lockstep_timeout_s: float = 0.5
     lockstep_start_timeout_s: float = 3.0
+    lockstep_pause_s: float | None = 30.0  # simulated s without an answer: paused (None: never)
     duration_s: float | None = None  # simulated seconds
     log_dir: Path | None = None
     json_path: Path | None = None
@@ -127,11 +136,18 @@ class Server:
             self._truth = TruthWriter(sopts.log_dir / "truth.csv", list(TRUTH_COLUMNS))
         self._unix0_us = int(time.time() * 1e6)
         wall0 = time.monotonic()
+        pause = sopts.lockstep_pause_s
         self.clock = Clock(
-            sopts.lockstep, sopts.lockstep_timeout_s, sopts.lockstep_start_timeout_s, wall0
+            sopts.lockstep,
+            sopts.lockstep_timeout_s,
+            sopts.lockstep_start_timeout_s,
+            wall0,
+            pause_after_us=round(pause * 1e6) if pause is not None else None,
         )
+        self.on_line = print_line  # the stub's news on stderr (a test may collect them)
         self._last_flush = wall0
         self._finished = False
+        self._batch: list[Outgoing] | None = [] if sopts.lockstep else None
 
     @property
     def peer(self) -> Address | None:
@@ -166,8 +182,10 @@ class Server:
                 self._poll(self._timeout())
                 now = time.monotonic()
                 self._release_in()
+                self._send_batch()  # the replies, before any tick
                 self._advance(now)
                 self._wall_heartbeat(now)
+                self._send_batch()
                 if now - self._last_flush > 1.0:
                     self._flush()
                     self._last_flush = now
@@ -181,6 +199,7 @@ class Server:
         """Write and close all records (idempotent)."""
         if self._finished:
             return
+        self._send_batch()
         self._finished = True
         if self._tlog is not None:
             self._tlog.close()
@@ -218,6 +237,7 @@ class Server:
     def _start_clock(self) -> None:
         self.clock.begin(has_peer=self.peer is not None)
         self._send_all(self.vehicle.start())
+        self._send_batch()
         self._truth_row()
         self.clock.running(time.monotonic(), self.vehicle.t_us)
 
@@ -237,6 +257,13 @@ class Server:
             self._start_clock()
         if plan.fell_back:
             self.stats.lockstep_fallbacks += 1
+        if plan.paused:
+            self.stats.lockstep_pauses += 1
+            self.on_line(
+                f"sitl-stub: lockstep: no setpoint for {self.sopts.lockstep_pause_s:g} s of "
+                f"simulated time (t = {v.t_us / 1e6:.2f} s): the controller is gone, the "
+                "clock pauses until a peer sends again"
+            )
         for _ in range(plan.ticks):
             boundary = self._tick()
             if self._duration_reached():
@@ -252,13 +279,14 @@ class Server:
         self._release_in()
         self._send_all(msgs)
         self._release_out()
+        self._send_batch()  # the frame is on the wire before the clock may wait for its answer
         if boundary:
             self._truth_row()
         return boundary
 
     def _answered(self, time_boot_ms: int) -> None:
         """A valid setpoint arrived: in lockstep it releases the clock."""
-        self.clock.answered(time_boot_ms)
+        self.clock.answered(time_boot_ms, self.vehicle.t_us)
 
     def _wall_heartbeat(self, now: float) -> None:
         """In lockstep, a HEARTBEAT at least every wall second (discovery, link keep-alive)."""
@@ -321,17 +349,54 @@ class Server:
         for out in self._out.due(self.vehicle.t_us):
             self._wire_out(out)
 
+    def _targets(self, out: Outgoing) -> list[tuple[int, Address]]:
+        if out.to is not None:
+            return [out.to]
+        return [(i, a) for i, ep in enumerate(self.endpoints) for a in ep.peers()]
+
     def _wire_out(self, out: Outgoing) -> None:
+        if self._batch is not None:
+            self._batch.append(out)  # lockstep: sent together by _send_batch
+            return
         sent = 0
-        targets = (
-            [(i, a) for i, ep in enumerate(self.endpoints) for a in ep.peers()]
-            if out.to is None
-            else [out.to]
-        )
-        for i, addr in targets:
+        for i, addr in self._targets(out):
             if self.endpoints[i].send_to(out.wire, addr):
                 sent += 1
                 self.stats.peer(self._peer_name(i, addr)).sent += 1
+        self._wire_sent(out, sent)
+
+    def _send_batch(self) -> None:
+        """Lockstep: the packets queued by _wire_out, in order, in as few datagrams per peer
+        as fit in BATCH_BYTES; counted and logged as if each had been sent alone."""
+        batch = self._batch
+        if not batch:
+            return
+        self._batch = []
+        per_target: dict[tuple[int, Address], list[int]] = {}
+        for k, out in enumerate(batch):
+            for target in self._targets(out):
+                per_target.setdefault(target, []).append(k)
+        sent = [0] * len(batch)
+        for (i, addr), ks in per_target.items():
+            chunk: list[int] = []
+            size = 0
+            for k in [*ks, -1]:
+                n = len(batch[k].wire) if k >= 0 else 0
+                if chunk and (k < 0 or size + n > BATCH_BYTES):
+                    data = b"".join(batch[j].wire for j in chunk)
+                    if self.endpoints[i].send_to(data, addr):
+                        self.stats.peer(self._peer_name(i, addr)).sent += len(chunk)
+                        for j in chunk:
+                            sent[j] += 1
+                    chunk, size = [], 0
+                if k >= 0:
+                    chunk.append(k)
+                    size += n
+        for out, n in zip(batch, sent, strict=True):
+            self._wire_sent(out, n)
+
+    def _wire_sent(self, out: Outgoing, sent: int) -> None:
+        """A packet went to ``sent`` peers: counted, logged, and a frame it wants answered."""
         if not sent:
             return
         self.stats.packets_sent += 1
@@ -461,6 +526,8 @@ class Server:
                 self._tlog.write(self._log_us(), strip_signature(piece.data))
             if not self.clock.started:
                 self._start_clock()
+            elif self.clock.paused and msg.get_msgId() != ids.MSG_HEARTBEAT:
+                self.clock.resume(self.vehicle.t_us)  # a controller (again), not a GCS's ping
             self._send_all(replies, reply=True, to=(ep, addr))
             if answer and is_sp:
                 self._answered(int(msg.time_boot_ms))
