@@ -204,3 +204,80 @@ def test_sample_age_takes_out_a_clock_rate_difference() -> None:
     assert f["vehicle_clock_rate_error_ppm"] == pytest.approx(-10000, rel=0.01)
     assert f["sample_age_ms"]["p50"] < 1.0
     assert f["sample_age_ms"]["p99"] == pytest.approx(20.0, abs=1.0)
+
+
+class _LoopLatencyEstimator(LatencyEstimator):
+    """The estimator as first written (issue 10): a Python loop over the candidates summing
+    ``CommandHistory.segments``; the oracle of the vectorized ``mean_rate_commands``. (Its
+    segments took each command at ``(c + d) - d``, which rounds below the stamp c on about half
+    the samples of a jittered sequence and gave the command before; segments now take it at c.)"""
+
+    def mean_rate_commands(self, history: CommandHistory, t0_s: float, t1_s: float) -> np.ndarray:
+        dt = t1_s - t0_s
+        cmd = np.empty((self.candidates_s.size, 2))
+        for j, delay in enumerate(self.candidates_s):
+            acc = np.zeros(2)
+            for u, h in history.segments(t0_s, t1_s, float(delay)):
+                acc += u[1:3] * h
+            cmd[j] = acc / dt
+        return cmd
+
+
+def _recorded_sequences() -> list[tuple[str, list[tuple[float, np.ndarray, np.ndarray]]]]:
+    """(name, [(t_s, measured rates (3,), command sent (4,))]) of the flights recorded in
+    tests/fixtures/pre_refactor (the stub vehicle, 100 Hz) and of synthetic rate responses."""
+    from pathlib import Path
+
+    from offboard.link.tlog import read_flight
+
+    out = []
+    fixtures = Path(__file__).resolve().parent / "fixtures" / "pre_refactor"
+    for name in ("improved", "pid"):
+        seq = []
+        for s in read_flight(fixtures / name / "offboard.tlog"):
+            if s.recorded is None or s.obs.rates_frd_rad_s is None:
+                continue
+            c = s.recorded
+            seq.append((s.obs.t_s, s.obs.rates_frd_rad_s, np.array([c.thrust, *c.rates_frd_rad_s])))
+        out.append((name, seq))
+    rng = np.random.default_rng(7)
+    for delay_s in (0.03, 0.09):
+        seq, rate, u = [], np.zeros(3), _u(0.0)
+        pending: deque[tuple[float, np.ndarray]] = deque()
+        for k in range(400):
+            t = 0.01 * (k + 1) + float(rng.uniform(-0.002, 0.002))  # jittered sampling
+            while pending and pending[0][0] + delay_s <= t:
+                u = pending.popleft()[1]
+            rate = rate + (u[1:] - rate) * 0.2 + rng.normal(0.0, 0.005, 3)
+            cmd = np.array([0.5, *rng.uniform(-0.5, 0.5, 2), 0.0])
+            seq.append((t, rate.copy(), cmd))
+            pending.append((t, cmd))
+        out.append((f"synthetic-{delay_s:g}", seq))
+    return out
+
+
+@pytest.mark.parametrize("index", range(4))
+def test_vectorized_latency_estimator_matches_the_loop_on_recorded_sequences(index: int) -> None:
+    name, seq = _recorded_sequences()[index]
+    params = LatencyParams(max_s=0.2, window_s=0.5)
+    fast = LatencyEstimator(params, 0.01, 0.05)
+    loop = _LoopLatencyEstimator(params, 0.01, 0.05)
+    hist = CommandHistory(_u(0.0), keep_s=params.max_s + 0.5)
+    estimates_fast, estimates_loop = [], []
+    for t, rates, cmd in seq:
+        np.testing.assert_allclose(
+            fast.mean_rate_commands(hist, t - 0.013, t),
+            loop.mean_rate_commands(hist, t - 0.013, t),
+            rtol=0.0,
+            atol=1e-12,
+        )
+        fast.observe(t, rates, hist)
+        loop.observe(t, rates, hist)
+        estimates_fast.append(fast.raw_latency_s)
+        estimates_loop.append(loop.raw_latency_s)
+        hist.add(t, cmd)
+    assert fast.samples == loop.samples > 100, name
+    assert estimates_fast == estimates_loop, name
+    np.testing.assert_allclose(fast._sum, loop._sum, rtol=1e-9, atol=1e-15)
+    if name.startswith("synthetic"):  # the estimate moves there: the comparison means something
+        assert len(set(estimates_fast)) > 1, name

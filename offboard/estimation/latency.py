@@ -76,14 +76,40 @@ class CommandHistory:
         stamp: (command (4,), duration s) in time order."""
         out: list[tuple[np.ndarray, float]] = []
         t = t0_s
+        u = self.at(t0_s - delay_s)
         for c in self.changes(t0_s - delay_s, t1_s - delay_s):
             edge = c + delay_s
             if edge > t:
-                out.append((self.at(t - delay_s), edge - t))
+                out.append((u, edge - t))
                 t = edge
+            # The command stamped c, not at(edge - delay_s): (c + d) - d can round below c.
+            u = self.at(c)
         if t1_s > t:
-            out.append((self.at(t - delay_s), t1_s - t))
+            out.append((u, t1_s - t))
         return out
+
+    def means(self, t0_s: float, t1_s: float, delays_s: np.ndarray) -> np.ndarray:
+        """The mean command (M, 4) acting over [t0_s, t1_s) under each delay in delays_s (M,):
+        the integral of the command stamped before s over s in [t0_s - d, t1_s - d), divided
+        by t1_s - t0_s (> 0), all delays at once (what ``segments`` gives, summed)."""
+        d = np.asarray(delays_s, dtype=float)
+        # Only the commands acting somewhere in [t0_s - max d, t1_s - min d) count.
+        lo = max(bisect.bisect_right(self._t, t0_s - float(d.max())) - 1, 0)
+        hi = bisect.bisect_right(self._t, t1_s - float(d.min()))
+        if hi <= lo:
+            return np.broadcast_to(self.at(t0_s - float(d.max())), (d.size, 4)).copy()
+        stamps = np.array(self._t[lo:hi])
+        u = np.array(self._u[lo:hi])
+        # area[k]: the integral of the command from stamps[0] to stamps[k].
+        area = np.zeros((stamps.size, 4))
+        np.cumsum(u[:-1] * np.diff(stamps)[:, None], axis=0, out=area[1:])
+        ends = np.concatenate((t0_s - d, t1_s - d))
+        i = np.searchsorted(stamps, ends, side="right")  # stamps <= each end
+        k = np.maximum(i - 1, 0)
+        since = (ends - stamps[k])[:, None]
+        level = np.where((i > 0)[:, None], u[k], self._initial)
+        integral = np.where((i > 0)[:, None], area[k], 0.0) + level * since
+        return (integral[d.size :] - integral[: d.size]) / (t1_s - t0_s)
 
 
 class LatencyEstimator:
@@ -146,12 +172,7 @@ class LatencyEstimator:
         a = math.exp(-dt / self.tau_s)
         # The commanded roll and pitch rates in effect over (t_prev, t] under each candidate L,
         # averaged over the interval as the rate loop sees them (piecewise constant).
-        cmd = np.empty((self.candidates_s.size, 2))
-        for j, delay in enumerate(self.candidates_s):
-            acc = np.zeros(2)
-            for u, h in history.segments(prev[0], t_s, float(delay)):
-                acc += u[1:3] * h
-            cmd[j] = acc / dt
+        cmd = self.mean_rate_commands(history, prev[0], t_s)
         pred = a * prev[1][:2] + (1.0 - a) * cmd
         err = np.sum((rates[:2] - pred) ** 2, axis=1)
         forget = math.exp(-dt / self.params.window_s)
@@ -167,3 +188,8 @@ class LatencyEstimator:
         best = int(good[0])
         if s[best] < (1.0 - HYSTERESIS) * s[self._best] or best < self._best:
             self._best = best
+
+    def mean_rate_commands(self, history: CommandHistory, t0_s: float, t1_s: float) -> np.ndarray:
+        """The commanded roll and pitch rates (M, 2) rad/s averaged over [t0_s, t1_s) as the
+        rate loop sees them under each candidate latency."""
+        return history.means(t0_s, t1_s, self.candidates_s)[:, 1:3]
