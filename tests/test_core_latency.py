@@ -157,7 +157,9 @@ def _fly_with_delay(
 def test_the_controller_measures_the_delay_and_plans_that_far_ahead() -> None:
     ctrl = _fly_with_delay(CFG, 0.15, 6.0)
     assert ctrl.latency_s == pytest.approx(0.15, abs=0.021)
-    assert ctrl.latency.samples > 400
+    # Most samples measured; the few left out came before the rates' response was established.
+    assert ctrl.latency.samples > 350
+    assert ctrl.latency.unresponsive < 60
 
 
 def test_a_duplicated_sample_is_ignored() -> None:
@@ -281,3 +283,27 @@ def test_vectorized_latency_estimator_matches_the_loop_on_recorded_sequences(ind
     np.testing.assert_allclose(fast._sum, loop._sum, rtol=1e-9, atol=1e-15)
     if name.startswith("synthetic"):  # the estimate moves there: the comparison means something
         assert len(set(estimates_fast)) > 1, name
+
+
+def test_the_estimator_does_not_learn_while_the_vehicle_does_not_turn() -> None:
+    """On the ground (rates zero whatever is commanded) no sample is used and the estimate
+    stays the prior; once the rates follow the commands 0.06 s late, that is found."""
+    rng = np.random.default_rng(3)
+    dt, tau, delay_s = 0.01, CFG.vehicle.rate_time_constant_s, 0.06
+    est = LatencyEstimator(LatencyParams(latency_s=0.02), dt, tau)
+    hist = CommandHistory(_u(0.0), keep_s=2.0)
+    rate, q = np.zeros(3), 0.0
+    for k in range(800):
+        t = k * dt
+        flying = k >= 300
+        u = hist.at(t - delay_s + 1e-12)
+        rate = rate + (u[1:] - rate) * (1.0 - math.exp(-dt / tau)) if flying else np.zeros(3)
+        est.observe(t + dt, rate + rng.normal(0.0, 0.003, 3), hist)
+        if k == 299:
+            assert est.samples == 0 and est.unresponsive > 250
+            assert est.raw_latency_s == pytest.approx(0.02)
+        if k % 10 == 0:
+            q = float(rng.uniform(-0.4, 0.4))
+        hist.add(t + dt, np.array([0.5, 0.5 * q, q, 0.0]))
+    assert est.samples > 400
+    assert est.raw_latency_s == pytest.approx(delay_s, abs=0.011)

@@ -33,6 +33,14 @@ CONTRAST = 0.1
 errors of every shorter one."""
 HYSTERESIS = 0.02
 """The estimate moves to a longer latency only when its error sum is this fraction lower."""
+RESPONSE_WINDOW_S = 0.5
+"""Time constant (s) of the mean squares of the measured and commanded rates the gate compares."""
+RESPONSE_FRACTION = 0.3
+"""Samples are used only while the measured roll and pitch rates' RMS is at least this fraction
+of the commanded ones' (over RESPONSE_WINDOW_S): on the ground, or held by it during a takeoff,
+the vehicle does not turn whatever is commanded, and every shorter latency would look wrong."""
+EXCITED_RAD_S = 0.05
+"""Commanded rates with an RMS below this (rad/s) excite nothing; the gate stays as it was."""
 
 
 class CommandHistory:
@@ -131,6 +139,10 @@ class LatencyEstimator:
         self._prev: tuple[float, np.ndarray] | None = None
         self._best = self._quantized(params.latency_s)
         self.samples = 0  # samples used to measure
+        self.unresponsive = 0  # samples not used: the vehicle did not follow the rates commanded
+        self._ms_measured = 0.0  # mean squares (rad/s)^2 of the roll and pitch rates
+        self._ms_commanded = 0.0
+        self._responds = False
 
     def _quantized(self, latency_s: float) -> int:
         return round(min(max(latency_s, 0.0), self.params.max_s) / self.step_s)
@@ -173,6 +185,9 @@ class LatencyEstimator:
         # The commanded roll and pitch rates in effect over (t_prev, t] under each candidate L,
         # averaged over the interval as the rate loop sees them (piecewise constant).
         cmd = self.mean_rate_commands(history, prev[0], t_s)
+        if not self._follows(dt, rates[:2], cmd[0]):
+            self.unresponsive += 1
+            return
         pred = a * prev[1][:2] + (1.0 - a) * cmd
         err = np.sum((rates[:2] - pred) ** 2, axis=1)
         forget = math.exp(-dt / self.params.window_s)
@@ -188,6 +203,16 @@ class LatencyEstimator:
         best = int(good[0])
         if s[best] < (1.0 - HYSTERESIS) * s[self._best] or best < self._best:
             self._best = best
+
+    def _follows(self, dt_s: float, measured: np.ndarray, commanded: np.ndarray) -> bool:
+        """Whether the vehicle's rates follow the commanded ones (RMS ratio over
+        RESPONSE_WINDOW_S; unchanged while the commands excite nothing)."""
+        keep = math.exp(-dt_s / RESPONSE_WINDOW_S)
+        self._ms_measured = keep * self._ms_measured + (1.0 - keep) * float(measured @ measured)
+        self._ms_commanded = keep * self._ms_commanded + (1.0 - keep) * float(commanded @ commanded)
+        if self._ms_commanded >= EXCITED_RAD_S**2:
+            self._responds = self._ms_measured >= RESPONSE_FRACTION**2 * self._ms_commanded
+        return self._responds
 
     def mean_rate_commands(self, history: CommandHistory, t0_s: float, t1_s: float) -> np.ndarray:
         """The commanded roll and pitch rates (M, 2) rad/s averaged over [t0_s, t1_s) as the
