@@ -29,6 +29,14 @@ from offboard.interfaces import Command, Observation
 from offboard.model import dynamics
 from offboard.platform_info import pin_blas_threads
 
+RESTING_SPEED_M_S = 0.1
+"""A vehicle whose reported speed (LOCAL_POSITION_NED) is below this may be resting."""
+LOST_SPEED_M_S = 1.0
+"""...and is taken as held (on the ground) when the filter's velocity differs from the reported
+one by more than this: the model flies it off with the thrust commanded, the ground holds it."""
+MOVING_SPEED_M_S = 0.3
+"""A held vehicle is free again once its reported speed exceeds this."""
+
 
 class OffboardController:
     """Particle filter (sec. III) + the policy cfg.controller names, on MAVLink-shaped
@@ -37,6 +45,17 @@ class OffboardController:
     Counters: ``rejected_observations`` (non-finite or not newer than the last, which drops a
     duplicated sample), ``nan_commands`` (non-finite inputs replaced by hover), ``filter_resets``
     (gaps longer than max_gap_s), ``steps`` (observations the policy acted on).
+
+    Held (docs/controllers.md, "Real autopilots"): the model knows no ground. A vehicle sitting
+    on it while the thrust commanded exceeds its weight's share stays put, but the filter's
+    particles climb, and the position alone corrects their velocity only with a lag: on
+    ArduCopter SITL the estimate read -3 m/s (climbing) for the 5 s the vehicle sat, and the
+    controllers cut the thrust it needed to lift. When the reported speed is below
+    RESTING_SPEED_M_S and the filter's velocity is LOST_SPEED_M_S off it, the filter restarts at
+    the reported state (counted in ``held_resets``) and, until the reported speed exceeds
+    MOVING_SPEED_M_S, predicts with the hover command (the commands do not move a held vehicle)
+    and the policy plans from the filter's estimate without the latency ahead. A vehicle that
+    reports no velocity is never held.
 
     Latency (cfg.latency, docs/controllers.md): a command answering the sample of time t acts on
     the vehicle from t + L. The filter applies each command L after its sample's time, and the
@@ -71,6 +90,8 @@ class OffboardController:
         self.rejected_observations = 0
         self.nan_commands = 0
         self.filter_resets = 0
+        self.held = False
+        self.held_resets = 0
 
     def hover_command(self, t_s: float) -> Command:
         return Command(t_s, float(self._hover[0]), np.zeros(3))
@@ -88,8 +109,9 @@ class OffboardController:
         self.latency.observe(obs.t_s, obs.rates_frd_rad_s, self.history)
         delay = self.latency_s  # the L the commands flown so far were sent under
         belief = self._filter_step(obs, t_last, delay)
+        belief = self._held_check(obs, belief)
         self.latency_s = self.latency.latency_s
-        if self.latency_s > 0.0:
+        if self.latency_s > 0.0 and not self.held:
             belief = self._ahead_of(belief, obs.t_s, self.latency_s)
         reference = Reference.for_planner(obs.pos_ned_m, self.target_ned_m, self.cfg.planner)
         decision = self.policy.act(belief, reference, obs.t_s + self.latency_s)
@@ -121,7 +143,9 @@ class OffboardController:
                 dist.reset()
         else:
             push = None if dist is None else dist.accel_ned_m_s2
-            if delay_s <= 0.0:
+            if self.held:
+                pf.predict(self._hover, obs.t_s - t_last, None)
+            elif delay_s <= 0.0:
                 pf.predict(self.u_prev, obs.t_s - t_last, push)
             else:
                 for u, h in self.history.segments(t_last, obs.t_s, delay_s):
@@ -136,6 +160,27 @@ class OffboardController:
         if dist is not None and v_prior is not None:
             dist.update(v_prior, mean[3:6])
         return Belief(pf.particles, pf.logw, mean, self.u_prev, self.disturbance_estimate)
+
+    def _held_check(self, obs: Observation, belief: Belief) -> Belief:
+        """Enter or leave the held state from the reported velocity (class docstring); on entry
+        the filter restarts at the reported state and the belief is the restarted one."""
+        v = obs.vel_ned_m_s
+        if v is None:
+            self.held = False
+            return belief
+        speed = float(np.linalg.norm(v))
+        if self.held:
+            self.held = speed <= MOVING_SPEED_M_S
+            return belief
+        if speed >= RESTING_SPEED_M_S or np.linalg.norm(belief.mean[3:6] - v) <= LOST_SPEED_M_S:
+            return belief
+        self.held = True
+        self.held_resets += 1
+        self.filter.initialize(obs, np.asarray(v, dtype=float))
+        if self.disturbance is not None:
+            self.disturbance.reset()
+        pf = self.filter
+        return Belief(pf.particles, pf.logw, pf.estimate(), self.u_prev, self.disturbance_estimate)
 
     def _ahead_of(self, belief: Belief, t_s: float, latency_s: float) -> Belief:
         """The belief's particles predicted from t_s to t_s + latency_s under the commands sent

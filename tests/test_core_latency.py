@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from offboard.config import Config, ConfigError, LatencyParams, config_from_dict, with_overrides
-from offboard.controller import OffboardController, make_controller
+from offboard.controller import LOST_SPEED_M_S, OffboardController, make_controller
 from offboard.estimation.latency import CommandHistory, LatencyEstimator
 from offboard.flight.summary import latency_figures
 from offboard.interfaces import Observation
@@ -307,3 +307,48 @@ def test_the_estimator_does_not_learn_while_the_vehicle_does_not_turn() -> None:
         hist.add(t + dt, np.array([0.5, 0.5 * q, q, 0.0]))
     assert est.samples > 400
     assert est.raw_latency_s == pytest.approx(delay_s, abs=0.011)
+
+
+def _on_the_ground(ctrl: OffboardController, seconds: float, t0_s: float = 0.0) -> list[float]:
+    """Feed samples of a vehicle resting at the origin (speed and rates 0, 100 Hz, 2 cm position
+    noise); the thrusts commanded."""
+    rng = np.random.default_rng(5)
+    thrusts = []
+    for k in range(round(seconds / 0.01)):
+        pos = rng.normal(0.0, 0.02, 3)
+        obs = Observation(t0_s + 0.01 * (k + 1), pos, np.zeros(3), np.zeros(3), np.zeros(3))
+        thrusts.append(ctrl.update(obs).thrust)
+    return thrusts
+
+
+@pytest.mark.parametrize("controller", ["pid", "improved"])
+def test_a_vehicle_held_on_the_ground_is_not_believed_to_climb(controller: str) -> None:
+    """Asked to climb 3 m from the ground, the model flies the particles off while the vehicle
+    sits; the controller takes it as held, keeps the filter at the reported state, and keeps
+    asking for more than hover thrust (what lifts it), here with the latency modelled too."""
+    cfg = with_overrides(
+        CFG, controller=controller, **{"latency.mode": "fixed", "latency.latency_s": 0.05}
+    )
+    ctrl = make_controller(cfg, np.array([0.0, 0.0, -3.0]), 0)
+    thrusts = _on_the_ground(ctrl, 3.0)
+    assert ctrl.held and ctrl.held_resets >= 1
+    assert abs(ctrl.estimate()[5]) < LOST_SPEED_M_S
+    assert np.mean(thrusts[-100:]) > cfg.vehicle.hover_thrust
+    # Moving again (reported speed above MOVING_SPEED_M_S): no longer held.
+    ctrl.update(Observation(3.02, np.zeros(3), np.zeros(3), np.zeros(3), np.array([0, 0, -0.5])))
+    assert not ctrl.held
+
+
+def test_without_the_held_rule_the_filter_believes_the_grounded_vehicle_climbs() -> None:
+    """The failure the held rule answers: the same samples without reported velocity (never
+    held) leave the filter's vertical velocity far from the vehicle's 0."""
+    cfg = with_overrides(CFG, controller="pid")
+    ctrl = make_controller(cfg, np.array([0.0, 0.0, -3.0]), 0)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for k in range(300):
+        obs = Observation(0.01 * (k + 1), rng.normal(0.0, 0.02, 3), np.zeros(3), np.zeros(3))
+        ctrl.update(obs)
+        worst = max(worst, abs(float(ctrl.estimate()[5])))
+    assert ctrl.held_resets == 0
+    assert worst > LOST_SPEED_M_S
