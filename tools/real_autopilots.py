@@ -97,6 +97,51 @@ def flight_figures(log: Path, run: dict[str, Any]) -> dict[str, Any]:
     return {"saturated_fraction": float(np.mean(sat)), "path": path}
 
 
+def load_average() -> str:
+    """The 1, 5 and 15 min load averages (``uptime``'s figures) as "a b c"."""
+    try:
+        return " ".join(Path("/proc/loadavg").read_text().split()[:3])
+    except OSError:
+        return "-"
+
+
+def step_cpu_ms(log: Path) -> dict[str, Any]:
+    """Replay the flight's controller on its own samples and time each step with the thread's
+    CPU time as well as the wall clock: the step's own cost, without the descheduling a shared
+    machine adds to the wall time. ``matched`` = commands reproduced of ``compared``."""
+    from offboard.config import config_from_dict
+    from offboard.controller import make_controller
+    from offboard.flight.step import step_on_wire
+    from offboard.link import convert
+    from offboard.link.tlog import read_flight
+    from offboard.replay import same_command
+
+    run = json.loads((log / "run.json").read_text())
+    cfg = config_from_dict(run["config"])
+    target = np.asarray(run["target_ned_m"], dtype=float)
+    ctrl = make_controller(cfg, target, int(run.get("seed", 0)))
+    cpu, wall, matched, compared = [], [], 0, 0
+    for s in read_flight(log / "offboard.tlog"):
+        if not s.controlled:
+            continue
+        c0, w0 = time.thread_time(), time.perf_counter()
+        step = step_on_wire(ctrl, s.obs, cfg.vehicle.max_rate_rad_s)
+        cpu.append((time.thread_time() - c0) * 1e3)
+        wall.append((time.perf_counter() - w0) * 1e3)
+        if s.recorded is not None:
+            compared += 1
+            matched += same_command(convert.as_sent(step.command), s.recorded)
+    if not cpu:
+        return {"cpu_p50": None, "cpu_p99": None, "matched": 0, "compared": 0}
+    return {
+        "cpu_p50": float(np.percentile(cpu, 50)),
+        "cpu_p99": float(np.percentile(cpu, 99)),
+        "wall_p99": float(np.percentile(wall, 99)),
+        "matched": matched,
+        "compared": compared,
+    }
+
+
 def boot(kind: str, work: Path, speed: float | None) -> sitl._Sitl:
     if kind == "px4":
         v: sitl._Sitl = sitl.Px4Sih(work, speed_factor=speed)
@@ -124,6 +169,7 @@ def run_autopilot(kind: str, args: argparse.Namespace, work: Path) -> dict[str, 
                     fly(vehicle.url, profile, "pid", START, 12.0, back)
                     log = work / kind / f"{controller}-{target.replace(',', '_')}-{i}"
                     t = time.monotonic()
+                    load_before = load_average()
                     s = fly(vehicle.url, profile, controller, target, limit_s, log)
                     s.update(
                         controller=controller,
@@ -132,6 +178,7 @@ def run_autopilot(kind: str, args: argparse.Namespace, work: Path) -> dict[str, 
                         log=str(log),
                         wall_s=round(time.monotonic() - t, 1),
                         limit_s=limit_s,
+                        load=f"{load_before} / {load_average()}",
                     )
                     results.append(s)
                     print(f"{kind} {controller} {target} run {i}: " + line(s), flush=True)
@@ -139,6 +186,9 @@ def run_autopilot(kind: str, args: argparse.Namespace, work: Path) -> dict[str, 
                         ident = identify(log, profile)
     finally:
         vehicle.stop()
+    # After the SITL stopped, so that the replays take no CPU from a real-time flight.
+    for s in results:
+        s["step_cpu_ms"] = step_cpu_ms(Path(s["log"]))
     return {"kind": kind, "profile": profile, "runs": results, "identify": ident}
 
 
@@ -225,7 +275,10 @@ def markdown(results: list[dict[str, Any]], out: Path, pngs: list[Path], note: s
         "shared with other people's tests: latency and misses carry that load. Start alt = "
         "the altitude the measured leg started from; step p99 = the controller step's wall "
         "time; latency = the sample-to-command latency the controller measured and modelled "
-        "at the end of the flight (`command_latency_s`, docs/controllers.md).",
+        "at the end of the flight (`command_latency_s`, docs/controllers.md); step CPU p99 = "
+        "the same step's thread CPU time, from a replay of the flight after the SITL stopped "
+        "(every command reproduced unless said below); load = the 1/5/15 min load averages "
+        "before and after the flight.",
         "",
     ]
     for r in results:
@@ -233,9 +286,9 @@ def markdown(results: list[dict[str, Any]], out: Path, pngs: list[Path], note: s
             f"## {r['kind']} (`--profile {r['profile']}`)",
             "",
             "| controller | target | run | start alt m | reached | time to target s "
-            "| final distance m | saturated | loop p99 ms | step p99 ms | latency s "
-            "| deadline misses | telemetry Hz | non-finite |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| final distance m | saturated | loop p99 ms | step p99 ms | step CPU p99 ms "
+            "| latency s | deadline misses | telemetry Hz | non-finite | load before / after |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for s in r["runs"]:
             lat = (s.get("loop_latency_ms") or {}).get("p99")
@@ -247,9 +300,10 @@ def markdown(results: list[dict[str, Any]], out: Path, pngs: list[Path], note: s
                 f"{s.get('reached')} | "
                 f"{fmt(s.get('time_to_target_s'))} | {fmt(s.get('final_distance_m'))} | "
                 f"{fmt(s.get('saturated_fraction'), 3)} | {fmt(lat)} | {fmt(step)} | "
+                f"{fmt((s.get('step_cpu_ms') or {}).get('cpu_p99'))} | "
                 f"{fmt(s.get('command_latency_s'))} | "
                 f"{s.get('deadline_misses')} | {fmt(s.get('telemetry_rate_hz'), 1)} | "
-                f"{s.get('nan_commands')} |"
+                f"{s.get('nan_commands')} | {s.get('load', '-')} |"
             )
         lines.append("")
         for c in sorted({s["controller"] for s in r["runs"]}):
@@ -261,6 +315,13 @@ def markdown(results: list[dict[str, Any]], out: Path, pngs: list[Path], note: s
                     if s.get("reached") and (s.get("time_to_target_s") or 1e9) <= TARGETS[t]
                 )
                 lines.append(f"- {c} to {t}: reached on {ok} of {len(runs)} runs")
+        bad = [
+            f"{s['controller']} {s['target']} #{s['run']}: {c['matched']} of {c['compared']}"
+            for s in r["runs"]
+            if (c := s.get("step_cpu_ms")) and c.get("matched") != c.get("compared")
+        ]
+        if bad:
+            lines.append("- replay did not reproduce every command: " + "; ".join(bad))
         lines.append("")
         for png in pngs:
             if f"real_{r['kind']}_" in png.name:
