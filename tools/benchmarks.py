@@ -249,7 +249,8 @@ def main() -> int:
     else:
         data, figures = fly_all(args, img)
         (out / "benchmarks.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
-    md = render(data, figures, load_scaling(out / "scaling.json"))
+    md = render(data, figures, load_scaling(out / "scaling.json"),
+                load_real_autopilots(out / "real_autopilots.json"))  # fmt: skip
     (out / "benchmarks.md").write_text(md, encoding="utf-8")
     print(f"wrote {out / 'benchmarks.md'} ({data['compare_wall_s']:.0f} s of flights)")
     return 0
@@ -318,8 +319,31 @@ def load_scaling(path: Path) -> dict[str, Any] | None:
         return None
 
 
+def load_real_autopilots(path: Path) -> dict[str, Any] | None:
+    """docs/real_autopilots.json, the summary tools/real_autopilots.py writes, or None."""
+    if not path.exists():
+        return None
+    data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    return data
+
+
+def real_autopilots_section(data: dict[str, Any] | None) -> list[str]:
+    """The "Real autopilots" section: the SITL flights are not flown here (they need the SITLs
+    and real time); their last summary, from tools/real_autopilots.py's real_autopilots.json."""
+    if data is None:
+        return ["## Real autopilots", "",
+                "Not run: `python tools/real_autopilots.py` flies PX4 SIH and ArduCopter SITL "
+                "and writes this section.", ""]  # fmt: skip
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from real_autopilots import benchmarks_section
+
+    lines: list[str] = benchmarks_section(data["cells"], data["note"])
+    return lines
+
+
 def render(data: dict[str, Any], figures: list[tuple[str, str]],
-           scaling: dict[str, Any] | None = None) -> str:  # fmt: skip
+           scaling: dict[str, Any] | None = None,
+           real_autopilots: dict[str, Any] | None = None) -> str:  # fmt: skip
     results, ablation = data["results"], data["ablation"]
     timings, seeds = data["bench_controller_step_ms"], data["seeds"]
     commit, compare_s = data["commit"], data["compare_wall_s"]
@@ -407,9 +431,7 @@ def render(data: dict[str, Any], figures: list[tuple[str, str]],
               "planner as written does not reach the target, and these losses in words.",
               ""]  # fmt: skip
     lines += scaling_section(scaling)
-    lines += ["## Real autopilots", "",
-              "PX4 SIH and ArduCopter SITL flights (`tools/real_autopilots.py`, real time, 3 runs "
-              "per controller and target) are in docs/real_autopilots.md.", ""]  # fmt: skip
+    lines += real_autopilots_section(real_autopilots)
     if figures:
         lines += ["## Figures", ""]
         for title, rel in figures:
