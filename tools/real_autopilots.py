@@ -142,9 +142,10 @@ def step_cpu_ms(log: Path) -> dict[str, Any]:
     }
 
 
-def boot(kind: str, work: Path, speed: float | None) -> sitl._Sitl:
+def boot(kind: str, work: Path, speed: float | None) -> sitl.Px4Sih | sitl.ArduCopterSitl:
+    v: sitl.Px4Sih | sitl.ArduCopterSitl
     if kind == "px4":
-        v: sitl._Sitl = sitl.Px4Sih(work, speed_factor=speed)
+        v = sitl.Px4Sih(work, speed_factor=speed)
     else:
         # PILOT_SPEED_DN 10 cm/s: between legs the vehicle waits in LOITER, where SITL's
         # throttle input (stick down) would sink it at 2.5 m/s towards the ground.
