@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from offboard.config import Config, ConfigError, LatencyParams, config_from_dict, with_overrides
-from offboard.controller import OffboardController, make_controller
+from offboard.controller import LOST_SPEED_M_S, OffboardController, make_controller
 from offboard.estimation.latency import CommandHistory, LatencyEstimator
 from offboard.flight.summary import latency_figures
 from offboard.interfaces import Observation
@@ -157,7 +157,9 @@ def _fly_with_delay(
 def test_the_controller_measures_the_delay_and_plans_that_far_ahead() -> None:
     ctrl = _fly_with_delay(CFG, 0.15, 6.0)
     assert ctrl.latency_s == pytest.approx(0.15, abs=0.021)
-    assert ctrl.latency.samples > 400
+    # Most samples measured; the few left out came before the rates' response was established.
+    assert ctrl.latency.samples > 350
+    assert ctrl.latency.unresponsive < 60
 
 
 def test_a_duplicated_sample_is_ignored() -> None:
@@ -204,3 +206,149 @@ def test_sample_age_takes_out_a_clock_rate_difference() -> None:
     assert f["vehicle_clock_rate_error_ppm"] == pytest.approx(-10000, rel=0.01)
     assert f["sample_age_ms"]["p50"] < 1.0
     assert f["sample_age_ms"]["p99"] == pytest.approx(20.0, abs=1.0)
+
+
+class _LoopLatencyEstimator(LatencyEstimator):
+    """The estimator as first written (issue 10): a Python loop over the candidates summing
+    ``CommandHistory.segments``; the oracle of the vectorized ``mean_rate_commands``. (Its
+    segments took each command at ``(c + d) - d``, which rounds below the stamp c on about half
+    the samples of a jittered sequence and gave the command before; segments now take it at c.)"""
+
+    def mean_rate_commands(self, history: CommandHistory, t0_s: float, t1_s: float) -> np.ndarray:
+        dt = t1_s - t0_s
+        cmd = np.empty((self.candidates_s.size, 2))
+        for j, delay in enumerate(self.candidates_s):
+            acc = np.zeros(2)
+            for u, h in history.segments(t0_s, t1_s, float(delay)):
+                acc += u[1:3] * h
+            cmd[j] = acc / dt
+        return cmd
+
+
+def _recorded_sequences() -> list[tuple[str, list[tuple[float, np.ndarray, np.ndarray]]]]:
+    """(name, [(t_s, measured rates (3,), command sent (4,))]) of the flights recorded in
+    tests/fixtures/pre_refactor (the stub vehicle, 100 Hz) and of synthetic rate responses."""
+    from pathlib import Path
+
+    from offboard.link.tlog import read_flight
+
+    out = []
+    fixtures = Path(__file__).resolve().parent / "fixtures" / "pre_refactor"
+    for name in ("improved", "pid"):
+        seq = []
+        for s in read_flight(fixtures / name / "offboard.tlog"):
+            if s.recorded is None or s.obs.rates_frd_rad_s is None:
+                continue
+            c = s.recorded
+            seq.append((s.obs.t_s, s.obs.rates_frd_rad_s, np.array([c.thrust, *c.rates_frd_rad_s])))
+        out.append((name, seq))
+    rng = np.random.default_rng(7)
+    for delay_s in (0.03, 0.09):
+        seq, rate, u = [], np.zeros(3), _u(0.0)
+        pending: deque[tuple[float, np.ndarray]] = deque()
+        for k in range(400):
+            t = 0.01 * (k + 1) + float(rng.uniform(-0.002, 0.002))  # jittered sampling
+            while pending and pending[0][0] + delay_s <= t:
+                u = pending.popleft()[1]
+            rate = rate + (u[1:] - rate) * 0.2 + rng.normal(0.0, 0.005, 3)
+            cmd = np.array([0.5, *rng.uniform(-0.5, 0.5, 2), 0.0])
+            seq.append((t, rate.copy(), cmd))
+            pending.append((t, cmd))
+        out.append((f"synthetic-{delay_s:g}", seq))
+    return out
+
+
+@pytest.mark.parametrize("index", range(4))
+def test_vectorized_latency_estimator_matches_the_loop_on_recorded_sequences(index: int) -> None:
+    name, seq = _recorded_sequences()[index]
+    params = LatencyParams(max_s=0.2, window_s=0.5)
+    fast = LatencyEstimator(params, 0.01, 0.05)
+    loop = _LoopLatencyEstimator(params, 0.01, 0.05)
+    hist = CommandHistory(_u(0.0), keep_s=params.max_s + 0.5)
+    estimates_fast, estimates_loop = [], []
+    for t, rates, cmd in seq:
+        np.testing.assert_allclose(
+            fast.mean_rate_commands(hist, t - 0.013, t),
+            loop.mean_rate_commands(hist, t - 0.013, t),
+            rtol=0.0,
+            atol=1e-12,
+        )
+        fast.observe(t, rates, hist)
+        loop.observe(t, rates, hist)
+        estimates_fast.append(fast.raw_latency_s)
+        estimates_loop.append(loop.raw_latency_s)
+        hist.add(t, cmd)
+    assert fast.samples == loop.samples > 100, name
+    assert estimates_fast == estimates_loop, name
+    np.testing.assert_allclose(fast._sum, loop._sum, rtol=1e-9, atol=1e-15)
+    if name.startswith("synthetic"):  # the estimate moves there: the comparison means something
+        assert len(set(estimates_fast)) > 1, name
+
+
+def test_the_estimator_does_not_learn_while_the_vehicle_does_not_turn() -> None:
+    """On the ground (rates zero whatever is commanded) no sample is used and the estimate
+    stays the prior; once the rates follow the commands 0.06 s late, that is found."""
+    rng = np.random.default_rng(3)
+    dt, tau, delay_s = 0.01, CFG.vehicle.rate_time_constant_s, 0.06
+    est = LatencyEstimator(LatencyParams(latency_s=0.02), dt, tau)
+    hist = CommandHistory(_u(0.0), keep_s=2.0)
+    rate, q = np.zeros(3), 0.0
+    for k in range(800):
+        t = k * dt
+        flying = k >= 300
+        u = hist.at(t - delay_s + 1e-12)
+        rate = rate + (u[1:] - rate) * (1.0 - math.exp(-dt / tau)) if flying else np.zeros(3)
+        est.observe(t + dt, rate + rng.normal(0.0, 0.003, 3), hist)
+        if k == 299:
+            assert est.samples == 0 and est.unresponsive > 250
+            assert est.raw_latency_s == pytest.approx(0.02)
+        if k % 10 == 0:
+            q = float(rng.uniform(-0.4, 0.4))
+        hist.add(t + dt, np.array([0.5, 0.5 * q, q, 0.0]))
+    assert est.samples > 400
+    assert est.raw_latency_s == pytest.approx(delay_s, abs=0.011)
+
+
+def _on_the_ground(ctrl: OffboardController, seconds: float, t0_s: float = 0.0) -> list[float]:
+    """Feed samples of a vehicle resting at the origin (speed and rates 0, 100 Hz, 2 cm position
+    noise); the thrusts commanded."""
+    rng = np.random.default_rng(5)
+    thrusts = []
+    for k in range(round(seconds / 0.01)):
+        pos = rng.normal(0.0, 0.02, 3)
+        obs = Observation(t0_s + 0.01 * (k + 1), pos, np.zeros(3), np.zeros(3), np.zeros(3))
+        thrusts.append(ctrl.update(obs).thrust)
+    return thrusts
+
+
+@pytest.mark.parametrize("controller", ["pid", "improved"])
+def test_a_vehicle_held_on_the_ground_is_not_believed_to_climb(controller: str) -> None:
+    """Asked to climb 3 m from the ground, the model flies the particles off while the vehicle
+    sits; the controller takes it as held, keeps the filter at the reported state, and keeps
+    asking for more than hover thrust (what lifts it), here with the latency modelled too."""
+    cfg = with_overrides(
+        CFG, controller=controller, **{"latency.mode": "fixed", "latency.latency_s": 0.05}
+    )
+    ctrl = make_controller(cfg, np.array([0.0, 0.0, -3.0]), 0)
+    thrusts = _on_the_ground(ctrl, 3.0)
+    assert ctrl.held and ctrl.held_resets >= 1
+    assert abs(ctrl.estimate()[5]) < LOST_SPEED_M_S
+    assert np.mean(thrusts[-100:]) > cfg.vehicle.hover_thrust
+    # Moving again (reported speed above MOVING_SPEED_M_S): no longer held.
+    ctrl.update(Observation(3.02, np.zeros(3), np.zeros(3), np.zeros(3), np.array([0, 0, -0.5])))
+    assert not ctrl.held
+
+
+def test_without_the_held_rule_the_filter_believes_the_grounded_vehicle_climbs() -> None:
+    """The failure the held rule answers: the same samples without reported velocity (never
+    held) leave the filter's vertical velocity far from the vehicle's 0."""
+    cfg = with_overrides(CFG, controller="pid")
+    ctrl = make_controller(cfg, np.array([0.0, 0.0, -3.0]), 0)
+    rng = np.random.default_rng(5)
+    worst = 0.0
+    for k in range(300):
+        obs = Observation(0.01 * (k + 1), rng.normal(0.0, 0.02, 3), np.zeros(3), np.zeros(3))
+        ctrl.update(obs)
+        worst = max(worst, abs(float(ctrl.estimate()[5])))
+    assert ctrl.held_resets == 0
+    assert worst > LOST_SPEED_M_S

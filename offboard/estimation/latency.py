@@ -33,6 +33,14 @@ CONTRAST = 0.1
 errors of every shorter one."""
 HYSTERESIS = 0.02
 """The estimate moves to a longer latency only when its error sum is this fraction lower."""
+RESPONSE_WINDOW_S = 0.5
+"""Time constant (s) of the mean squares of the measured and commanded rates the gate compares."""
+RESPONSE_FRACTION = 0.3
+"""Samples are used only while the measured roll and pitch rates' RMS is at least this fraction
+of the commanded ones' (over RESPONSE_WINDOW_S): on the ground, or held by it during a takeoff,
+the vehicle does not turn whatever is commanded, and every shorter latency would look wrong."""
+EXCITED_RAD_S = 0.05
+"""Commanded rates with an RMS below this (rad/s) excite nothing; the gate stays as it was."""
 
 
 class CommandHistory:
@@ -76,14 +84,40 @@ class CommandHistory:
         stamp: (command (4,), duration s) in time order."""
         out: list[tuple[np.ndarray, float]] = []
         t = t0_s
+        u = self.at(t0_s - delay_s)
         for c in self.changes(t0_s - delay_s, t1_s - delay_s):
             edge = c + delay_s
             if edge > t:
-                out.append((self.at(t - delay_s), edge - t))
+                out.append((u, edge - t))
                 t = edge
+            # The command stamped c, not at(edge - delay_s): (c + d) - d can round below c.
+            u = self.at(c)
         if t1_s > t:
-            out.append((self.at(t - delay_s), t1_s - t))
+            out.append((u, t1_s - t))
         return out
+
+    def means(self, t0_s: float, t1_s: float, delays_s: np.ndarray) -> np.ndarray:
+        """The mean command (M, 4) acting over [t0_s, t1_s) under each delay in delays_s (M,):
+        the integral of the command stamped before s over s in [t0_s - d, t1_s - d), divided
+        by t1_s - t0_s (> 0), all delays at once (what ``segments`` gives, summed)."""
+        d = np.asarray(delays_s, dtype=float)
+        # Only the commands acting somewhere in [t0_s - max d, t1_s - min d) count.
+        lo = max(bisect.bisect_right(self._t, t0_s - float(d.max())) - 1, 0)
+        hi = bisect.bisect_right(self._t, t1_s - float(d.min()))
+        if hi <= lo:
+            return np.broadcast_to(self.at(t0_s - float(d.max())), (d.size, 4)).copy()
+        stamps = np.array(self._t[lo:hi])
+        u = np.array(self._u[lo:hi])
+        # area[k]: the integral of the command from stamps[0] to stamps[k].
+        area = np.zeros((stamps.size, 4))
+        np.cumsum(u[:-1] * np.diff(stamps)[:, None], axis=0, out=area[1:])
+        ends = np.concatenate((t0_s - d, t1_s - d))
+        i = np.searchsorted(stamps, ends, side="right")  # stamps <= each end
+        k = np.maximum(i - 1, 0)
+        since = (ends - stamps[k])[:, None]
+        level = np.where((i > 0)[:, None], u[k], self._initial)
+        integral = np.where((i > 0)[:, None], area[k], 0.0) + level * since
+        return (integral[d.size :] - integral[: d.size]) / (t1_s - t0_s)
 
 
 class LatencyEstimator:
@@ -105,6 +139,10 @@ class LatencyEstimator:
         self._prev: tuple[float, np.ndarray] | None = None
         self._best = self._quantized(params.latency_s)
         self.samples = 0  # samples used to measure
+        self.unresponsive = 0  # samples not used: the vehicle did not follow the rates commanded
+        self._ms_measured = 0.0  # mean squares (rad/s)^2 of the roll and pitch rates
+        self._ms_commanded = 0.0
+        self._responds = False
 
     def _quantized(self, latency_s: float) -> int:
         return round(min(max(latency_s, 0.0), self.params.max_s) / self.step_s)
@@ -146,12 +184,10 @@ class LatencyEstimator:
         a = math.exp(-dt / self.tau_s)
         # The commanded roll and pitch rates in effect over (t_prev, t] under each candidate L,
         # averaged over the interval as the rate loop sees them (piecewise constant).
-        cmd = np.empty((self.candidates_s.size, 2))
-        for j, delay in enumerate(self.candidates_s):
-            acc = np.zeros(2)
-            for u, h in history.segments(prev[0], t_s, float(delay)):
-                acc += u[1:3] * h
-            cmd[j] = acc / dt
+        cmd = self.mean_rate_commands(history, prev[0], t_s)
+        if not self._follows(dt, rates[:2], cmd[0]):
+            self.unresponsive += 1
+            return
         pred = a * prev[1][:2] + (1.0 - a) * cmd
         err = np.sum((rates[:2] - pred) ** 2, axis=1)
         forget = math.exp(-dt / self.params.window_s)
@@ -167,3 +203,18 @@ class LatencyEstimator:
         best = int(good[0])
         if s[best] < (1.0 - HYSTERESIS) * s[self._best] or best < self._best:
             self._best = best
+
+    def _follows(self, dt_s: float, measured: np.ndarray, commanded: np.ndarray) -> bool:
+        """Whether the vehicle's rates follow the commanded ones (RMS ratio over
+        RESPONSE_WINDOW_S; unchanged while the commands excite nothing)."""
+        keep = math.exp(-dt_s / RESPONSE_WINDOW_S)
+        self._ms_measured = keep * self._ms_measured + (1.0 - keep) * float(measured @ measured)
+        self._ms_commanded = keep * self._ms_commanded + (1.0 - keep) * float(commanded @ commanded)
+        if self._ms_commanded >= EXCITED_RAD_S**2:
+            self._responds = self._ms_measured >= RESPONSE_FRACTION**2 * self._ms_commanded
+        return self._responds
+
+    def mean_rate_commands(self, history: CommandHistory, t0_s: float, t1_s: float) -> np.ndarray:
+        """The commanded roll and pitch rates (M, 2) rad/s averaged over [t0_s, t1_s) as the
+        rate loop sees them under each candidate latency."""
+        return history.means(t0_s, t1_s, self.candidates_s)[:, 1:3]
