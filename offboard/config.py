@@ -114,6 +114,9 @@ class ImprovedParams:
     disturbance_max_m_s2: float = 8.0
     warm_start: bool = True  # perturb the previous plan shifted in time (off: hover)
     averaging: bool = True  # MPPI average of the sequences (off: the lowest-cost sequence)
+    # sin/cos of the rollouts' model step (offboard.model.dynamics.TRIGS): "libm" (np.sin, as
+    # every recorded flight), or "poly", within 1 ulp of libm's, which the kernel vectorizes.
+    rollout_trig: str = "libm"
 
 
 @dataclass(frozen=True)
@@ -210,6 +213,10 @@ class Config:
             raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {self.backend!r}")
         im = self.improved
         _check_positive("improved.step_s", im.step_s)
+        if im.rollout_trig not in ("libm", "poly"):
+            raise ConfigError(
+                f"improved.rollout_trig must be one of libm, poly, got {im.rollout_trig!r}"
+            )
         _check_positive("improved.temperature", im.temperature)
         _check_positive("improved.disturbance_max_m_s2", im.disturbance_max_m_s2)
         if not (

@@ -9,9 +9,11 @@ import numpy as np
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
 from offboard.model.rotations import (
+    PITCH_LIMIT_RAD,
     euler_to_quaternion,
     quaternion_to_euler,
     rotation_matrix,
+    sincos,
 )
 
 P = VehicleParams()
@@ -173,3 +175,41 @@ def test_quaternion_round_trip() -> None:
         [rng.uniform(-3, 3, 20), rng.uniform(-1.4, 1.4, 20), rng.uniform(-3, 3, 20)]
     )
     np.testing.assert_allclose(quaternion_to_euler(euler_to_quaternion(e)), e, atol=1e-12)
+
+
+def _ulps(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|a - b| in units in the last place, via the ordered integer image of the floats."""
+    ia, ib = a.view(np.int64), b.view(np.int64)
+    lo = np.int64(-(2**63))
+    ia = np.where(ia < 0, lo - ia, ia)
+    ib = np.where(ib < 0, lo - ib, ib)
+    return np.abs(ia - ib)
+
+
+def test_model_sincos_is_within_one_ulp_of_libm() -> None:
+    """The step's polynomial sin/cos against libm's (np.sin, np.cos) over the angles flown and
+    beyond: a dense grid and random angles up to 100 rad, and the pitch limit itself."""
+    rng = np.random.default_rng(11)
+    special = [0.0, 1e-300, PITCH_LIMIT_RAD, -PITCH_LIMIT_RAD, np.pi, 0.5 * np.pi]
+    x = np.concatenate([np.linspace(-4.0, 4.0, 400_001), rng.uniform(-100.0, 100.0, 200_000)])
+    x = np.concatenate([x, special])
+    s, c = sincos(x)
+    assert _ulps(s, np.sin(x)).max() <= 1
+    assert _ulps(c, np.cos(x)).max() <= 1
+    # Zero keeps its sign; a non-finite angle gives NaN, as libm's.
+    s0, c0 = sincos(np.array([-0.0]))
+    assert np.signbit(s0[0]) and c0[0] == 1.0
+    with np.errstate(invalid="ignore"):
+        s_bad, c_bad = sincos(np.array([np.nan, np.inf, -np.inf]))
+    assert np.isnan(s_bad).all() and np.isnan(c_bad).all()
+
+
+def test_pitch_clamp_holds_with_the_model_sincos() -> None:
+    """A pitch rate held at the limit stops the pitch at +-PITCH_LIMIT_RAD, finite yaw and roll."""
+    x = dynamics.hover_state()
+    x[0, 7] = PITCH_LIMIT_RAD - 1e-4
+    x[0, 10] = 2.0
+    for _ in range(20):
+        x = dynamics.step(x, np.array([[0.5, 0.0, 2.0, 0.0]]), P, DT)
+    assert x[0, 7] == PITCH_LIMIT_RAD
+    assert np.all(np.isfinite(x))

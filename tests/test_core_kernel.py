@@ -51,10 +51,11 @@ def _states(rng: np.random.Generator, m: int) -> np.ndarray:
 
 @pytest.mark.parametrize("m", SIZES)
 @pytest.mark.parametrize("dt_s", [0.01, 0.05, 0.0037])
-def test_step_is_bit_identical(m: int, dt_s: float) -> None:
+@pytest.mark.parametrize("trig", dynamics.TRIGS)
+def test_step_is_bit_identical(m: int, dt_s: float, trig: str) -> None:
     rng = np.random.default_rng(m)
-    ref = dynamics.Stepper(V, dt_s, "numpy")
-    ker = dynamics.Stepper(V, dt_s, "numba")
+    ref = dynamics.Stepper(V, dt_s, "numpy", trig)
+    ker = dynamics.Stepper(V, dt_s, "numba", trig)
     for noise in (None, rng.normal(0.0, 3.0, (6, m)), rng.normal(0.0, 3.0, (6, 1))):
         x = _states(rng, m)
         u = np.empty((4, m))
@@ -93,10 +94,12 @@ def _belief(m: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 @pytest.mark.parametrize("m", SIZES)
 @pytest.mark.parametrize("push", [None, np.array([0.3, -0.2, 0.1])])
 @pytest.mark.parametrize("process_noise", [False, True])
+@pytest.mark.parametrize("trig", dynamics.TRIGS)
 def test_improved_rollouts_are_bit_identical(
-    m: int, push: np.ndarray | None, process_noise: bool
+    m: int, push: np.ndarray | None, process_noise: bool, trig: str
 ) -> None:
-    im = with_overrides(CFG, **{"improved.process_noise": process_noise}).improved
+    overrides = {"improved.process_noise": process_noise, "improved.rollout_trig": trig}
+    im = with_overrides(CFG, **overrides).improved
     x, logw = _belief(m, 11)
     ref = Reference.for_planner(np.zeros(3), TARGET, CFG.planner)
     plans = []
@@ -128,14 +131,22 @@ def test_paper_plan_is_bit_identical(m: int) -> None:
     assert all(_same(sa, sb) for sa, sb in zip(a.states, b.states, strict=True))
 
 
-def _command_hash(controller: str, backend: str, duration_s: float) -> str:
-    cfg = with_overrides(CFG, controller=controller, backend=backend)
+def _command_hash(controller: str, backend: str, duration_s: float, trig: str = "libm") -> str:
+    cfg = with_overrides(
+        CFG, controller=controller, backend=backend, **{"improved.rollout_trig": trig}
+    )
     r = simulate(cfg, seed=3, duration_s=duration_s)
     return hashlib.sha256(np.ascontiguousarray(r.commands).tobytes()).hexdigest()
 
 
 def test_simulate_commands_hash_identically_over_15_s() -> None:
     assert _command_hash("improved", "numpy", 15.0) == _command_hash("improved", "numba", 15.0)
+
+
+def test_simulate_with_the_polynomial_trig_hashes_identically() -> None:
+    a = _command_hash("improved", "numpy", 5.0, "poly")
+    assert a == _command_hash("improved", "numba", 5.0, "poly")
+    assert a != _command_hash("improved", "numba", 5.0, "libm")  # it is another math
 
 
 def test_paper_simulate_commands_hash_identically() -> None:

@@ -50,7 +50,8 @@ class ImprovedPfMpcPlanner:
         self.rng = rng
         self.step_s = improved.step_s
         self.backend = backend
-        self._step = dynamics.Stepper(vehicle, self.step_s, backend)
+        # The rollouts' sin/cos (dynamics.TRIGS): "poly" is the one the kernel vectorizes.
+        self._step = dynamics.Stepper(vehicle, self.step_s, backend, improved.rollout_trig)
         self._std = np.asarray(improved.noise_std, dtype=float)
         # xi is specified per dt_s; averaged over a longer step its std shrinks by sqrt(dt/step).
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float) * min(1.0, dt_s / self.step_s))

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from offboard.model.params import VehicleParams
-from offboard.model.rotations import PITCH_LIMIT_RAD, euler_rates
+from offboard.model.rotations import PITCH_LIMIT_RAD, euler_rates, sincos
 
 NX = 12
 NU = 4
@@ -94,17 +94,29 @@ BACKENDS = ("numba", "numpy")
 module's numpy code, its readable reference; the two give bit-identical states."""
 
 
+TRIGS = ("libm", "poly")
+"""The sin/cos of the step: libm's (``np.sin``/``np.cos``; the truth, the filter, the paper
+planner) or ``rotations.sincos``, a polynomial within 1 ulp of libm's that the kernel vectorizes
+(the improved planner's rollouts, where 40 steps per control step make it count)."""
+
+
 class Stepper:
     """``step`` for one vehicle and step size on component-major arrays, for hot loops.
 
     ``stepper(xt, ut, nt)`` takes xt (12, M), ut (4, M) and noise nt (6, M), (6, 1) or None, all
     C-contiguous, and returns the next state (12, M); ``step`` is this on transposed views.
-    backend "numba" runs the compiled kernel (imported here, on first use), "numpy" this module.
+    backend "numba" runs the compiled kernel (imported here, on first use), "numpy" this module;
+    trig (TRIGS) picks the sin/cos, the same in both backends.
     """
 
-    def __init__(self, p: VehicleParams, dt_s: float, backend: str = "numpy") -> None:
+    def __init__(
+        self, p: VehicleParams, dt_s: float, backend: str = "numpy", trig: str = "libm"
+    ) -> None:
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+        if trig not in TRIGS:
+            raise ValueError(f"trig must be one of {', '.join(TRIGS)}, got {trig!r}")
+        self.trig = trig
         self.dt_s = float(dt_s)
         self.backend = backend
         self._c = _consts(p)
@@ -118,11 +130,11 @@ class Stepper:
                 raise ValueError(f"the numba backend is not bit-exact here ({why}): use numpy")
             from offboard.model import kernel
 
-            self.kernel_consts = kernel.pack_consts(self._c, self._sc, self.dt_s)
+            self.kernel_consts = kernel.pack_consts(self._c, self._sc, self.dt_s, trig)
 
     def __call__(self, xt: np.ndarray, ut: np.ndarray, nt: np.ndarray | None = None) -> np.ndarray:
         if self.kernel_consts is None:
-            return _step_t(xt, ut, self._c, self._sc, self.dt_s, nt)
+            return _step_t(xt, ut, self._c, self._sc, self.dt_s, nt, self.trig == "poly")
         from offboard.model import kernel
 
         # The result has the layout numpy's step gives (np.empty_like(xt)): later numpy
@@ -262,11 +274,15 @@ def _step_t(
     sc: _StepConsts,
     dt: float,
     nt: np.ndarray | None,
+    poly_trig: bool = False,
 ) -> np.ndarray:
     att = xt[ATT]
     rt = xt[RATE]
-    s = np.sin(att)
-    co = np.cos(att)
+    if poly_trig:  # the polynomial of rotations.sincos (TRIGS), as the kernel's
+        s, co = sincos(att)
+    else:
+        s = np.sin(att)
+        co = np.cos(att)
     w, gyro = _command_wrench_t(xt, ut, c, sc)
     accel = _linear_accel_t(xt, s, co, w[0] * -c.inv_m, c)
     ang = w[1:] - gyro  # eq. 4 without the drag term, which the exact update carries

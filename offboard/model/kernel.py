@@ -11,7 +11,9 @@ callers make every array C-contiguous (``np.ascontiguousarray``) first.
 Bit-identity with numpy is by construction, and checked by ``tests/test_core_kernel.py``:
 - exp is numpy's own: numpy's float64 exp on AVX-512 is Intel SVML's ``__svml_exp8_ha``, which
   numpy's extension module exports; the kernel calls that symbol on the same 8-lane blocks.
-- sin, cos and sqrt are libm's / IEEE's in both (numpy reverts float64 sin/cos to libm).
+- sqrt is IEEE's in both. sin and cos are either libm's in both (numpy reverts float64 sin/cos
+  to libm) or, for the planner's rollouts (``Stepper(trig="poly")``), the polynomial of
+  ``offboard.model.rotations.sincos`` written as the same IEEE operations in both.
 - the small matrix products numpy hands to OpenBLAS are written out in the order and with the
   fused multiply-adds that OpenBLAS's kernel uses (found by exhaustive search on this machine's
   OpenBLAS 0.3.31): a (K, K) @ (K, M) product with M >= 2 is a fused chain over k ascending,
@@ -43,7 +45,16 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from offboard.model.rotations import PITCH_LIMIT_RAD
+from offboard.model.rotations import (
+    PITCH_LIMIT_RAD,
+    SINCOS_C,
+    SINCOS_PIO2_1,
+    SINCOS_PIO2_2,
+    SINCOS_PIO2_2T,
+    SINCOS_S,
+    SINCOS_SHIFT,
+    SINCOS_TWO_OVER_PI,
+)
 
 _SVML_SYMBOLS = ("__svml_exp8_ha", "__svml_log8_ha")
 
@@ -78,7 +89,11 @@ _S2MAX = 12
 _LMD, _OML, _IGJ, _GAIN, _DECAY = 13, 16, 17, 20, 23
 _DT, _HALF_DT2, _HALF_DT, _PL = 26, 27, 28, 29
 _AINV, _A = 30, 46
-N_CONSTS = 62
+_TRIG = 62  # TRIG_LIBM or TRIG_POLY: which sin/cos the step uses
+N_CONSTS = 63
+
+TRIG_LIBM = 0.0  # libm's sin and cos (numpy's np.sin, np.cos), one particle at a time
+TRIG_POLY = 1.0  # rotations.sincos: plain arithmetic, in a vectorized pass
 
 # Layout of the reference vector (eq. 27 frozen at one measurement).
 _RY, _RR, _RNEG_INV_TS, _RHAS_DIR, _RFRAME, _RYDIFF = 0, 3, 6, 7, 8, 12
@@ -294,6 +309,68 @@ def _dot4(K: np.ndarray, o: int, b0: float, b1: float, b2: float, b3: float, m1:
     return _fma(K[o + 3], b3, _fma(K[o + 2], b2, _fma(K[o + 1], b1, K[o] * b0)))
 
 
+_S1, _S2, _S3, _S4, _S5, _S6 = SINCOS_S
+_C1, _C2, _C3, _C4, _C5, _C6 = SINCOS_C
+
+
+@njit(inline="always", **_INLINE_OPTS)
+def _sincos(x: float) -> tuple[float, float]:
+    """(sin x, cos x) as ``offboard.model.rotations.sincos`` computes them, line for line:
+    plain IEEE operations, no libm call, so the particle loop can be vectorized."""
+    k = (x * SINCOS_TWO_OVER_PI + SINCOS_SHIFT) - SINCOS_SHIFT
+    t = x - k * SINCOS_PIO2_1
+    w = k * SINCOS_PIO2_2
+    r0 = t - w
+    w = k * SINCOS_PIO2_2T - ((t - r0) - w)
+    r = r0 - w
+    y = (r0 - r) - w
+    z = r * r
+    v = z * r
+    ps = _S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))
+    sin_r = r - ((z * (0.5 * y - v * ps) - y) - v * _S1)
+    pc = z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
+    hz = 0.5 * z
+    w = 1.0 - hz
+    cos_r = w + (((1.0 - w) - hz) + (z * pc - r * y))
+    q = k - 4.0 * math.floor(k * 0.25)
+    odd = (q == 1.0) | (q == 3.0)
+    s = (cos_r if odd else sin_r) * (-1.0 if q >= 2.0 else 1.0)
+    c = (sin_r if odd else cos_r) * (-1.0 if (q == 1.0) | (q == 2.0) else 1.0)
+    return s, c
+
+
+@njit(inline="always", **_INLINE_OPTS)
+def _mat4(K: np.ndarray, o: int, b0: float, b1: float, b2: float, b3: float, m1: bool) -> tuple:
+    """The (4, 4) matrix at K[o:o + 16] times a column (b0..b3), row by row (``_dot4``)."""
+    return (
+        _dot4(K, o, b0, b1, b2, b3, m1),
+        _dot4(K, o + 4, b0, b1, b2, b3, m1),
+        _dot4(K, o + 8, b0, b1, b2, b3, m1),
+        _dot4(K, o + 12, b0, b1, b2, b3, m1),
+    )
+
+
+@njit("void(float64[:, ::1], float64[:, ::1], float64)", **_OPTS)
+def sincos_rows_into(xt: np.ndarray, sc: np.ndarray, trig: float) -> None:
+    """sc (6, M) = sin then cos of the attitude rows xt[6:9] (12, M): libm's (TRIG_LIBM) or
+    ``_sincos`` (TRIG_POLY), whose loop of plain arithmetic over one input and two output rows
+    LLVM vectorizes (4 lanes)."""
+    m = xt.shape[1]
+    for i in range(3):
+        src = xt[6 + i]
+        ds = sc[i]
+        dc = sc[3 + i]
+        if trig == TRIG_POLY:
+            for j in range(m):
+                s, c = _sincos(src[j])
+                ds[j] = s
+                dc[j] = c
+        else:
+            for j in range(m):
+                ds[j] = math.sin(src[j])
+                dc[j] = math.cos(src[j])
+
+
 @njit(
     "void(float64[:, ::1], float64[:, ::1], float64[:, ::1], int64, float64[::1], float64[:, ::1])",
     **_OPTS,
@@ -306,40 +383,52 @@ def step_into(
     K: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """One model step (dynamics._step_t) of xt (12, M) under ut (4, M) into out (12, M)."""
+    """One model step (dynamics._step_t) of xt (12, M) under ut (4, M) into out (12, M).
+
+    sin and cos first, in their own pass (``sincos_rows_into``, the function K[_TRIG] names),
+    then the rest per particle with every constant read once, before the loop."""
     m = xt.shape[1]
     m1 = m == 1
-    dt = K[_DT]
+    sc = np.empty((6, m))
+    sincos_rows_into(xt, sc, K[_TRIG])
+    dt, hd2, hdt, pl = K[_DT], K[_HALF_DT2], K[_HALF_DT], K[_PL]
+    fmax, neg_inv_m, grav, s2max, oml = K[_FMAX], K[_NEG_INV_M], K[_G], K[_S2MAX], K[_OML]
+    gy0, gy1, gy2 = K[_GYRO], K[_GYRO + 1], K[_GYRO + 2]
+    lm0, lm1, lm2 = K[_LMD], K[_LMD + 1], K[_LMD + 2]
+    ig0, ig1, ig2 = K[_IGJ], K[_IGJ + 1], K[_IGJ + 2]
+    dr0, dr1, dr2 = K[_DRAG], K[_DRAG + 1], K[_DRAG + 2]
+    ij0, ij1, ij2 = K[_INV_J], K[_INV_J + 1], K[_INV_J + 2]
+    gn0, gn1, gn2 = K[_GAIN], K[_GAIN + 1], K[_GAIN + 2]
+    dc0, dc1, dc2 = K[_DECAY], K[_DECAY + 1], K[_DECAY + 2]
+    mats = np.empty(32)  # A^-1 then A, a copy out of K
+    for i in range(32):
+        mats[i] = K[_AINV + i]
     for j in range(m):
         r0, r1, r2 = xt[9, j], xt[10, j], xt[11, j]
-        s0, s1, s2 = math.sin(xt[6, j]), math.sin(xt[7, j]), math.sin(xt[8, j])
-        c0, c1, c2 = math.cos(xt[6, j]), math.cos(xt[7, j]), math.cos(xt[8, j])
-        g0 = (r1 * r2) * K[_GYRO]
-        g1 = (r2 * r0) * K[_GYRO + 1]
-        g2 = (r0 * r1) * K[_GYRO + 2]
-        d0 = ut[0, j] * K[_FMAX]
-        oml = K[_OML]
-        d1 = (r0 * K[_LMD] + oml * ut[1, j]) * K[_IGJ] + g0
-        d2 = (r1 * K[_LMD + 1] + oml * ut[2, j]) * K[_IGJ + 1] + g1
-        d3 = (r2 * K[_LMD + 2] + oml * ut[3, j]) * K[_IGJ + 2] + g2
-        s2max = K[_S2MAX]
-        q0 = _np_min(_np_max(_dot4(K, _AINV, d0, d1, d2, d3, m1), 0.0), s2max)
-        q1 = _np_min(_np_max(_dot4(K, _AINV + 4, d0, d1, d2, d3, m1), 0.0), s2max)
-        q2 = _np_min(_np_max(_dot4(K, _AINV + 8, d0, d1, d2, d3, m1), 0.0), s2max)
-        q3 = _np_min(_np_max(_dot4(K, _AINV + 12, d0, d1, d2, d3, m1), 0.0), s2max)
-        w0 = _dot4(K, _A, q0, q1, q2, q3, m1)
-        w1 = _dot4(K, _A + 4, q0, q1, q2, q3, m1)
-        w2 = _dot4(K, _A + 8, q0, q1, q2, q3, m1)
-        w3 = _dot4(K, _A + 12, q0, q1, q2, q3, m1)
-        neg_f = w0 * K[_NEG_INV_M]
+        s0, s1, s2 = sc[0, j], sc[1, j], sc[2, j]
+        c0, c1, c2 = sc[3, j], sc[4, j], sc[5, j]
+        g0 = (r1 * r2) * gy0
+        g1 = (r2 * r0) * gy1
+        g2 = (r0 * r1) * gy2
+        d0 = ut[0, j] * fmax
+        d1 = (r0 * lm0 + oml * ut[1, j]) * ig0 + g0
+        d2 = (r1 * lm1 + oml * ut[2, j]) * ig1 + g1
+        d3 = (r2 * lm2 + oml * ut[3, j]) * ig2 + g2
+        e0, e1, e2, e3 = _mat4(mats, 0, d0, d1, d2, d3, m1)
+        q0 = _np_min(_np_max(e0, 0.0), s2max)
+        q1 = _np_min(_np_max(e1, 0.0), s2max)
+        q2 = _np_min(_np_max(e2, 0.0), s2max)
+        q3 = _np_min(_np_max(e3, 0.0), s2max)
+        w0, w1, w2, w3 = _mat4(mats, 16, q0, q1, q2, q3, m1)
+        neg_f = w0 * neg_inv_m
         spcr = s1 * c0
         v0, v1, v2 = xt[3, j], xt[4, j], xt[5, j]
-        a0 = (c2 * spcr + s2 * s0) * neg_f - K[_DRAG] * v0
-        a1 = (s2 * spcr - c2 * s0) * neg_f - K[_DRAG + 1] * v1
-        a2 = ((c1 * c0) * neg_f + K[_G]) - K[_DRAG + 2] * v2
-        h0 = (w1 - g0) * K[_INV_J]
-        h1 = (w2 - g1) * K[_INV_J + 1]
-        h2 = (w3 - g2) * K[_INV_J + 2]
+        a0 = (c2 * spcr + s2 * s0) * neg_f - dr0 * v0
+        a1 = (s2 * spcr - c2 * s0) * neg_f - dr1 * v1
+        a2 = ((c1 * c0) * neg_f + grav) - dr2 * v2
+        h0 = (w1 - g0) * ij0
+        h1 = (w2 - g1) * ij1
+        h2 = (w3 - g2) * ij2
         if noise_mode != NOISE_NONE:
             jn = j if noise_mode == NOISE_FULL else 0
             a0 += nt[0, jn]
@@ -348,27 +437,25 @@ def step_into(
             h0 += nt[3, jn]
             h1 += nt[4, jn]
             h2 += nt[5, jn]
-        hd2 = K[_HALF_DT2]
         out[0, j] = (a0 * hd2 + xt[0, j]) + dt * v0
         out[1, j] = (a1 * hd2 + xt[1, j]) + dt * v1
         out[2, j] = (a2 * hd2 + xt[2, j]) + dt * v2
         out[3, j] = a0 * dt + v0
         out[4, j] = a1 * dt + v1
         out[5, j] = a2 * dt + v2
-        n0 = h0 * K[_GAIN] + K[_DECAY] * r0
-        n1 = h1 * K[_GAIN + 1] + K[_DECAY + 1] * r1
-        n2 = h2 * K[_GAIN + 2] + K[_DECAY + 2] * r2
+        n0 = h0 * gn0 + dc0 * r0
+        n1 = h1 * gn1 + dc1 * r1
+        n2 = h2 * gn2 + dc2 * r2
         out[9, j] = n0
         out[10, j] = n1
         out[11, j] = n2
-        hdt = K[_HALF_DT]
         i0 = (r0 + n0) * hdt
         i1 = (r1 + n1) * hdt
         i2 = (r2 + n2) * hdt
         a = i1 * s0 + i2 * c0
         out[6, j] = (a * (s1 / c1) + i0) + xt[6, j]
         pitch = (i1 * c0 - i2 * s0) + xt[7, j]
-        out[7, j] = _np_max(_np_min(pitch, K[_PL]), -K[_PL])
+        out[7, j] = _np_max(_np_min(pitch, pl), -pl)
         out[8, j] = a / c1 + xt[8, j]
 
 
@@ -511,8 +598,9 @@ def smooth_inputs_into(
                 inputs[j, i, p] = _np_min(_np_max(u, lo[i]), hi[i])
 
 
-def pack_consts(c: object, sc: object, dt: float) -> np.ndarray:
-    """The constants vector of dynamics' _Consts c and _StepConsts sc for step size dt."""
+def pack_consts(c: object, sc: object, dt: float, trig: str = "libm") -> np.ndarray:
+    """The constants vector of dynamics' _Consts c and _StepConsts sc for step size dt, with
+    the sin/cos ``trig`` ("libm" or "poly", dynamics.TRIGS)."""
     K = np.zeros(N_CONSTS)
     K[_FMAX] = c.fmax  # type: ignore[attr-defined]
     K[_NEG_INV_M] = -c.inv_m  # type: ignore[attr-defined]
@@ -532,6 +620,7 @@ def pack_consts(c: object, sc: object, dt: float) -> np.ndarray:
     K[_PL] = PITCH_LIMIT_RAD
     K[_AINV : _AINV + 16] = np.asarray(c.a_inv).ravel()  # type: ignore[attr-defined]
     K[_A : _A + 16] = np.asarray(c.a).ravel()  # type: ignore[attr-defined]
+    K[_TRIG] = TRIG_POLY if trig == "poly" else TRIG_LIBM
     return K
 
 
