@@ -58,7 +58,10 @@ class ImprovedPfMpcPlanner:
         self._use_xi = improved.process_noise and bool(np.any(self._xi_std > 0))
         lo, hi = vehicle.input_limits
         self._u_lo, self._u_hi = lo[:, None], hi[:, None]
+        self._lo_vec = np.ascontiguousarray(lo, dtype=float)  # (4,), for the kernel
+        self._hi_vec = np.ascontiguousarray(hi, dtype=float)
         n = params.horizon
+        self._horizon_s = self.step_s * np.arange(n)  # (N_P,) s, offsets of the plan's steps
         self.nominal = np.tile([vehicle.hover_thrust, 0.0, 0.0, 0.0], (n, 1))
         self.nominal_t_s: float | None = None
 
@@ -66,10 +69,12 @@ class ImprovedPfMpcPlanner:
         """The previous plan (N_P, 4) resampled on the new horizon's times (hold at the end)."""
         if self.nominal_t_s is None or not self.improved.warm_start:
             return self.nominal
-        n = self.params.horizon
-        t_old = self.nominal_t_s + self.step_s * np.arange(n)
-        t_new = t_s + self.step_s * np.arange(n)
-        return np.stack([np.interp(t_new, t_old, self.nominal[:, i]) for i in range(4)], axis=1)
+        t_old = self.nominal_t_s + self._horizon_s
+        t_new = t_s + self._horizon_s
+        out = np.empty_like(self.nominal)
+        for i in range(4):
+            out[:, i] = np.interp(t_new, t_old, self.nominal[:, i])
+        return out
 
     def _sample_kernel(
         self, nominal: np.ndarray, n: int, m: int
@@ -84,8 +89,8 @@ class ImprovedPfMpcPlanner:
             self._std,
             float(self.improved.noise_smoothing),
             np.ascontiguousarray(nominal, dtype=float),
-            self._u_lo[:, 0].copy(),
-            self._u_hi[:, 0].copy(),
+            self._lo_vec,
+            self._hi_vec,
             inputs,
         )
         xi = None
@@ -129,7 +134,7 @@ class ImprovedPfMpcPlanner:
             buf,
             cost,
         )
-        return cost, [b.T for b in buf]
+        return cost, list(buf.transpose(0, 2, 1))
 
     def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
         """``plan`` on the belief, its rollouts pushed by the belief's disturbance estimate."""

@@ -626,16 +626,13 @@ def pack_consts(c: object, sc: object, dt: float, trig: str = "libm") -> np.ndar
 
 def pack_reference(start_ned_m: np.ndarray, target_ned_m: np.ndarray, ts_m: float,
                    direction: np.ndarray) -> np.ndarray:  # fmt: skip
-    """The reference vector of a Reference (eq. 27): start, target, -1/T_s, frame."""
-    R = np.zeros(N_REF)
-    R[_RY : _RY + 3] = start_ned_m
-    R[_RR : _RR + 3] = target_ned_m
-    R[_RNEG_INV_TS] = -1.0 / ts_m
-    R[_RHAS_DIR] = 1.0 if direction.any() else 0.0
-    c, s = direction
-    R[_RFRAME : _RFRAME + 4] = (c, s, -s, c)
-    R[_RYDIFF] = start_ned_m[2] - target_ned_m[2]
-    return R
+    """The reference vector of a Reference (eq. 27): start, target, -1/T_s, frame (one array
+    built from a list: the controller packs one per step, the start being the measurement)."""
+    y0, y1, y2 = start_ned_m.tolist()
+    r0, r1, r2 = target_ned_m.tolist()
+    c, s = direction.tolist()
+    has_dir = 1.0 if (c != 0.0 or s != 0.0) else 0.0
+    return np.array([y0, y1, y2, r0, r1, r2, -1.0 / ts_m, has_dir, c, s, -s, c, y2 - r2])
 
 
 EMPTY_NOISE = np.zeros((6, 1))
