@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 from offboard.bench import PARTICLE_COUNTS, repetitions, time_controller_step
-from offboard.cli.args import UsageError, positive_int, write_json_output
-from offboard.config import CONTROLLERS, Config, with_overrides
+from offboard.cli.args import UsageError, config_tables, positive_int, write_json_output
+from offboard.config import CONTROLLERS, Config, ConfigError, config_from_dict, with_overrides
 from offboard.platform_info import fingerprint
 
 
@@ -35,6 +35,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "--particles", metavar="M,M,...", help="particle counts (default 20,100,1000,4000)"
     )
     p.add_argument("--horizon", type=positive_int, default=40, help="N_P (default 40)")
+    p.add_argument(
+        "--config",
+        metavar="FILE.toml",
+        help='controller configuration to time (for example [latency] mode = "off")',
+    )
     p.add_argument(
         "--controller",
         choices=(*CONTROLLERS, "all"),
@@ -55,7 +60,13 @@ def run(args: argparse.Namespace) -> int:
             ) from None
         if not counts or min(counts) < 1:
             raise UsageError("--particles expects positive integers")
-    base = with_overrides(Config(), **{"planner.horizon": args.horizon})
+    base = Config()
+    try:
+        for table in config_tables(args):
+            base = config_from_dict(table, base)
+        base = with_overrides(base, **{"planner.horizon": args.horizon})
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
     controllers = CONTROLLERS if args.controller == "all" else (args.controller,)
     by_controller: dict[str, dict[str, Any]] = {}
     for name in controllers:
@@ -93,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         "controller": default,
         "by_controller": by_controller,
         "horizon": args.horizon,
+        "config_file": args.config,
         "backend": base.backend,
         "machine": {
             "python": platform.python_version(),
