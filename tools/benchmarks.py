@@ -438,6 +438,10 @@ def render(data: dict[str, Any], figures: list[tuple[str, str]],
             lines += [f"### {title}", "", f"![{title}]({rel})", ""]
     else:
         lines += ["(matplotlib was not installed: no figures.)", ""]
+    lines += ["## Measured by hand", "",
+              "The rounds of work on the compiled kernel, the lockstep demo and `offboard "
+              "compare`, with the load of the machine at the time: docs/performance.md.",
+              ""]  # fmt: skip
     return "\n".join(lines)
 
 
