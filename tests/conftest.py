@@ -1,15 +1,62 @@
-"""Markers by module for tests that fly the stub vehicle over a real link (``slow``):
-``pytest -m "not slow"`` is the quick loop; plain ``pytest`` (and .ci/run) still runs them.
-``sitl`` is for tests against the real autopilots of ../shared/sitl, marked where they are."""
+"""Markers and scheduling for the suite.
+
+``slow``: tests that fly the stub vehicle in real time, sweep seeds, or fly a real autopilot SITL;
+``pytest -m "not slow"`` is the quick loop; plain ``pytest`` (and .ci/run) still runs them. Whole
+modules are marked here (SLOW_MODULES), single tests where they are; ``sitl`` is marked where the
+tests are.
+
+Scheduling (pyproject: ``--dist loadgroup``): each test goes to whichever xdist worker is free,
+so the long real-time flights of one file spread over the workers, except that the tests of a
+module that share a module-scoped fixture (one recorded flight read by several tests) stay on one
+worker, so the fixture is built once (``xdist_group`` named after the module).
+
+Workers: ``-n auto`` starts WORKERS_PER_CORE per core (``pytest_xdist_auto_num_workers``). Two
+per core were tried: on this shared 2-core machine (load average 9-11 with the other sessions)
+five flights failed (the stub's offboard-loss failsafe in real time, the lockstep clock's stall
+patience), so it is one per core; raise it on a quiet or bigger machine (``-n 4``).
+"""
 
 from __future__ import annotations
 
+import os
+
 import pytest
 
-SLOW_MODULES = {"test_fly_e2e", "test_stub_flight"}
+# every test of these flies in real time (the stub or a vehicle thread on the wall clock)
+SLOW_MODULES = {
+    "test_fly_e2e",
+    "test_fly_model",
+    "test_stub_clients",
+    "test_stub_flight",
+    "test_stub_fly_ardupilot",
+}
+WORKERS_PER_CORE = 1
 
 
+@pytest.hookimpl(optionalhook=True)  # -p no:xdist: no such hook
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return WORKERS_PER_CORE * max(1, cores or 1)
+
+
+def _shares_a_module_fixture(item: pytest.Item) -> bool:
+    info = getattr(item, "_fixtureinfo", None)
+    used = getattr(item, "fixturenames", ())
+    if info is None:
+        return False
+    return any(
+        defs and defs[-1].scope in ("module", "package")
+        for name, defs in info.name2fixturedefs.items()
+        if name in used
+    )
+
+
+@pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
-        if item.module is not None and item.module.__name__.rsplit(".", 1)[-1] in SLOW_MODULES:
+        pymodule = getattr(item, "module", None)
+        module = pymodule.__name__.rsplit(".", 1)[-1] if pymodule is not None else ""
+        if module in SLOW_MODULES:
             item.add_marker(pytest.mark.slow)
+        if _shares_a_module_fixture(item) and item.get_closest_marker("xdist_group") is None:
+            item.add_marker(pytest.mark.xdist_group(module))
