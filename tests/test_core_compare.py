@@ -158,6 +158,7 @@ def _compare(tmp_path: Path, *extra: str) -> subprocess.CompletedProcess:
     )  # fmt: skip
 
 
+@pytest.mark.slow  # a sweep: 3 controllers x 2 scenarios x 2 seeds, twice, in subprocesses
 def test_compare_json_contract_and_jobs_do_not_change_the_figures(tmp_path: Path) -> None:
     one, two = tmp_path / "one.json", tmp_path / "two.json"
     r1 = _compare(tmp_path, "--json", str(one))

@@ -62,8 +62,11 @@ def _fly(tmp_path: Path, port: int, **kw) -> tuple:
 
 @pytest.mark.parametrize(
     "stub_args",
-    [["--lockstep"], [], ["--drop", "0.2", "--latency-ms", "30"]],
-    ids=["lockstep", "realtime", "lossy"],
+    [
+        pytest.param(["--lockstep"], id="lockstep"),
+        pytest.param([], id="realtime", marks=pytest.mark.slow),  # real time
+        pytest.param(["--drop", "0.2", "--latency-ms", "30"], id="lossy", marks=pytest.mark.slow),
+    ],
 )
 def test_loop_flies_a_simple_controller_to_the_target(tmp_path, stub_args):
     lockstep = "--lockstep" in stub_args

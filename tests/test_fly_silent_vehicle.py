@@ -19,7 +19,10 @@ from test_fly_e2e import Stub, fly, free_udp_port, summary
 EXIT_WITHIN_S = 5.0
 
 
-@pytest.mark.parametrize("lockstep", [True, False], ids=["lockstep", "realtime"])
+@pytest.mark.parametrize(
+    "lockstep",
+    [pytest.param(True, id="lockstep"), pytest.param(False, id="realtime", marks=pytest.mark.slow)],
+)
 def test_vehicle_killed_after_streaming_starts_ends_fly_with_a_reason(tmp_path, lockstep):
     port = free_udp_port()
     extra = ["--lockstep"] if lockstep else []

@@ -9,6 +9,7 @@ import io
 import itertools
 import time
 
+import pytest
 from test_fly_e2e import Stub, free_udp_port, sent_setpoint_times
 from test_fly_loop import Cascade
 
@@ -70,6 +71,7 @@ def _fly(tmp_path, port, factory, **kw):
     return result, out.getvalue(), err.getvalue()
 
 
+@pytest.mark.slow  # real time: the stub free-runs on the wall clock
 def test_overrunning_steps_do_not_stop_the_setpoint_stream(tmp_path):
     port = free_udp_port()
     stub = Stub(port)  # real time: the vehicle's offboard-loss failsafe is live

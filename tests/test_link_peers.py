@@ -322,6 +322,7 @@ class PortHopper:
             s.close()
 
 
+@pytest.mark.slow  # real time: the stub free-runs on the wall clock
 def test_a_flight_survives_the_vehicle_changing_source_port(tmp_path: Path) -> None:
     port = free_udp_port()
     relay = None

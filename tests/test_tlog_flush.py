@@ -12,6 +12,7 @@ import signal
 import time
 from pathlib import Path
 
+import pytest
 from flights import Fly, stop, stub
 
 from offboard.demo import free_udp_port
@@ -91,6 +92,7 @@ def test_flush_s_none_flushes_only_when_asked(tmp_path: Path) -> None:
     w.close()
 
 
+@pytest.mark.slow  # real time: the stub free-runs on the wall clock
 def test_kill_9_mid_flight_loses_less_than_a_quarter_second_of_tlog(tmp_path: Path) -> None:
     """Coarse on purpose (a shared machine may not schedule the killed process for a while):
     before issue 12 the loss was up to 0.25 s."""
