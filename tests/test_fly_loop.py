@@ -73,7 +73,10 @@ def test_loop_flies_a_simple_controller_to_the_target(tmp_path, stub_args):
     port = free_udp_port()
     stub = Stub(port, *stub_args)
     try:
-        result, out, err = _fly(tmp_path, port, duration_s=8.0)
+        # lockstep on both sides: a real-time loop against a lockstep stub lets the keep-alive
+        # answer for a step still running (the stub then steps on), which a loaded machine turns
+        # into skipped samples and deadline misses
+        result, out, err = _fly(tmp_path, port, duration_s=8.0, lockstep=lockstep)
     finally:
         stub.stop()
     s = result.summary
