@@ -104,6 +104,7 @@ def test_pf_mpc_over_mavlink_reaches_against_its_own_model(tmp_path):
                 f"udpin:127.0.0.1:{port}",
                 "--target",
                 "20,0,-5",
+                "--lockstep",  # the vehicle waits for each answer: timers on its clock
                 "--duration",
                 "14",
                 "--seed",
