@@ -112,6 +112,14 @@ def bench(cfg: Config) -> dict[str, dict[str, Any]]:
     return out
 
 
+def timed_bench(cfg: Config) -> dict[str, Any]:
+    """The step timings with the machine's 1-minute load average before and after them."""
+    before = os.getloadavg()[0]
+    timings = bench(cfg)
+    return {"bench_controller_step_ms": timings,
+            "bench_load": [round(before, 2), round(os.getloadavg()[0], 2)]}  # fmt: skip
+
+
 def table(results: dict[str, dict[str, Any]], scenario: str) -> list[str]:
     cols = ["reached", *(LABELS[f] for f in FIGURES)]
     lines = ["| controller | " + " | ".join(cols) + " |", "|---" * (len(cols) + 1) + "|"]
@@ -240,12 +248,18 @@ def main() -> int:
     ap.add_argument("--out", default="docs", help="directory of benchmarks.md (default docs)")
     ap.add_argument("--render-only", action="store_true",
                     help="fly nothing: rewrite benchmarks.md from benchmarks.json")  # fmt: skip
+    ap.add_argument("--bench-only", action="store_true",
+                    help="fly nothing: time the controller step again (in a quiet minute) into "
+                    "benchmarks.json, then rewrite benchmarks.md")  # fmt: skip
     args = ap.parse_args()
     out = Path(args.out)
     img = out / "img"
-    if args.render_only:
+    if args.render_only or args.bench_only:
         data = json.loads((out / "benchmarks.json").read_text(encoding="utf-8"))
         figures = existing_figures(out, data["seeds"])
+        if args.bench_only:
+            data.update(timed_bench(Config()))
+            (out / "benchmarks.json").write_text(json.dumps(data, indent=1) + "\n", "utf-8")
     else:
         data, figures = fly_all(args, img)
         (out / "benchmarks.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
@@ -277,12 +291,11 @@ def fly_all(args: argparse.Namespace, img: Path) -> tuple[dict[str, Any], list[t
         )
         ablation[name] = res.results["improved"]
     compare_s = time.perf_counter() - t0
-    timings = bench(cfg)
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip() or "unknown"  # fmt: skip
     data = {"seeds": seeds, "results": results, "paired_tests": comp.paired,
             "per_seed": comp.per_seed, "ablation": ablation,
-            "bench_controller_step_ms": timings, "executor": executor.describe(),
+            **timed_bench(cfg), "executor": executor.describe(),
             "commit": commit, "compare_wall_s": round(compare_s, 1),
             "platform": platform_line()}  # fmt: skip
     figures = []
@@ -416,7 +429,8 @@ def render(data: dict[str, Any], figures: list[tuple[str, str]],
             lines.append(f"| {variant} | " + " | ".join(cells) + " |")
         lines.append("")
     lines += ["## Controller step time (`offboard bench`)", "",
-              "p50 / p99 ms of one full update (filter + policy) on this machine:", "",
+              "p50 / p99 ms of one full update (filter + policy) on this machine"
+              + _load_words(data.get("bench_load")) + ":", "",
               "| controller | " + " | ".join(f"M = {m}" for m in BENCH_PARTICLES) + " |",
               "|---" * (len(BENCH_PARTICLES) + 1) + "|"]  # fmt: skip
     for c, by_m in timings.items():
@@ -443,6 +457,13 @@ def render(data: dict[str, Any], figures: list[tuple[str, str]],
               "compare`, with the load of the machine at the time: docs/performance.md.",
               ""]  # fmt: skip
     return "\n".join(lines)
+
+
+def _load_words(load: list[float] | None) -> str:
+    if not load:
+        return ""
+    cores = os.cpu_count() or 1
+    return f" (1-minute load average {load[0]:g} before, {load[1]:g} after, on {cores} cores)"
 
 
 def scaling_section(scaling: dict[str, Any] | None) -> list[str]:
