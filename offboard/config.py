@@ -75,6 +75,10 @@ class FilterParams:
     max_gap_s: float = 5.0  # a longer gap between samples re-initializes the filter
     regularization: float = 0.2  # Liu-West kernel width h after resampling (0: plain bootstrap)
     reinit_sigma: float = 30.0  # re-initialize when every particle is this many sigma off
+    # Std (m/s, each NED axis) of the reported velocity (LOCAL_POSITION_NED vx, vy, vz) as a
+    # measurement of the particles' velocity; 0: not used (the paper's filter: position and
+    # attitude only). A sample without a finite reported velocity is weighed without it.
+    velocity_std_m_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -258,6 +262,11 @@ class Config:
         )
         _check_positive("filter.max_gap_s", f.max_gap_s, allow_inf=True)
         _check_positive("filter.reinit_sigma", f.reinit_sigma, allow_inf=True)
+        if not (math.isfinite(f.velocity_std_m_s) and f.velocity_std_m_s >= 0):
+            raise ConfigError(
+                f"filter.velocity_std_m_s must be a non-negative number (m/s, 0: not used), "
+                f"got {f.velocity_std_m_s}"
+            )
         if not 0.0 <= f.regularization < 1.0:
             raise ConfigError(
                 f"filter.regularization must be within [0, 1), got {f.regularization}"

@@ -125,8 +125,18 @@ class ParticleFilter:
         return out
 
     def log_likelihood(self, obs: Observation) -> np.ndarray:
-        """log h(y | x^(m)) (M,) up to a constant: Gaussian in position, attitude, rates."""
+        """log h(y | x^(m)) (M,) up to a constant: Gaussian in position, attitude, rates, and
+        in the reported velocity when ``filter.velocity_std_m_s`` > 0."""
         return self._log_likelihood(obs, self._position_chi2(obs))
+
+    def _velocity_measured(self, obs: Observation) -> np.ndarray | None:
+        """The reported velocity (3,) m/s NED when the filter weighs it: the term is on
+        (velocity_std_m_s > 0) and the sample carries a finite velocity; else None."""
+        v = obs.vel_ned_m_s
+        if self.params.velocity_std_m_s <= 0.0 or v is None:
+            return None
+        v = np.asarray(v, dtype=float)
+        return v if v.shape == (3,) and bool(np.all(np.isfinite(v))) else None
 
     def _position_chi2(self, obs: Observation) -> np.ndarray:
         """Squared Mahalanobis distance (M,) of each particle's position from the measurement."""
@@ -143,6 +153,10 @@ class ParticleFilter:
         if obs.rates_frd_rad_s is not None:
             rr = x[:, dynamics.RATE] - obs.rates_frd_rad_s
             ll -= 0.5 * (rr * rr) @ (1.0 / np.asarray(p.rate_var))
+        vel = self._velocity_measured(obs)
+        if vel is not None:
+            rv = x[:, dynamics.VEL] - vel
+            ll -= 0.5 * (rv * rv) @ np.full(3, 1.0 / p.velocity_std_m_s**2)
         return ll
 
     def update(self, obs: Observation) -> float:
@@ -187,14 +201,24 @@ class ParticleFilter:
         from offboard.estimation import update_kernel
 
         p = self.params
-        has = np.array([obs.euler_rad is not None, obs.rates_frd_rad_s is not None], np.int64)
-        y = np.zeros(9)
+        vel = self._velocity_measured(obs)
+        has = np.array(
+            [obs.euler_rad is not None, obs.rates_frd_rad_s is not None, vel is not None],
+            np.int64,
+        )
+        y = np.zeros(12)
         y[:3] = obs.pos_ned_m
         if obs.euler_rad is not None:
             y[3:6] = obs.euler_rad
         if obs.rates_frd_rad_s is not None:
             y[6:9] = obs.rates_frd_rad_s
-        inv_var = 1.0 / np.concatenate([p.position_var, p.attitude_var, p.rate_var])
+        vel_inv_var = np.ones(3)
+        if vel is not None:
+            y[9:12] = vel
+            vel_inv_var = np.full(3, 1.0 / p.velocity_std_m_s**2)
+        inv_var = np.concatenate(
+            [1.0 / np.concatenate([p.position_var, p.attitude_var, p.rate_var]), vel_inv_var]
+        )
         logw = np.empty(self.m)
         w = np.empty(self.m)
         n_eff = update_kernel.weigh_into(

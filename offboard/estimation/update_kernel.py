@@ -12,8 +12,9 @@ the filter's own numpy Generator: the same numbers, in the same order, as numpy'
 numba's cache is keyed on this file alone: after editing ``offboard/model/kernel.py``, clear
 ``__pycache__`` (or touch this file) so the cached functions are rebuilt with it.
 
-Observation vector ``obs`` (9,): position NED m, Euler angles rad, body rates rad/s; ``inv_var``
-(9,): 1 / the matching variances; ``has`` (2,) int64: whether the angles, the rates are measured.
+Observation vector ``obs`` (12,): position NED m, Euler angles rad, body rates rad/s, reported
+velocity NED m/s; ``inv_var`` (12,): 1 / the matching variances; ``has`` (3,) int64: whether the
+angles, the rates, the velocity are weighed.
 """
 
 from __future__ import annotations
@@ -103,6 +104,11 @@ def weigh_into(
             b1 = xt[10, j] - obs[7]
             b2 = xt[11, j] - obs[8]
             ll -= dot3(0.5 * (b0 * b0), 0.5 * (b1 * b1), 0.5 * (b2 * b2), inv_var, 6, mode)
+        if has[2]:
+            c0 = xt[3, j] - obs[9]
+            c1 = xt[4, j] - obs[10]
+            c2 = xt[5, j] - obs[11]
+            ll -= dot3(0.5 * (c0 * c0), 0.5 * (c1 * c1), 0.5 * (c2 * c2), inv_var, 9, mode)
         new_logw[j] = logw[j] + ll
     if not any_finite or lo > reinit_chi2:
         return -1.0
