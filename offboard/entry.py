@@ -17,12 +17,19 @@ EXIT_INTERRUPTED = 130
 DEBUG_ENV = "OFFBOARD_DEBUG"
 
 
+def one_line(text: object) -> str:
+    """str(text) as one printable line: every character that would end a line (``\\n``, but
+    also the ``\\x1c``-``\\x1e``, ``\\x85`` and ``\\u2028`` that str.splitlines breaks at) or
+    control a terminal is written as its Python escape (a key named in an error can be anything)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(text))
+
+
 def internal_error(prog: str, exc: BaseException) -> int:
     """The last resort of an entry point: one line naming the exception (its traceback too
     when OFFBOARD_DEBUG is set to anything but 0), exit 70."""
     if os.environ.get(DEBUG_ENV, "0") not in ("", "0"):
         traceback.print_exception(exc, file=sys.stderr)
-    msg = " ".join(str(exc).split())[:300]
+    msg = one_line(" ".join(str(exc).split()))[:300]
     sys.stderr.write(
         f"{prog}: internal error: {type(exc).__name__}: {msg} "
         f"(please report; run with {DEBUG_ENV}=1 for the traceback)\n"

@@ -20,7 +20,7 @@ from offboard.cli.args import (
     probability,
 )
 from offboard.config import Config, ConfigError, load_config
-from offboard.entry import guarded, memory_gb
+from offboard.entry import guarded, memory_gb, one_line
 from sitl_stub import ardupilot, autopilot
 from sitl_stub.ardupilot import CopterParams
 from sitl_stub.autopilot import AutopilotParams
@@ -338,12 +338,12 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         vopts, sopts = options_from_args(args)
     except (ConfigError, ValueError) as exc:
-        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        sys.stderr.write(f"{PROG}: error: {one_line(exc)}\n")
         return 2
     try:
         server = Server(vopts, sopts)
     except (ConnectError, OSError) as exc:
-        sys.stderr.write(f"{PROG}: error: {exc}\n")
+        sys.stderr.write(f"{PROG}: error: {one_line(exc)}\n")
         return 1
     print_line(server.describe())
     try:

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from test_replay_build import flight_records, gcs_records, merge, tlog_bytes
 
@@ -219,6 +219,8 @@ def test_a_config_the_loader_takes_builds_a_controller_that_steps(tmp_path, doc)
 
 @few(15)
 @given(doc=config_documents())
+@example(doc={"\x1e": 0})  # a key str.splitlines breaks at (CI, 2026-12-15)
+@example(doc={"dt_s": 1e-11})  # accepted, refused by the memory estimate (CI, 2026-12-15)
 def test_simulate_answers_any_config_with_a_result_or_one_line(tmp_path, capsys, doc):
     path = tmp_path / "c.toml"
     path.write_text(toml_text(doc), encoding="utf-8")
@@ -234,8 +236,19 @@ def test_simulate_answers_any_config_with_a_result_or_one_line(tmp_path, capsys,
     no_traceback(err)
     if cfg is None:
         assert code == 2 and len(err.strip().splitlines()) == 1, err
+    elif code == 2:  # accepted, but its flight would not fit (dt_s = 1e-11: 5e9 steps)
+        assert len(err.strip().splitlines()) == 1 and "memory" in err, err
     else:
         assert code == 0, err
+
+
+@given(text=st.text())
+def test_an_error_line_is_one_printable_line_whatever_it_names(text):
+    """A key or value named in an error can hold any character: the line stays one line."""
+    from offboard.entry import one_line
+
+    line = one_line(f"unknown config key '{text}'")
+    assert len(line.splitlines()) == 1 and line.isprintable()
 
 
 # --- run.json ------------------------------------------------------------------------------------

@@ -36,6 +36,7 @@ from offboard.entry import (  # noqa: E402
     guarded,
     internal_error,
     memory_gb,
+    one_line,
 )
 
 __all__ = [
@@ -134,7 +135,7 @@ def _main(argv: Sequence[str] | None) -> int:
     try:
         return dispatch(args)
     except (UsageError, ConfigError, resources.InputFileError) as exc:
-        sys.stderr.write(f"offboard {args.command}: error: {exc}\n")
+        sys.stderr.write(f"offboard {args.command}: error: {one_line(exc)}\n")
         return 2
     finally:
         if saved is None:

@@ -24,6 +24,7 @@ from offboard.config import (
     read_toml,
     with_overrides,
 )
+from offboard.entry import one_line
 from offboard.profiles import profile_path, shipped_profiles
 
 Vec3 = tuple[float, float, float]
@@ -56,7 +57,7 @@ class OneLineParser(argparse.ArgumentParser):
     suggestion for a mistyped flag."""
 
     def error(self, message: str) -> NoReturn:
-        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        sys.stderr.write(f"{self.prog}: error: {one_line(message)} (see {self.prog} --help)\n")
         raise SystemExit(2)
 
     def _get_values(self, action: argparse.Action, arg_strings: list[str]) -> Any:
