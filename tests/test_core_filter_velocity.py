@@ -134,33 +134,6 @@ def test_compiled_weighing_with_velocity_is_bit_identical(m: int, layout: str) -
             assert _same(a[0], b[0]) and _same(a[1], b[1]) and a[2] == b[2]
 
 
-def test_filter_run_with_velocity_is_bit_identical_across_backends() -> None:
-    params = dataclasses.replace(CFG.filter, velocity_std_m_s=0.2)
-    obs_rng = np.random.default_rng(30)
-    filters = [
-        ParticleFilter(V, params, CFG.dt_s, np.random.default_rng(31), 20, backend)
-        for backend in ("numpy", "numba")
-    ]
-    u = np.array([0.5, 0.1, -0.1, 0.0])
-    for k in range(12):
-        obs = Observation(
-            t_s=0.01 * k,
-            pos_ned_m=obs_rng.normal(0.0, 0.05, 3),
-            euler_rad=obs_rng.normal(0.0, 0.01, 3),
-            rates_frd_rad_s=obs_rng.normal(0.0, 0.01, 3),
-            vel_ned_m_s=obs_rng.normal(0.0, 0.1, 3),
-        )
-        for pf in filters:
-            if not pf.initialized:
-                pf.initialize(obs)
-            else:
-                pf.predict(u, 0.01)
-                pf.update(obs)
-        a, b = filters
-        assert _same(a.particles, b.particles) and _same(a.logw, b.logw) and a.ess == b.ess
-    assert filters[0].resample_count == filters[1].resample_count > 0
-
-
 @pytest.mark.parametrize("bad", [-0.1, math.nan, math.inf])
 def test_a_bad_velocity_std_is_a_one_line_error_naming_the_key(bad: float) -> None:
     with pytest.raises(ConfigError, match=r"filter\.velocity_std_m_s") as err:

@@ -4,6 +4,7 @@ nothing compiles after the controller is built."""
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import subprocess
 import sys
@@ -224,13 +225,15 @@ def test_kernel_normals_equal_numpys_and_leave_the_same_state() -> None:
 
 
 @pytest.mark.parametrize("m", SIZES)
-def test_particle_filter_is_bit_identical(m: int) -> None:
+@pytest.mark.parametrize("velocity_std_m_s", [0.0, 0.2])  # 0: the reported velocity unweighed
+def test_particle_filter_is_bit_identical(m: int, velocity_std_m_s: float) -> None:
     from offboard.estimation.particle_filter import ParticleFilter
     from offboard.interfaces import Observation
 
+    params = dataclasses.replace(CFG.filter, velocity_std_m_s=velocity_std_m_s)
     obs_rng = np.random.default_rng(30)
     filters = [
-        ParticleFilter(V, CFG.filter, CFG.dt_s, np.random.default_rng(31), m, backend)
+        ParticleFilter(V, params, CFG.dt_s, np.random.default_rng(31), m, backend)
         for backend in ("numpy", "numba")
     ]
     u = np.array([0.5, 0.1, -0.1, 0.0])
@@ -240,6 +243,7 @@ def test_particle_filter_is_bit_identical(m: int) -> None:
             pos_ned_m=obs_rng.normal(0.0, 0.05, 3),
             euler_rad=obs_rng.normal(0.0, 0.01, 3),
             rates_frd_rad_s=obs_rng.normal(0.0, 0.01, 3),
+            vel_ned_m_s=obs_rng.normal(0.0, 0.1, 3),
         )
         for pf in filters:
             if not pf.initialized:
