@@ -150,7 +150,10 @@ def _gaps(t_us: np.ndarray, top: int) -> list[dict[str, float]]:
     d = np.diff(t_us)
     idx = np.argsort(-d, kind="stable")[:top]
     return [
-        {"gap_s": round(float(d[i]) / 1e6, 6), "after_s": round(float(t_us[i] - t_us[0]) / 1e6, 6)}
+        {
+            "gap_s": round(float(d[i]) / 1e6, 6),
+            "after_s": round((float(t_us[i]) - float(t_us[0])) / 1e6, 6),
+        }
         for i in idx
     ]
 
@@ -196,7 +199,7 @@ def summarize(ix: TlogIndex, system_id: int | None = None, top_gaps: int = 5) ->
     bad_crc = int(np.count_nonzero(ix.known & ~ix.crc_ok))
     unknown = int(np.count_nonzero(~ix.known))
     t = ix.t_us
-    span_s = float(t.max() - t.min()) / 1e6 if t.size else 0.0
+    span_s = (float(t.max()) - float(t.min())) / 1e6 if t.size else 0.0  # no wrap on garbage
     aps = autopilots(ix)
     chosen = choose_autopilot(aps, system_id or None)
     rates: dict[str, float] = {}
