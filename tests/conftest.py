@@ -8,7 +8,10 @@ tests are.
 Scheduling (pyproject: ``--dist loadgroup``): each test goes to whichever xdist worker is free,
 so the long real-time flights of one file spread over the workers, except that the tests of a
 module that share a module-scoped fixture (one recorded flight read by several tests) stay on one
-worker, so the fixture is built once (``xdist_group`` named after the module).
+worker, so the fixture is built once (``xdist_group`` named after the module). The longest
+work goes first (SITL modules, then the other ``slow`` tests, each unit kept whole): xdist hands
+the next unit to whichever worker runs low, so long units started last would leave one worker
+finishing alone.
 
 Workers: ``-n auto`` starts WORKERS_PER_CORE per core (``pytest_xdist_auto_num_workers``). Two
 per core were tried: on this shared 2-core machine (load average 9-11 with the other sessions)
@@ -60,3 +63,26 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.slow)
         if _shares_a_module_fixture(item) and item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(module))
+    items[:] = longest_first(items)
+
+
+def _rank(item: pytest.Item) -> int:
+    """0: flies a real autopilot SITL, 1: other slow tests, 2: the rest."""
+    if item.get_closest_marker("sitl") is not None:
+        return 0
+    return 1 if item.get_closest_marker("slow") is not None else 2
+
+
+def longest_first(items: list[pytest.Item]) -> list[pytest.Item]:
+    """items in a stable order by rank, each xdist_group's tests together at the rank of its
+    longest member, so the order inside a group and between equals stays the collection's."""
+    unit_rank: dict[str, int] = {}
+    keys = []
+    for item in items:
+        group = item.get_closest_marker("xdist_group")
+        key = str(group.args[0]) if group is not None and group.args else item.nodeid
+        keys.append(key)
+        unit_rank[key] = min(unit_rank.get(key, 2), _rank(item))
+    first_seen = {key: i for i, key in reversed(list(enumerate(keys)))}
+    order = sorted(range(len(items)), key=lambda i: (unit_rank[keys[i]], first_seen[keys[i]], i))
+    return [items[i] for i in order]
