@@ -36,7 +36,12 @@ from offboard.flight.outcome import (
 )
 from offboard.flight.provenance import RUN_JSON, RunRecord, write_json
 from offboard.flight.step import WireStep, step_on_wire
-from offboard.flight.summary import FlightStats, LogHistogram, latency_figures
+from offboard.flight.summary import (
+    FlightStats,
+    LogHistogram,
+    controller_counters,
+    latency_figures,
+)
 from offboard.interfaces import CommandSource, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError
@@ -148,6 +153,7 @@ class FlightRecord:
     # summary.latency_figures; and the last step's modelled latency.
     latency_trace: Trace = field(default_factory=lambda: Trace(columns=4))
     last_command_latency_s: float | None = None
+    controller: object = None  # the last step's, for its counters in the summary
 
     @property
     def t_s(self) -> list[float]:
@@ -322,6 +328,7 @@ def summarize(
         "clock_jumps": tel.clock_jumps,
         "clock_jump_samples": tel.jump_samples,
         "warmup_step_ms": rec.warmup_step_ms,
+        **controller_counters(rec.controller),
     }
     return st.summary(t0, opts.seed, opts.cfg, extra=link).to_json()
 
@@ -893,6 +900,7 @@ def _record(
     latency_s = float(getattr(controller, "latency_s", 0.0))
     rec.latency_trace.add_row((obs.t_s, received_s, _vehicle_now_t_s(session, obs.t_s), latency_s))
     rec.last_command_latency_s = latency_s
+    rec.controller = controller
 
 
 def _latency_figures(rec: FlightRecord) -> dict[str, Any]:

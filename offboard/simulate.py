@@ -20,7 +20,7 @@ import numpy as np
 from offboard import resources
 from offboard.config import PAPER_TARGET_NED_M, Config
 from offboard.controller import make_controller
-from offboard.flight.summary import summarize_flight
+from offboard.flight.summary import controller_counters, summarize_flight
 from offboard.interfaces import Observation
 from offboard.model import dynamics
 from offboard.sim.disturbances import Wind
@@ -160,7 +160,7 @@ def simulate(
         extra={
             "duration_s": steps * dt,
             "states_finite": all_finite,
-            "filter_resamples": ctrl.filter_resamples,
+            **controller_counters(ctrl),
         },
     ).to_json()  # fmt: skip
     return SimResult(

@@ -11,7 +11,13 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from offboard.config import REACH_RADIUS_M, Config
-from offboard.flight.summary import FlightStats, LogHistogram, ReachTracker, summarize_flight
+from offboard.flight.summary import (
+    FlightStats,
+    LogHistogram,
+    ReachTracker,
+    controller_counters,
+    summarize_flight,
+)
 
 DT = 0.01
 TARGET = (1.0, 0.0, -1.0)
@@ -98,3 +104,21 @@ def test_histogram_is_fixed_size_and_ignores_non_finite():
         h.add(v)
     assert h._counts.nbytes == size and h.count == 3  # -1 and 0 go low, 1e9 high
     assert LogHistogram().percentiles_ms() == {"p50": None, "p99": None}
+
+
+def test_controller_counters_read_what_the_controller_counts_and_none_where_it_does_not():
+    class Latency:
+        unresponsive = 4
+
+    class Counting:
+        rejected_observations, filter_resets, filter_resamples, held_resets = 1, 2, 3, 5
+        latency = Latency()
+
+    assert controller_counters(Counting()) == {
+        "rejected_observations": 1,
+        "filter_resets": 2,
+        "filter_resamples": 3,
+        "held_resets": 5,
+        "latency_unresponsive_samples": 4,
+    }
+    assert set(controller_counters(object()).values()) == {None}  # a user's CommandSource

@@ -219,6 +219,11 @@ def test_demo_reaches_the_paper_target_in_lockstep(demo_flight):
     for key in ("controller_step_ms", "loop_latency_ms"):
         assert set(s[key]) == {"p50", "p99"}
     assert s["deadline_misses"] == 0  # lockstep: every period answered
+    # the controller's own counters: a clean lockstep link rejects nothing, resets nothing, and
+    # the vehicle takes off from a hover (never held); the 20-particle filter does resample
+    assert s["rejected_observations"] == 0 and s["filter_resets"] == 0, s
+    assert s["held_resets"] == 0 and 0 < s["filter_resamples"] <= s["steps"], s
+    assert 0 <= s["latency_unresponsive_samples"] <= s["steps"], s
     for phase in ("connected", "streaming", "offboard", "armed", "summary"):
         assert re.search(rf"^{phase}", proc.stdout, re.M), proc.stdout
     assert str(tmp / "log") in proc.stdout

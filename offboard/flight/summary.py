@@ -119,6 +119,25 @@ def summarize_flight(
     )
 
 
+COUNTERS = ("rejected_observations", "filter_resets", "filter_resamples", "held_resets")
+
+
+def controller_counters(controller: object) -> dict[str, int | None]:
+    """What the controller counted over the flight (None where it does not count it):
+    ``rejected_observations`` (non-finite or not newer), ``filter_resets`` (gaps longer than
+    filter.max_gap_s), ``filter_resamples``, ``held_resets`` (the vehicle held still while the
+    filter moved: on the ground), ``latency_unresponsive_samples`` (samples the latency estimate
+    left out because the rates did not follow the commands)."""
+    out: dict[str, int | None] = {}
+    for name in COUNTERS:
+        value = getattr(controller, name, None)
+        out[name] = int(value) if isinstance(value, int) else None
+    latency = getattr(controller, "latency", None)
+    value = getattr(latency, "unresponsive", None)
+    out["latency_unresponsive_samples"] = int(value) if isinstance(value, int) else None
+    return out
+
+
 def latency_figures(
     sample_t_s: np.ndarray | Sequence[float],
     received_s: np.ndarray | Sequence[float],
