@@ -39,6 +39,7 @@ from offboard.flight.step import WireStep, step_on_wire
 from offboard.flight.summary import (
     FlightStats,
     LogHistogram,
+    PeriodCounter,
     controller_counters,
     latency_figures,
 )
@@ -271,11 +272,12 @@ def run_record(opts: FlyOptions, rate_hz: float) -> RunRecord:
 
 
 def deadline_misses(t_s: list[float], period_s: float) -> int:
-    """Control periods between the first and last controlled sample that got no command."""
-    if not t_s:
-        return 0
-    idx = np.round((np.asarray(t_s) - t_s[0]) / period_s).astype(np.int64)
-    return int(idx[-1] + 1 - np.unique(idx).size)
+    """Control periods between the first and last controlled sample that got no command
+    (summary.PeriodCounter: a period made up by an early sample is not missed)."""
+    periods = PeriodCounter(period_s)
+    for t in t_s:
+        periods.add(t)
+    return periods.missed
 
 
 def summarize(
@@ -302,7 +304,7 @@ def summarize(
     link = {
         "commands_sent": session.counters.setpoints,
         "loop_latency_ms": rec.latency_ms.percentiles_ms(),
-        "deadline_misses": st.periods_missed,
+        "deadline_misses": st.periods.missed,
         "telemetry_rate_asked_hz": 1.0 / period_s,
         "telemetry_rate_hz": _rounded(rec.sample_rate_hz),
         "attitude_rate_hz": _rounded(tel.attitude_rate_hz),

@@ -14,6 +14,7 @@ from offboard.config import REACH_RADIUS_M, Config
 from offboard.flight.summary import (
     FlightStats,
     LogHistogram,
+    PeriodCounter,
     ReachTracker,
     controller_counters,
     summarize_flight,
@@ -79,8 +80,8 @@ def test_streaming_stats_equal_the_summary_of_the_same_steps(steps):
         assert a["final_distance_m"] <= REACH_RADIUS_M  # by construction
     if steps:
         periods = round((t[-1] - t[0]) / DT) + 1
-        assert stats.periods_missed + len(steps) == periods
-        assert stats.periods_missed <= periods - 1
+        assert stats.periods.missed + len(steps) == periods
+        assert stats.periods.missed <= periods - 1
         for q in ("p50", "p99"):
             true = float(np.percentile(ms, int(q[1:]), method="inverted_cdf"))
             assert a["controller_step_ms"][q] == pytest.approx(true, rel=0.012), q
@@ -122,3 +123,44 @@ def test_controller_counters_read_what_the_controller_counts_and_none_where_it_d
         "latency_unresponsive_samples": 4,
     }
     assert set(controller_counters(object()).values()) == {None}  # a user's CommandSource
+
+
+def _missed(t_s, period_s=DT):
+    c = PeriodCounter(period_s)
+    for t in t_s:
+        c.add(float(t))
+    return c.missed
+
+
+def test_a_stream_on_a_coarser_clock_grid_misses_no_period():
+    # PX4 SIH's 100 Hz samples as a recorded flight has them: stamped on a 4 ms grid, 8, 8, 8,
+    # 16 ms apart and now and then 8, 8, 8, 8, 8, 16, 8, 16: up to 10 ms early against the
+    # 10 ms periods, so rounding puts two in one period and none in the next
+    gaps_s = np.array([8, 8, 8, 16] * 6 + [8, 8, 8, 8, 8, 16, 8, 16]) * 1e-3
+    t = np.concatenate([[0.0], np.cumsum(np.tile(gaps_s, 78))])
+    assert len(t) == 2497 and abs(t[-1] - 24.96) < 1e-9  # the rate is kept
+    assert _missed(t) == 0
+    rounded = np.round(t / DT)
+    assert rounded[-1] + 1 - np.unique(rounded).size > 500  # what counting by rounding said
+
+
+def test_gaps_count_even_when_a_burst_follows():
+    on_time = list(np.arange(100) * DT)
+    assert _missed(on_time) == 0
+    dropped = on_time[:40] + on_time[45:]  # five samples lost
+    assert _missed(dropped) == 5
+    # five samples late, then all at once in period 44: periods 40-43 stay missed
+    burst = on_time[:40] + [0.441 + 0.0001 * i for i in range(5)] + on_time[45:]
+    assert _missed(burst) == 4
+    assert _missed([0.0, 0.0, 0.0, 0.03]) == 1  # one early sample makes up one empty period
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(0.0, 0.05), min_size=1, max_size=300))
+def test_misses_never_hide_a_deficit_nor_exceed_the_empty_periods(gaps):
+    t = np.cumsum(gaps)
+    k = np.round((t - t[0]) / DT)
+    periods = int(k[-1]) + 1
+    missed = _missed(t)
+    assert missed + len(t) >= periods  # a sample covers at most one period
+    assert missed <= periods - np.unique(k).size  # never more than the empty periods

@@ -266,6 +266,38 @@ class LogHistogram:
         return {"p50": self.percentile(50), "p99": self.percentile(99)}
 
 
+class PeriodCounter:
+    """Control periods of period_s with no step, between the first step and the last.
+
+    Steps fall into periods counted from the first step (rounded). A period no step fell in is
+    missed, unless an earlier period held two steps: that early step covers the next empty
+    period (at most one is banked). So a stream that keeps its rate but not its phase, such as
+    PX4 SIH's 100 Hz samples stamped on a 4 ms grid (8, 12 and 16 ms apart), misses nothing,
+    while a gap, or a burst after a gap, still counts. ``missed + steps >= periods``.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self.missed = 0
+        self._first_t_s: float | None = None
+        self._last: int = 0
+        self._banked = 0
+
+    def add(self, t_s: float) -> None:
+        if self._first_t_s is None:
+            self._first_t_s = t_s
+            return
+        k = round((t_s - self._first_t_s) / self.period_s)
+        if k <= self._last:
+            self._banked = 1
+            return
+        empty = k - self._last - 1
+        used = min(self._banked, empty)
+        self._banked -= used
+        self.missed += empty - used
+        self._last = k
+
+
 class FlightStats:
     """What the summary needs, accumulated step by step in bounded memory.
 
@@ -288,8 +320,7 @@ class FlightStats:
         self.final_distance_m: float | None = None
         self.max_thrust: float | None = None
         self.min_thrust: float | None = None
-        self.periods_missed = 0  # control periods between first and last step with no step
-        self._last_period: int | None = None
+        self.periods = PeriodCounter(dt_s)
         # (t, thrust, *extra) rows of the last tail_s: at most two per control period
         self.tail: deque[tuple[float, ...]] = deque(maxlen=max(2, math.ceil(2 * tail_s / dt_s)))
 
@@ -305,11 +336,7 @@ class FlightStats:
         d = float(np.linalg.norm(np.asarray(pos_ned_m, dtype=float) - self.target))
         if self.first_t_s is None:
             self.first_t_s = t_s
-        period = round((t_s - self.first_t_s) / self.dt_s)
-        if self._last_period is not None and period > self._last_period:
-            self.periods_missed += period - self._last_period - 1
-        if self._last_period is None or period > self._last_period:
-            self._last_period = period
+        self.periods.add(t_s)
         self.last_t_s = t_s
         self.steps += 1
         self.reach.add(t_s, d)
