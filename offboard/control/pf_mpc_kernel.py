@@ -7,8 +7,9 @@ planner's own Generator in the same order.
 
 numba's cache is keyed on this file alone: after editing ``offboard/model/kernel.py`` or
 ``offboard/estimation/update_kernel.py``, clear ``__pycache__`` (or touch this file) so the
-cached loop is rebuilt with them. (Last rebuilt for issue 13 item 5: ``step_into`` reads its
-sin/cos from the constants vector, K[_TRIG]; the paper planner's is libm's.)
+cached loop is rebuilt with them. (Last rebuilt for issue 13's vectorized step: ``step_into``
+and ``distance_into`` on tiles of particles; ``step_into`` reads its sin/cos from the constants
+vector, K[_TRIG]; the paper planner's is libm's.)
 """
 
 from __future__ import annotations

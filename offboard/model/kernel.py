@@ -29,6 +29,11 @@ the state afterwards). Uniform draws (resampling) stay numpy's.
 
 Constants are packed in one float64 vector (``pack_consts``); component-major arrays: states
 (12, M), inputs (4, M), noise (6, M) or one column (6, 1) broadcast to all particles.
+
+Speed: the step and the eq. 28 distance run on tiles of ``_TW`` particles copied into one
+local array (``_tile_kernels``), where LLVM can prove the loads and stores disjoint and
+vectorizes the arithmetic with 8 lanes (zmm, ``_prefer_512``); each lane does the scalar
+operations in the scalar order, so vectorizing changes no bit.
 """
 
 from __future__ import annotations
@@ -301,14 +306,6 @@ def _np_min(a: float, b: float) -> float:
     return a if (a < b or a != a) else b
 
 
-@njit(inline="always", **_INLINE_OPTS)
-def _dot4(K: np.ndarray, o: int, b0: float, b1: float, b2: float, b3: float, m1: bool) -> float:
-    """Row o of a (4, 4) matrix in K times a column: OpenBLAS's gemm order, gemv's when M = 1."""
-    if m1:
-        return (K[o] * b0 + K[o + 2] * b2) + (K[o + 1] * b1 + K[o + 3] * b3)
-    return _fma(K[o + 3], b3, _fma(K[o + 2], b2, _fma(K[o + 1], b1, K[o] * b0)))
-
-
 _S1, _S2, _S3, _S4, _S5, _S6 = SINCOS_S
 _C1, _C2, _C3, _C4, _C5, _C6 = SINCOS_C
 
@@ -339,36 +336,285 @@ def _sincos(x: float) -> tuple[float, float]:
     return s, c
 
 
+# The step on tiles. With the rows of the caller's arrays the particle loop has some 31 row
+# pointers whose distances are known only at run time: LLVM would need a runtime overlap check
+# per pair ("too many memory checks") and keeps the loop scalar. Here each pass copies W
+# particles into one local array, every row at a constant offset of W lanes from the same base,
+# computes there (LLVM proves the loads and stores disjoint and vectorizes the arithmetic), and
+# copies the next state out. Each lane computes exactly the operations of the scalar loop, so
+# the results do not depend on W or on the vector width.
+_TW = 32  # particles per tile
+_TX = 0  # 12 rows: the state
+_TU = 12  # 4 rows: the input
+_TN = 16  # 6 rows: the noise (a full column per particle, or one column copied to all lanes)
+_TS = 22  # 3 rows: sin of the attitude
+_TC = 25  # 3 rows: its cos
+_TO = 28  # 12 rows: the next state
+_TD = 40  # 2 rows: the eq. 28 distance of the positions in rows _TO.._TO + 2, its exp argument
+_T_ROWS = 42
+
+
+def _svml8_at(symbol: str):
+    """An intrinsic applying numpy's SVML ``symbol`` (8 float64 lanes) in place to
+    buf[o:o + 8] (the caller keeps o + 8 <= buf.size)."""
+
+    @intrinsic
+    def svml8_at(typingctx, buf, o):
+        sig = types.void(buf, o)
+
+        def codegen(context, builder, signature, args):
+            ary = context.make_array(signature.args[0])(context, builder, args[0])
+            vt = _ir.VectorType(_ir.DoubleType(), 8)
+            fn = cgutils.get_or_insert_function(builder.module, _ir.FunctionType(vt, [vt]), symbol)
+            ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), vt.as_pointer())
+            builder.store(builder.call(fn, [builder.load(ptr, align=8)]), ptr, align=8)
+            return context.get_dummy_value()
+
+        return sig, codegen
+
+    return svml8_at
+
+
+_svml_exp8_at = _svml8_at("__svml_exp8_ha")
+
+
+@intrinsic
+def _prefer_512(typingctx):
+    """Mark the function being compiled "prefer-vector-width"="512": LLVM then vectorizes its
+    loops with 8 float64 lanes (zmm) instead of the 4 (ymm) it prefers on this CPU model. The
+    lanes compute the same IEEE operations either way. (llvmlite's attribute set only takes
+    names it knows, so the string attribute is added to the underlying set.)"""
+
+    def codegen(context, builder, signature, args):
+        set.add(builder.function.attributes, '"prefer-vector-width"="512"')
+        return context.get_dummy_value()
+
+    return types.void(), codegen
+
+
 @njit(inline="always", **_INLINE_OPTS)
-def _mat4(K: np.ndarray, o: int, b0: float, b1: float, b2: float, b3: float, m1: bool) -> tuple:
-    """The (4, 4) matrix at K[o:o + 16] times a column (b0..b3), row by row (``_dot4``)."""
-    return (
-        _dot4(K, o, b0, b1, b2, b3, m1),
-        _dot4(K, o + 4, b0, b1, b2, b3, m1),
-        _dot4(K, o + 8, b0, b1, b2, b3, m1),
-        _dot4(K, o + 12, b0, b1, b2, b3, m1),
-    )
+def _row4(K: np.ndarray, o: int) -> tuple[float, float, float, float]:
+    return K[o], K[o + 1], K[o + 2], K[o + 3]
 
 
-@njit("void(float64[:, ::1], float64[:, ::1], float64)", **_OPTS)
-def sincos_rows_into(xt: np.ndarray, sc: np.ndarray, trig: float) -> None:
-    """sc (6, M) = sin then cos of the attitude rows xt[6:9] (12, M): libm's (TRIG_LIBM) or
-    ``_sincos`` (TRIG_POLY), whose loop of plain arithmetic over one input and two output rows
-    LLVM vectorizes (4 lanes)."""
-    m = xt.shape[1]
-    for i in range(3):
-        src = xt[6 + i]
-        ds = sc[i]
-        dc = sc[3 + i]
-        if trig == TRIG_POLY:
-            for j in range(m):
-                s, c = _sincos(src[j])
-                ds[j] = s
-                dc[j] = c
+@njit(inline="always", **_INLINE_OPTS)
+def _dot4(k: tuple, b0: float, b1: float, b2: float, b3: float, m1: bool) -> float:
+    """A row k (4 floats) of a (4, 4) matrix times a column: OpenBLAS's gemm order, gemv's when
+    M = 1."""
+    k0, k1, k2, k3 = k
+    if m1:
+        return (k0 * b0 + k2 * b2) + (k1 * b1 + k3 * b3)
+    return _fma(k3, b3, _fma(k2, b2, _fma(k1, b1, k0 * b0)))
+
+
+def _tile_kernels(W: int, m1: bool):
+    """The tile functions for W lanes; m1: the single-particle sum orders (numpy's gemv)."""
+
+    @njit(inline="always", **_INLINE_OPTS)
+    def sincos_row(T: np.ndarray, src: int, ds: int, dc: int, poly: bool) -> None:
+        if poly:
+            for j in range(W):
+                s, c = _sincos(T[src + j])
+                T[ds + j] = s
+                T[dc + j] = c
         else:
-            for j in range(m):
-                ds[j] = math.sin(src[j])
-                dc[j] = math.cos(src[j])
+            for j in range(W):
+                x = T[src + j]
+                T[ds + j] = math.sin(x)
+                T[dc + j] = math.cos(x)
+
+    def make_step(noisy: bool):
+        @njit(**_INLINE_OPTS)
+        def step_tile(T: np.ndarray, K: np.ndarray) -> None:
+            """One model step (dynamics._step_t) of the W particles in rows _TX.. under rows
+            _TU.. (and the noise rows _TN.. when noisy) into rows _TO..; sin, cos in _TS, _TC."""
+            _prefer_512()
+            poly = K[_TRIG] == TRIG_POLY
+            sincos_row(T, (_TX + 6) * W, _TS * W, _TC * W, poly)
+            sincos_row(T, (_TX + 7) * W, (_TS + 1) * W, (_TC + 1) * W, poly)
+            sincos_row(T, (_TX + 8) * W, (_TS + 2) * W, (_TC + 2) * W, poly)
+            dt, hd2, hdt, pl = K[_DT], K[_HALF_DT2], K[_HALF_DT], K[_PL]
+            fmax, neg_inv_m, grav, s2max, oml = (
+                K[_FMAX], K[_NEG_INV_M], K[_G], K[_S2MAX], K[_OML]
+            )  # fmt: skip
+            gy0, gy1, gy2 = K[_GYRO], K[_GYRO + 1], K[_GYRO + 2]
+            lm0, lm1, lm2 = K[_LMD], K[_LMD + 1], K[_LMD + 2]
+            ig0, ig1, ig2 = K[_IGJ], K[_IGJ + 1], K[_IGJ + 2]
+            dr0, dr1, dr2 = K[_DRAG], K[_DRAG + 1], K[_DRAG + 2]
+            ij0, ij1, ij2 = K[_INV_J], K[_INV_J + 1], K[_INV_J + 2]
+            gn0, gn1, gn2 = K[_GAIN], K[_GAIN + 1], K[_GAIN + 2]
+            dc0, dc1, dc2 = K[_DECAY], K[_DECAY + 1], K[_DECAY + 2]
+            ai0, ai1, ai2, ai3 = (
+                _row4(K, _AINV), _row4(K, _AINV + 4), _row4(K, _AINV + 8), _row4(K, _AINV + 12)
+            )  # fmt: skip
+            am0, am1, am2, am3 = (
+                _row4(K, _A), _row4(K, _A + 4), _row4(K, _A + 8), _row4(K, _A + 12)
+            )  # fmt: skip
+            for j in range(W):
+                r0, r1, r2 = T[(_TX + 9) * W + j], T[(_TX + 10) * W + j], T[(_TX + 11) * W + j]
+                s0, s1, s2 = T[_TS * W + j], T[(_TS + 1) * W + j], T[(_TS + 2) * W + j]
+                c0, c1, c2 = T[_TC * W + j], T[(_TC + 1) * W + j], T[(_TC + 2) * W + j]
+                g0 = (r1 * r2) * gy0
+                g1 = (r2 * r0) * gy1
+                g2 = (r0 * r1) * gy2
+                d0 = T[_TU * W + j] * fmax
+                d1 = (r0 * lm0 + oml * T[(_TU + 1) * W + j]) * ig0 + g0
+                d2 = (r1 * lm1 + oml * T[(_TU + 2) * W + j]) * ig1 + g1
+                d3 = (r2 * lm2 + oml * T[(_TU + 3) * W + j]) * ig2 + g2
+                e0 = _dot4(ai0, d0, d1, d2, d3, m1)
+                e1 = _dot4(ai1, d0, d1, d2, d3, m1)
+                e2 = _dot4(ai2, d0, d1, d2, d3, m1)
+                e3 = _dot4(ai3, d0, d1, d2, d3, m1)
+                q0 = _np_min(_np_max(e0, 0.0), s2max)
+                q1 = _np_min(_np_max(e1, 0.0), s2max)
+                q2 = _np_min(_np_max(e2, 0.0), s2max)
+                q3 = _np_min(_np_max(e3, 0.0), s2max)
+                w0 = _dot4(am0, q0, q1, q2, q3, m1)
+                w1 = _dot4(am1, q0, q1, q2, q3, m1)
+                w2 = _dot4(am2, q0, q1, q2, q3, m1)
+                w3 = _dot4(am3, q0, q1, q2, q3, m1)
+                neg_f = w0 * neg_inv_m
+                spcr = s1 * c0
+                v0, v1, v2 = T[(_TX + 3) * W + j], T[(_TX + 4) * W + j], T[(_TX + 5) * W + j]
+                a0 = (c2 * spcr + s2 * s0) * neg_f - dr0 * v0
+                a1 = (s2 * spcr - c2 * s0) * neg_f - dr1 * v1
+                a2 = ((c1 * c0) * neg_f + grav) - dr2 * v2
+                h0 = (w1 - g0) * ij0
+                h1 = (w2 - g1) * ij1
+                h2 = (w3 - g2) * ij2
+                if noisy:
+                    a0 += T[_TN * W + j]
+                    a1 += T[(_TN + 1) * W + j]
+                    a2 += T[(_TN + 2) * W + j]
+                    h0 += T[(_TN + 3) * W + j]
+                    h1 += T[(_TN + 4) * W + j]
+                    h2 += T[(_TN + 5) * W + j]
+                T[_TO * W + j] = (a0 * hd2 + T[_TX * W + j]) + dt * v0
+                T[(_TO + 1) * W + j] = (a1 * hd2 + T[(_TX + 1) * W + j]) + dt * v1
+                T[(_TO + 2) * W + j] = (a2 * hd2 + T[(_TX + 2) * W + j]) + dt * v2
+                T[(_TO + 3) * W + j] = a0 * dt + v0
+                T[(_TO + 4) * W + j] = a1 * dt + v1
+                T[(_TO + 5) * W + j] = a2 * dt + v2
+                n0 = h0 * gn0 + dc0 * r0
+                n1 = h1 * gn1 + dc1 * r1
+                n2 = h2 * gn2 + dc2 * r2
+                T[(_TO + 9) * W + j] = n0
+                T[(_TO + 10) * W + j] = n1
+                T[(_TO + 11) * W + j] = n2
+                i0 = (r0 + n0) * hdt
+                i1 = (r1 + n1) * hdt
+                i2 = (r2 + n2) * hdt
+                a = i1 * s0 + i2 * c0
+                T[(_TO + 6) * W + j] = (a * (s1 / c1) + i0) + T[(_TX + 6) * W + j]
+                pitch = (i1 * c0 - i2 * s0) + T[(_TX + 7) * W + j]
+                T[(_TO + 7) * W + j] = _np_max(_np_min(pitch, pl), -pl)
+                T[(_TO + 8) * W + j] = a / c1 + T[(_TX + 8) * W + j]
+
+        return step_tile
+
+    @njit(**_INLINE_OPTS)
+    def distance_tile(T: np.ndarray, R: np.ndarray) -> None:
+        """d of eq. 28 (``distance_into``) of the positions in rows _TO.._TO + 2 into row _TD
+        (row _TD + 1 is overwritten)."""
+        _prefer_512()
+        px, py, pz = _TO * W, (_TO + 1) * W, (_TO + 2) * W
+        od, oe = _TD * W, (_TD + 1) * W
+        rr0, rr1, rr2 = R[_RR], R[_RR + 1], R[_RR + 2]
+        if R[_RHAS_DIR] == 0.0:
+            for j in range(W):
+                dn = T[px + j] - rr0
+                de = T[py + j] - rr1
+                vert = T[pz + j] - rr2
+                T[od + j] = math.sqrt((vert * vert + dn * dn) + de * de)
+            return
+        ry0, ry1, nits, ydiff = R[_RY], R[_RY + 1], R[_RNEG_INV_TS], R[_RYDIFF]
+        f00, f01, f10, f11 = R[_RFRAME], R[_RFRAME + 1], R[_RFRAME + 2], R[_RFRAME + 3]
+        for j in range(W):
+            e0 = T[px + j] - ry0
+            e1 = T[py + j] - ry1
+            if m1:  # numpy's gemv
+                al0 = _fma(f00, e0, f01 * e1)
+            else:
+                al0 = _fma(f01, e1, f00 * e0)
+            T[oe + j] = _np_max(al0, 0.0) * nits
+            T[od + j] = al0
+        if W >= 8:
+            for b in range(0, W, 8):
+                _svml_exp8_at(T, oe + b)
+        else:
+            buf = np.zeros(8)
+            for j in range(W):
+                buf[j] = T[oe + j]
+            _svml_exp8(buf)
+            for j in range(W):
+                T[oe + j] = buf[j]
+        for j in range(W):
+            al0 = T[od + j]
+            e0 = T[px + j] - ry0
+            e1 = T[py + j] - ry1
+            if m1:
+                al1 = _fma(f10, e0, f11 * e1)
+            else:
+                al1 = _fma(f11, e1, f10 * e0)
+            behind = _np_min(al0, 0.0)
+            vert = (T[pz + j] - rr2) - T[oe + j] * ydiff
+            T[od + j] = math.sqrt((vert * vert + al1 * al1) + behind * behind)
+
+    return make_step(False), make_step(True), distance_tile
+
+
+@intrinsic
+def _copy_f8(typingctx, dst, doff, src, soff, n):
+    """dst[doff:doff + n] = src[soff:soff + n] for two 1-D float64 arrays that do not overlap
+    (one is a tile): llvm.memcpy, which LLVM expands into vector moves when n is a constant."""
+    sig = types.void(dst, doff, src, soff, n)
+
+    def codegen(context, builder, signature, args):
+        d = context.make_array(signature.args[0])(context, builder, args[0])
+        s = context.make_array(signature.args[2])(context, builder, args[2])
+        dp = builder.gep(d.data, [args[1]])
+        sp = builder.gep(s.data, [args[3]])
+        cgutils.raw_memcpy(builder, dp, sp, args[4], 8, align=8)
+        return context.get_dummy_value()
+
+    return sig, codegen
+
+
+@njit(inline="always", **_INLINE_OPTS)
+def _load_rows(T: np.ndarray, W: int, row: int, src: np.ndarray, c0: int, w: int) -> None:
+    """Tile rows row.. (W lanes each) = src[:, c0:c0 + w], the lanes past w zeroed."""
+    for r in range(src.shape[0]):
+        o = (row + r) * W
+        if w == W:
+            _copy_f8(T, o, src[r], c0, W)
+        else:
+            _copy_f8(T, o, src[r], c0, w)
+            for j in range(w, W):
+                T[o + j] = 0.0
+
+
+@njit(inline="always", **_INLINE_OPTS)
+def _fill_rows(T: np.ndarray, W: int, row: int, col: np.ndarray) -> None:
+    """Tile rows row.. = the column col (K, 1) in every lane."""
+    for r in range(col.shape[0]):
+        o = (row + r) * W
+        v = col[r, 0]
+        for j in range(W):
+            T[o + j] = v
+
+
+@njit(inline="always", **_INLINE_OPTS)
+def _store_rows(T: np.ndarray, W: int, row: int, dst: np.ndarray, c0: int, w: int) -> None:
+    """dst[:, c0:c0 + w] = the first w lanes of tile rows row.."""
+    for r in range(dst.shape[0]):
+        if w == W:
+            _copy_f8(dst[r], c0, T, (row + r) * W, W)
+        else:
+            _copy_f8(dst[r], c0, T, (row + r) * W, w)
+
+
+_step_w, _step_noisy_w, _distance_w = _tile_kernels(_TW, False)
+_step_1, _step_noisy_1, _distance_1 = _tile_kernels(1, True)
 
 
 @njit(
@@ -383,80 +629,36 @@ def step_into(
     K: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """One model step (dynamics._step_t) of xt (12, M) under ut (4, M) into out (12, M).
-
-    sin and cos first, in their own pass (``sincos_rows_into``, the function K[_TRIG] names),
-    then the rest per particle with every constant read once, before the loop."""
+    """One model step (dynamics._step_t) of xt (12, M) under ut (4, M) into out (12, M), on
+    tiles of _TW particles (one particle when M = 1: numpy's gemv sum order); sin and cos are
+    the ones K[_TRIG] names."""
     m = xt.shape[1]
-    m1 = m == 1
-    sc = np.empty((6, m))
-    sincos_rows_into(xt, sc, K[_TRIG])
-    dt, hd2, hdt, pl = K[_DT], K[_HALF_DT2], K[_HALF_DT], K[_PL]
-    fmax, neg_inv_m, grav, s2max, oml = K[_FMAX], K[_NEG_INV_M], K[_G], K[_S2MAX], K[_OML]
-    gy0, gy1, gy2 = K[_GYRO], K[_GYRO + 1], K[_GYRO + 2]
-    lm0, lm1, lm2 = K[_LMD], K[_LMD + 1], K[_LMD + 2]
-    ig0, ig1, ig2 = K[_IGJ], K[_IGJ + 1], K[_IGJ + 2]
-    dr0, dr1, dr2 = K[_DRAG], K[_DRAG + 1], K[_DRAG + 2]
-    ij0, ij1, ij2 = K[_INV_J], K[_INV_J + 1], K[_INV_J + 2]
-    gn0, gn1, gn2 = K[_GAIN], K[_GAIN + 1], K[_GAIN + 2]
-    dc0, dc1, dc2 = K[_DECAY], K[_DECAY + 1], K[_DECAY + 2]
-    mats = np.empty(32)  # A^-1 then A, a copy out of K
-    for i in range(32):
-        mats[i] = K[_AINV + i]
-    for j in range(m):
-        r0, r1, r2 = xt[9, j], xt[10, j], xt[11, j]
-        s0, s1, s2 = sc[0, j], sc[1, j], sc[2, j]
-        c0, c1, c2 = sc[3, j], sc[4, j], sc[5, j]
-        g0 = (r1 * r2) * gy0
-        g1 = (r2 * r0) * gy1
-        g2 = (r0 * r1) * gy2
-        d0 = ut[0, j] * fmax
-        d1 = (r0 * lm0 + oml * ut[1, j]) * ig0 + g0
-        d2 = (r1 * lm1 + oml * ut[2, j]) * ig1 + g1
-        d3 = (r2 * lm2 + oml * ut[3, j]) * ig2 + g2
-        e0, e1, e2, e3 = _mat4(mats, 0, d0, d1, d2, d3, m1)
-        q0 = _np_min(_np_max(e0, 0.0), s2max)
-        q1 = _np_min(_np_max(e1, 0.0), s2max)
-        q2 = _np_min(_np_max(e2, 0.0), s2max)
-        q3 = _np_min(_np_max(e3, 0.0), s2max)
-        w0, w1, w2, w3 = _mat4(mats, 16, q0, q1, q2, q3, m1)
-        neg_f = w0 * neg_inv_m
-        spcr = s1 * c0
-        v0, v1, v2 = xt[3, j], xt[4, j], xt[5, j]
-        a0 = (c2 * spcr + s2 * s0) * neg_f - dr0 * v0
-        a1 = (s2 * spcr - c2 * s0) * neg_f - dr1 * v1
-        a2 = ((c1 * c0) * neg_f + grav) - dr2 * v2
-        h0 = (w1 - g0) * ij0
-        h1 = (w2 - g1) * ij1
-        h2 = (w3 - g2) * ij2
-        if noise_mode != NOISE_NONE:
-            jn = j if noise_mode == NOISE_FULL else 0
-            a0 += nt[0, jn]
-            a1 += nt[1, jn]
-            a2 += nt[2, jn]
-            h0 += nt[3, jn]
-            h1 += nt[4, jn]
-            h2 += nt[5, jn]
-        out[0, j] = (a0 * hd2 + xt[0, j]) + dt * v0
-        out[1, j] = (a1 * hd2 + xt[1, j]) + dt * v1
-        out[2, j] = (a2 * hd2 + xt[2, j]) + dt * v2
-        out[3, j] = a0 * dt + v0
-        out[4, j] = a1 * dt + v1
-        out[5, j] = a2 * dt + v2
-        n0 = h0 * gn0 + dc0 * r0
-        n1 = h1 * gn1 + dc1 * r1
-        n2 = h2 * gn2 + dc2 * r2
-        out[9, j] = n0
-        out[10, j] = n1
-        out[11, j] = n2
-        i0 = (r0 + n0) * hdt
-        i1 = (r1 + n1) * hdt
-        i2 = (r2 + n2) * hdt
-        a = i1 * s0 + i2 * c0
-        out[6, j] = (a * (s1 / c1) + i0) + xt[6, j]
-        pitch = (i1 * c0 - i2 * s0) + xt[7, j]
-        out[7, j] = _np_max(_np_min(pitch, pl), -pl)
-        out[8, j] = a / c1 + xt[8, j]
+    if m == 1:
+        T = np.empty(_T_ROWS)
+        _load_rows(T, 1, _TX, xt, 0, 1)
+        _load_rows(T, 1, _TU, ut, 0, 1)
+        if noise_mode == NOISE_NONE:
+            _step_1(T, K)
+        else:
+            _load_rows(T, 1, _TN, nt, 0, 1)
+            _step_noisy_1(T, K)
+        _store_rows(T, 1, _TO, out, 0, 1)
+        return
+    W = _TW
+    T = np.empty(_T_ROWS * W)
+    if noise_mode == NOISE_COLUMN:
+        _fill_rows(T, W, _TN, nt)
+    for c0 in range(0, m, W):
+        w = min(W, m - c0)
+        _load_rows(T, W, _TX, xt, c0, w)
+        _load_rows(T, W, _TU, ut, c0, w)
+        if noise_mode == NOISE_NONE:
+            _step_w(T, K)
+        else:
+            if noise_mode == NOISE_FULL:
+                _load_rows(T, W, _TN, nt, c0, w)
+            _step_noisy_w(T, K)
+        _store_rows(T, W, _TO, out, c0, w)
 
 
 @njit("void(float64[:, ::1], float64[::1], float64[::1], float64[::1])", **_OPTS)
@@ -513,23 +715,54 @@ def rollout_into(
 ) -> None:
     """The improved planner's rollouts: from xt0 (12, M) under inputs (N_P, 4, M) with noise
     (N_P, 6, M) (NOISE_FULL) or noise[0] (6, 1) every step (NOISE_COLUMN); states (N_P + 1, 12, M)
-    receives xt0 and every step; cost (M,) the eq. 29 cost (PathCost, same order of operations)."""
+    receives xt0 and every step; cost (M,) the eq. 29 cost (PathCost, same order of operations).
+    Step by step, each on tiles of _TW particles with its distance computed on the tile."""
     n = inputs.shape[0]
     m = xt0.shape[1]
     states[0] = xt0
-    d = np.empty(m)
-    scratch = np.empty(m)
-    distance_into(xt0, R, d, scratch)
-    for j in range(m):
-        cost[j] = lam * d[j]
+    if m == 1:
+        W = 1
+    else:
+        W = _TW
+    T = np.empty(_T_ROWS * W)
+    if noise_mode == NOISE_COLUMN:
+        _fill_rows(T, W, _TN, noise[0])
+    for c0 in range(0, m, W):
+        w = min(W, m - c0)
+        _load_rows(T, W, _TO, xt0[:3], c0, w)
+        if m == 1:
+            _distance_1(T, R)
+        else:
+            _distance_w(T, R)
+        for j in range(w):
+            cost[c0 + j] = lam * T[_TD * W + j]
     for k in range(n):
-        nt = noise[k] if noise_mode == NOISE_FULL else noise[0]
-        step_into(states[k], inputs[k], nt, noise_mode, K, states[k + 1])
-        distance_into(states[k + 1], R, d, scratch)
-        for j in range(m):
-            cost[j] += lam * d[j]
+        cur = states[k]
+        nxt = states[k + 1]
+        u = inputs[k]
+        for c0 in range(0, m, W):
+            w = min(W, m - c0)
+            _load_rows(T, W, _TX, cur, c0, w)
+            _load_rows(T, W, _TU, u, c0, w)
+            if noise_mode == NOISE_FULL:
+                _load_rows(T, W, _TN, noise[k], c0, w)
+            if m == 1:
+                if noise_mode == NOISE_NONE:
+                    _step_1(T, K)
+                else:
+                    _step_noisy_1(T, K)
+                _distance_1(T, R)
+            else:
+                if noise_mode == NOISE_NONE:
+                    _step_w(T, K)
+                else:
+                    _step_noisy_w(T, K)
+                _distance_w(T, R)
+            _store_rows(T, W, _TO, nxt, c0, w)
+            for j in range(w):
+                cost[c0 + j] += lam * T[_TD * W + j]
     fin = states[n]
-    w = 1.0 - lam
+    wt = 1.0 - lam
     for j in range(m):
         e0 = R[_RR] - fin[0, j]
         e1 = R[_RR + 1] - fin[1, j]
@@ -538,7 +771,7 @@ def rollout_into(
             ss = (e0 * e0 + e2 * e2) + e1 * e1
         else:
             ss = (e0 * e0 + e1 * e1) + e2 * e2
-        cost[j] += w * math.sqrt(ss)
+        cost[j] += wt * math.sqrt(ss)
 
 
 @njit(types.void(GENERATOR, types.float64[::1], types.float64[:, :, ::1]), **_OPTS)
