@@ -52,6 +52,11 @@ class ImprovedPfMpcPlanner:
         self.backend = backend
         # The rollouts' sin/cos (dynamics.TRIGS): "poly" is the one the kernel vectorizes.
         self._step = dynamics.Stepper(vehicle, self.step_s, backend, improved.rollout_trig)
+        self._pcg64 = None  # the kernel's inline PCG64 on rng, where it reproduces numpy's
+        if self._step.kernel_consts is not None:
+            from offboard.model import kernel
+
+            self._pcg64 = kernel.Pcg64Stream.for_generator(rng)
         self._std = np.asarray(improved.noise_std, dtype=float)
         # xi is specified per dt_s; averaged over a longer step its std shrinks by sqrt(dt/step).
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float) * min(1.0, dt_s / self.step_s))
@@ -84,18 +89,23 @@ class ImprovedPfMpcPlanner:
         from offboard.model import kernel
 
         inputs = np.empty((n, 4, m))
+        beta = float(self.improved.noise_smoothing)
+        nominal = np.ascontiguousarray(nominal, dtype=float)
+        xi = np.empty((n, 6, m)) if self._use_xi else None
+        stream = self._pcg64
+        if stream is not None:  # the same draws from the inline PCG64 (kernel.Pcg64Stream)
+            state = stream.begin()
+            kernel.smooth_inputs_pcg64_into(
+                state, stream.jump, self._std, beta, nominal, self._lo_vec, self._hi_vec, inputs
+            )
+            if xi is not None:
+                kernel.normal_scaled_pcg64_into(state, stream.jump, self._xi_std, xi)
+            stream.end()
+            return inputs, xi
         kernel.smooth_inputs_into(
-            self.rng,
-            self._std,
-            float(self.improved.noise_smoothing),
-            np.ascontiguousarray(nominal, dtype=float),
-            self._lo_vec,
-            self._hi_vec,
-            inputs,
+            self.rng, self._std, beta, nominal, self._lo_vec, self._hi_vec, inputs
         )
-        xi = None
-        if self._use_xi:
-            xi = np.empty((n, 6, m))
+        if xi is not None:
             kernel.normal_scaled_into(self.rng, self._xi_std, xi)
         return inputs, xi
 
