@@ -174,6 +174,7 @@ def test_kernel_never_compiles_after_import() -> None:
         kernel.pcg64_standard_normal_into,
         kernel.smooth_inputs_pcg64_into,
         kernel.normal_scaled_pcg64_into,
+        kernel.interp_columns_into,
         update_kernel.weigh_into,
         update_kernel.resample_into,
         pf_mpc_kernel.paper_plan_into,
@@ -283,6 +284,35 @@ def test_inline_pcg64_smoothing_equals_the_generator_kernels(m: int) -> None:
         kernel.normal_scaled_into(b, xi_std, xt)
         assert _same(ours, theirs) and _same(xo, xt)
         assert a.bit_generator.state == b.bit_generator.state
+
+
+def test_interp_columns_follow_numpys_interp() -> None:
+    """The warm start's resampling of the plan (four np.interp calls) in one compiled call:
+    shifted horizons, nodes hit exactly, both ends, NaN and infinite values and times."""
+    from offboard.model import kernel
+
+    rng = np.random.default_rng(31)
+    step = 0.1 * np.arange(40)
+    for trial in range(300):
+        t_old = rng.uniform(-5.0, 50.0) + step
+        shift = rng.choice([0.0, 0.01, 0.1, 0.35, -0.2, 4.0, 10.0, rng.uniform(-1.0, 1.0)])
+        t_new = t_old + shift
+        fp = rng.normal(0.0, 1.0, (40, 4)) * 10.0 ** rng.uniform(-3, 3, 4)
+        if trial % 5 == 0:
+            fp[rng.integers(0, 40, 3), rng.integers(0, 4, 3)] = rng.choice(
+                [np.nan, np.inf, -np.inf]
+            )
+        if trial % 7 == 0:
+            t_new[rng.integers(0, 40)] = np.nan
+        out = np.empty((40, 4))
+        assert kernel.interp_columns_into(t_new, t_old, fp, out)
+        want = np.stack([np.interp(t_new, t_old, fp[:, c]) for c in range(4)], axis=1)
+        assert _same(out, want)
+    out = np.full((3, 4), 7.0)
+    flat = np.array([0.0, 1.0, 1.0])  # not strictly increasing: numpy's search decides there
+    assert not kernel.interp_columns_into(flat, flat, np.zeros((3, 4)), out)
+    assert not kernel.interp_columns_into(flat[:1], flat[:1], np.zeros((1, 4)), out)
+    assert np.all(out == 7.0)
 
 
 @pytest.mark.parametrize("m", SIZES)

@@ -77,6 +77,11 @@ class ImprovedPfMpcPlanner:
         t_old = self.nominal_t_s + self._horizon_s
         t_new = t_s + self._horizon_s
         out = np.empty_like(self.nominal)
+        if self._step.kernel_consts is not None:  # np.interp of the four columns in one call
+            from offboard.model import kernel
+
+            if kernel.interp_columns_into(t_new, t_old, np.ascontiguousarray(self.nominal), out):
+                return out
         for i in range(4):
             out[:, i] = np.interp(t_new, t_old, self.nominal[:, i])
         return out

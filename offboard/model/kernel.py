@@ -1211,6 +1211,52 @@ def pcg64_self_check() -> bool:
     return _PCG64_CHECKED[0]
 
 
+@njit("boolean(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1])", **_OPTS)
+def interp_columns_into(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, out: np.ndarray) -> bool:
+    """out[:, c] = np.interp(x, xp, fp[:, c]) for every column c of fp (K, C), x (N,), out
+    (N, C), bit for bit: numpy's compiled_base.c arr_interp (slopes (fp[j+1] - fp[j]) /
+    (xp[j+1] - xp[j]), then slope (x - xp[j]) + fp[j], the other end where that is NaN, fp[j]
+    where x == xp[j], the end values outside). False, out untouched, unless xp is strictly
+    increasing with K >= 2 (then the interval of each x is unique, whatever numpy's search)."""
+    nk = xp.size
+    if nk < 2:
+        return False
+    for i in range(nk - 1):
+        if not xp[i] < xp[i + 1]:
+            return False
+    nc = fp.shape[1]
+    for i in range(x.size):
+        xv = x[i]
+        if xv != xv:
+            for c in range(nc):
+                out[i, c] = xv
+            continue
+        if xv > xp[nk - 1]:
+            j = nk
+        elif xv < xp[0]:
+            j = -1
+        else:
+            j = 0
+            while j + 1 < nk and xp[j + 1] <= xv:
+                j += 1
+        for c in range(nc):
+            if j == -1:
+                out[i, c] = fp[0, c]
+            elif j >= nk - 1:
+                out[i, c] = fp[nk - 1, c]
+            elif xp[j] == xv:
+                out[i, c] = fp[j, c]
+            else:
+                slope = (fp[j + 1, c] - fp[j, c]) / (xp[j + 1] - xp[j])
+                r = slope * (xv - xp[j]) + fp[j, c]
+                if r != r:
+                    r = slope * (xv - xp[j + 1]) + fp[j + 1, c]
+                    if r != r and fp[j, c] == fp[j + 1, c]:
+                        r = fp[j, c]
+                out[i, c] = r
+    return True
+
+
 def pack_consts(c: object, sc: object, dt: float, trig: str = "libm") -> np.ndarray:
     """The constants vector of dynamics' _Consts c and _StepConsts sc for step size dt, with
     the sin/cos ``trig`` ("libm" or "poly", dynamics.TRIGS)."""
