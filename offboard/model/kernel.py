@@ -665,38 +665,23 @@ def step_into(
 
 @njit("void(float64[:, ::1], float64[::1], float64[::1], float64[::1])", **_OPTS)
 def distance_into(rows: np.ndarray, R: np.ndarray, out: np.ndarray, scratch: np.ndarray) -> None:
-    """d of eq. 28 (Reference.distance_rows) of positions rows (>= 3, M) into out (M,);
-    scratch (M,) is overwritten."""
+    """d of eq. 28 (Reference.distance_rows) of positions rows (>= 3, M) into out (M,), on the
+    tiles of ``step_into`` (scratch (M,) is not used: kept for the callers)."""
     m = rows.shape[1]
-    if R[_RHAS_DIR] == 0.0:
-        for j in range(m):
-            dn = rows[0, j] - R[_RR]
-            de = rows[1, j] - R[_RR + 1]
-            vert = rows[2, j] - R[_RR + 2]
-            out[j] = math.sqrt((vert * vert + dn * dn) + de * de)
+    pos = rows[:3]
+    if m == 1:
+        T = np.empty(_T_ROWS)
+        _load_rows(T, 1, _TO, pos, 0, 1)
+        _distance_1(T, R)
+        out[0] = T[_TD]
         return
-    f00, f01, f10, f11 = R[_RFRAME], R[_RFRAME + 1], R[_RFRAME + 2], R[_RFRAME + 3]
-    for j in range(m):
-        e0 = rows[0, j] - R[_RY]
-        e1 = rows[1, j] - R[_RY + 1]
-        if m == 1:  # numpy's gemv
-            al0 = _fma(f00, e0, f01 * e1)
-        else:
-            al0 = _fma(f01, e1, f00 * e0)
-        scratch[j] = _np_max(al0, 0.0) * R[_RNEG_INV_TS]
-        out[j] = al0
-    exp_into(scratch, scratch)
-    for j in range(m):
-        al0 = out[j]
-        e0 = rows[0, j] - R[_RY]
-        e1 = rows[1, j] - R[_RY + 1]
-        if m == 1:
-            al1 = _fma(f10, e0, f11 * e1)
-        else:
-            al1 = _fma(f11, e1, f10 * e0)
-        behind = _np_min(al0, 0.0)
-        vert = (rows[2, j] - R[_RR + 2]) - scratch[j] * R[_RYDIFF]
-        out[j] = math.sqrt((vert * vert + al1 * al1) + behind * behind)
+    W = _TW
+    T = np.empty(_T_ROWS * W)
+    for c0 in range(0, m, W):
+        w = min(W, m - c0)
+        _load_rows(T, W, _TO, pos, c0, w)
+        _distance_w(T, R)
+        _copy_f8(out, c0, T, _TD * W, w)
 
 
 @njit(
