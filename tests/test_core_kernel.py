@@ -16,6 +16,7 @@ from offboard.config import Config, with_overrides
 from offboard.control.cost import PathCost
 from offboard.control.improved_mpc import ImprovedPfMpcPlanner
 from offboard.control.pf_mpc import PfMpcPlanner
+from offboard.control.plan import LazyStates
 from offboard.control.reference import Reference
 from offboard.model import dynamics, kernel_support
 from offboard.simulate import simulate
@@ -113,7 +114,38 @@ def test_improved_rollouts_are_bit_identical(
         plans.append(pl.plan(x, logw, np.array([0.5, 0.0, 0.0, 0.0]), ref, 0.01, push))
     a, b = plans
     assert _same(a.cost, b.cost) and _same(a.u, b.u) and _same(a.sequence, b.sequence)
+    assert isinstance(b.states, LazyStates)  # computed now, by the full rollout
     assert all(_same(sa, sb) for sa, sb in zip(a.states, b.states, strict=True))
+    assert b.states[0] is x and len(b.states) == CFG.planner.horizon + 1
+
+
+@pytest.mark.parametrize("m", SIZES)
+@pytest.mark.parametrize("mode", ["none", "column", "full"])
+def test_rollout_cost_without_states_equals_the_full_rollouts(m: int, mode: str) -> None:
+    from offboard.model import kernel
+
+    rng = np.random.default_rng(40 + m)
+    n = 7
+    x = _states(rng, m)
+    inputs = np.empty((n, 4, m))
+    inputs[:, 0] = rng.uniform(-0.2, 1.2, (n, m))
+    inputs[:, 1:] = rng.normal(0.0, 0.5, (n, 3, m))
+    noise_mode, noise = {
+        "none": (kernel.NOISE_NONE, kernel.EMPTY_NOISE3),
+        "column": (kernel.NOISE_COLUMN, rng.normal(0.0, 1.0, (1, 6, 1))),
+        "full": (kernel.NOISE_FULL, rng.normal(0.0, 1.0, (n, 6, m))),
+    }[mode]
+    consts = dynamics.Stepper(V, 0.1, "numba").kernel_consts
+    assert consts is not None
+    for target in ((20.0, 0.0, -5.0), (0.0, 0.0, -5.0)):
+        ref = Reference.for_planner(np.zeros(3), np.array(target), CFG.planner)
+        packed = kernel.pack_reference(ref.start_ned_m, ref.target_ned_m, ref.ts_m, ref.direction)
+        full, alone = np.empty(m), np.empty(m)
+        kernel.rollout_into(x, inputs, noise, noise_mode, consts, packed, 0.46,
+                            np.empty((n + 1, 12, m)), full)  # fmt: skip
+        kernel.rollout_cost_into(x, inputs, noise, noise_mode, consts, packed, 0.46,
+                                 np.empty((2, 12, m)), alone)  # fmt: skip
+        assert _same(full, alone)
 
 
 @pytest.mark.parametrize("m", SIZES)
@@ -165,6 +197,7 @@ def test_kernel_never_compiles_after_import() -> None:
         kernel.step_into,
         kernel.distance_into,
         kernel.rollout_into,
+        kernel.rollout_cost_into,
         kernel.exp_into,
         kernel.log_into,
         kernel.np_sum,

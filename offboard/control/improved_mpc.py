@@ -16,13 +16,14 @@ Same particle filter, same model, same cost (eq. 29 against the reference of eq.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from offboard.config import ImprovedParams, PlannerParams
 from offboard.control.cost import PathCost
-from offboard.control.plan import RolloutPlan
+from offboard.control.plan import LazyStates, RolloutPlan
 from offboard.control.policy import Belief, Decision
 from offboard.control.reference import Reference
 from offboard.estimation.disturbance import DisturbanceObserver
@@ -121,9 +122,11 @@ class ImprovedPfMpcPlanner:
         xi: np.ndarray | None,
         push: np.ndarray | None,
         reference: Reference,
-    ) -> tuple[np.ndarray, list[np.ndarray]]:
-        """The loop of ``plan`` in one compiled call: eq. 29 costs (M,) and the states, each
-        (M, 12), of xt (12, M) rolled out under inputs (N_P, 4, M) with xi or push."""
+        particles: np.ndarray,
+    ) -> tuple[np.ndarray, LazyStates]:
+        """The loop of ``plan`` in one compiled call: eq. 29 costs (M,) of xt (12, M) = the
+        particles (M, 12) rolled out under inputs (N_P, 4, M) with xi or push, and their
+        states, each (M, 12), the particles first, computed again when first read."""
         from offboard.model import kernel
 
         n, _, m = inputs.shape
@@ -133,23 +136,25 @@ class ImprovedPfMpcPlanner:
             mode, noise = kernel.NOISE_COLUMN, push[None]
         else:
             mode, noise = kernel.NOISE_NONE, kernel.EMPTY_NOISE3
-        buf = np.empty((n + 1, dynamics.NX, m))
+        noise = np.ascontiguousarray(noise, dtype=float)
         cost = np.empty(m)
-        assert self._step.kernel_consts is not None
-        kernel.rollout_into(
-            xt,
-            inputs,
-            np.ascontiguousarray(noise, dtype=float),
-            mode,
-            self._step.kernel_consts,
-            kernel.pack_reference(
-                reference.start_ned_m, reference.target_ned_m, reference.ts_m, reference.direction
-            ),
-            float(self.params.lam),
-            buf,
-            cost,
+        consts = self._step.kernel_consts
+        assert consts is not None
+        packed = kernel.pack_reference(
+            reference.start_ned_m, reference.target_ned_m, reference.ts_m, reference.direction
         )
-        return cost, list(buf.transpose(0, 2, 1))
+        lam = float(self.params.lam)
+        work = np.empty((2, dynamics.NX, m))
+        kernel.rollout_cost_into(xt, inputs, noise, mode, consts, packed, lam, work, cost)
+
+        def states() -> list[np.ndarray]:
+            buf = np.empty((n + 1, dynamics.NX, m))
+            kernel.rollout_into(xt, inputs, noise, mode, consts, packed, lam, buf, np.empty(m))
+            out = list(buf.transpose(0, 2, 1))
+            out[0] = particles
+            return out
+
+        return cost, LazyStates(states)
 
     def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
         """``plan`` on the belief, its rollouts pushed by the belief's disturbance estimate."""
@@ -214,9 +219,9 @@ class ImprovedPfMpcPlanner:
                 xi += push
 
         xt = np.ascontiguousarray(particles.T)
+        states: Sequence[np.ndarray]
         if self._step.kernel_consts is not None:
-            cost, states = self._rollout_kernel(xt, inputs, xi, push, reference)
-            states[0] = particles
+            cost, states = self._rollout_kernel(xt, inputs, xi, push, reference, particles)
         else:
             path_cost = PathCost(reference, p.lam, xt[:3])
             states = [particles]

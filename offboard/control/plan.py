@@ -8,8 +8,9 @@ predicted positions and inputs.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Protocol, overload, runtime_checkable
 
 import numpy as np
 
@@ -93,20 +94,53 @@ class Plan:
         return np.take_along_axis(self.inputs, slots[:, :, None], axis=1)
 
 
+class LazyStates(Sequence[np.ndarray]):
+    """A plan's states, the list of N_P + 1 arrays (M, 12) that ``compute()`` returns, computed
+    when first read: the compiled improved planner costs its rollouts without storing their
+    states and re-runs the same deterministic rollout (the same bits) only for whoever looks
+    at them (plots, tests); a flight never does."""
+
+    def __init__(self, compute: Callable[[], list[np.ndarray]]) -> None:
+        self._compute: Callable[[], list[np.ndarray]] | None = compute
+        self._states: list[np.ndarray] | None = None
+
+    def _list(self) -> list[np.ndarray]:
+        if self._states is None:
+            assert self._compute is not None
+            self._states = self._compute()
+            self._compute = None  # drop the rollout's inputs
+        return self._states
+
+    @overload
+    def __getitem__(self, i: int) -> np.ndarray: ...
+
+    @overload
+    def __getitem__(self, i: slice) -> Sequence[np.ndarray]: ...
+
+    def __getitem__(self, i: int | slice) -> np.ndarray | Sequence[np.ndarray]:
+        return self._list()[i]
+
+    def __len__(self) -> int:
+        return len(self._list())
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        return iter(self._list())
+
+
 @dataclass(frozen=True)
 class RolloutPlan:
     """The outcome of one step of the improved planner: M rollouts, never resampled.
 
     u (4,): the input to apply now, sequence[0]. sequence (N_P, 4): the weighted average of the
     rollouts' inputs (or the best-weighted rollout's without averaging). cost (M,): eq. 29 per
-    rollout. states: list of N_P + 1 arrays (M, 12): the filter particles, then each step's
-    prediction. inputs (N_P, M, 4): the input rollout m applied at step j.
+    rollout. states: N_P + 1 arrays (M, 12), a list or a ``LazyStates``: the filter particles,
+    then each step's prediction. inputs (N_P, M, 4): the input rollout m applied at step j.
     """
 
     u: np.ndarray
     sequence: np.ndarray
     cost: np.ndarray
-    states: list[np.ndarray]
+    states: Sequence[np.ndarray]
     inputs: np.ndarray
 
     def trajectories(self) -> np.ndarray:

@@ -684,29 +684,14 @@ def distance_into(rows: np.ndarray, R: np.ndarray, out: np.ndarray, scratch: np.
         _copy_f8(out, c0, T, _TD * W, w)
 
 
-@njit(
-    "void(float64[:, ::1], float64[:, :, ::1], float64[:, :, ::1], int64, float64[::1], "
-    "float64[::1], float64, float64[:, :, ::1], float64[::1])",
-    **_OPTS,
-)
-def rollout_into(
-    xt0: np.ndarray,
-    inputs: np.ndarray,
-    noise: np.ndarray,
-    noise_mode: int,
-    K: np.ndarray,
-    R: np.ndarray,
-    lam: float,
-    states: np.ndarray,
-    cost: np.ndarray,
-) -> None:
-    """The improved planner's rollouts: from xt0 (12, M) under inputs (N_P, 4, M) with noise
-    (N_P, 6, M) (NOISE_FULL) or noise[0] (6, 1) every step (NOISE_COLUMN); states (N_P + 1, 12, M)
-    receives xt0 and every step; cost (M,) the eq. 29 cost (PathCost, same order of operations).
-    Step by step, each on tiles of _TW particles with its distance computed on the tile."""
+@njit(inline="always", **_INLINE_OPTS)
+def _rollout(xt0, inputs, noise, noise_mode, K, R, lam, states, cost, keep: bool) -> None:
+    """``rollout_into`` (keep: states (N_P + 1, 12, M) receives every step) or
+    ``rollout_cost_into`` (states (2, 12, M) is a ping-pong work buffer)."""
     n = inputs.shape[0]
     m = xt0.shape[1]
-    states[0] = xt0
+    if keep:
+        states[0] = xt0
     if m == 1:
         W = 1
     else:
@@ -723,9 +708,14 @@ def rollout_into(
             _distance_w(T, R)
         for j in range(w):
             cost[c0 + j] = lam * T[_TD * W + j]
+    fin = xt0
     for k in range(n):
-        cur = states[k]
-        nxt = states[k + 1]
+        if keep:
+            cur = states[k]
+            nxt = states[k + 1]
+        else:
+            cur = xt0 if k == 0 else states[(k - 1) % 2]
+            nxt = states[k % 2]
         u = inputs[k]
         for c0 in range(0, m, W):
             w = min(W, m - c0)
@@ -748,7 +738,7 @@ def rollout_into(
             _store_rows(T, W, _TO, nxt, c0, w)
             for j in range(w):
                 cost[c0 + j] += lam * T[_TD * W + j]
-    fin = states[n]
+        fin = nxt
     wt = 1.0 - lam
     for j in range(m):
         e0 = R[_RR] - fin[0, j]
@@ -759,6 +749,49 @@ def rollout_into(
         else:
             ss = (e0 * e0 + e1 * e1) + e2 * e2
         cost[j] += wt * math.sqrt(ss)
+
+
+_ROLLOUT_SIG = (
+    "void(float64[:, ::1], float64[:, :, ::1], float64[:, :, ::1], int64, float64[::1], "
+    "float64[::1], float64, float64[:, :, ::1], float64[::1])"
+)
+
+
+@njit(_ROLLOUT_SIG, **_OPTS)
+def rollout_into(
+    xt0: np.ndarray,
+    inputs: np.ndarray,
+    noise: np.ndarray,
+    noise_mode: int,
+    K: np.ndarray,
+    R: np.ndarray,
+    lam: float,
+    states: np.ndarray,
+    cost: np.ndarray,
+) -> None:
+    """The improved planner's rollouts: from xt0 (12, M) under inputs (N_P, 4, M) with noise
+    (N_P, 6, M) (NOISE_FULL) or noise[0] (6, 1) every step (NOISE_COLUMN); states (N_P + 1, 12, M)
+    receives xt0 and every step; cost (M,) the eq. 29 cost (PathCost, same order of operations).
+    Step by step, each on tiles of _TW particles with its distance computed on the tile."""
+    _rollout(xt0, inputs, noise, noise_mode, K, R, lam, states, cost, True)
+
+
+@njit(_ROLLOUT_SIG, **_OPTS)
+def rollout_cost_into(
+    xt0: np.ndarray,
+    inputs: np.ndarray,
+    noise: np.ndarray,
+    noise_mode: int,
+    K: np.ndarray,
+    R: np.ndarray,
+    lam: float,
+    work: np.ndarray,
+    cost: np.ndarray,
+) -> None:
+    """``rollout_into``'s cost (M,) alone, the states kept only in work (2, 12, M): the same
+    operations without writing the (N_P + 1, 12, M) states out (at M = 1000 that write is 3.9
+    MB per plan, most of it a round trip to memory)."""
+    _rollout(xt0, inputs, noise, noise_mode, K, R, lam, work, cost, False)
 
 
 @njit(types.void(GENERATOR, types.float64[::1], types.float64[:, :, ::1]), **_OPTS)
