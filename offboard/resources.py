@@ -52,6 +52,11 @@ MAX_MEMORY_GB_CEILING = 1e6
 
 FILTER_FLOATS_PER_PARTICLE = 80
 PLANNER_FLOATS_PER_PARTICLE_STEP = {"paper": 45, "improved": 33, "pid": 0}
+IMPROVED_COMPILED_FLOATS_PER_PARTICLE_STEP = (9, 20)
+"""The improved planner on the compiled backend, without and with improved.process_noise: it
+costs its rollouts without storing their states (12 floats per particle step, allocated only
+when a plan's states are read: ``offboard.control.plan.LazyStates``); measured 7.3-7.9 and
+16.7-19.7 with tracemalloc (M = 200-4000, N_P = 10-40)."""
 SIMULATE_BYTES_PER_STEP = 8 * 48  # the 36 series of SimResult and the summary's copies
 SIMULATE_BYTES_PER_CONTROL_STEP = 32  # one Python float in a list
 SIMULATE_FIXED_BYTES = 2**19
@@ -131,7 +136,16 @@ def controller_bytes(cfg: Config) -> int:
     m = int(cfg.filter.particles)
     n = int(cfg.planner.horizon)
     per_step = PLANNER_FLOATS_PER_PARTICLE_STEP.get(cfg.controller, 45)
+    if cfg.controller == "improved" and _compiled(cfg.backend):
+        per_step = IMPROVED_COMPILED_FLOATS_PER_PARTICLE_STEP[int(cfg.improved.process_noise)]
     return 8 * m * (FILTER_FLOATS_PER_PARTICLE + per_step * (n + 1))
+
+
+def _compiled(backend: str) -> bool:
+    """Whether a controller of ``backend`` runs the compiled kernel here."""
+    from offboard.model.kernel_support import effective_backend
+
+    return effective_backend(backend) == "numba"
 
 
 def simulate_steps(cfg: Config, duration_s: float) -> int:
