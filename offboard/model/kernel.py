@@ -1133,12 +1133,17 @@ def smooth_inputs_pcg64_into(
             nom = nominal[j, i]
             lo_i = lo[i]
             hi_i = hi[i]
-            for p in range(m):
-                e = z[i * m + p] * s
-                if j > 0:
-                    e = eps[i, p] * beta + c * e
-                eps[i, p] = e
-                inputs[j, i, p] = _np_min(_np_max(nom + e, lo_i), hi_i)
+            zi, ei, out = z[i * m : (i + 1) * m], eps[i], inputs[j, i]
+            if j == 0:
+                for p in range(m):
+                    e = zi[p] * s
+                    ei[p] = e
+                    out[p] = _np_min(_np_max(nom + e, lo_i), hi_i)
+            else:
+                for p in range(m):
+                    e = ei[p] * beta + c * (zi[p] * s)
+                    ei[p] = e
+                    out[p] = _np_min(_np_max(nom + e, lo_i), hi_i)
             inputs[j, i, 0] = _np_min(_np_max(nom + 0.0, lo_i), hi_i)  # slot 0: the nominal
     _pcg_end(state, work)
 
