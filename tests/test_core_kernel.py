@@ -16,6 +16,7 @@ from offboard.config import Config, with_overrides
 from offboard.control.cost import PathCost
 from offboard.control.improved_mpc import ImprovedPfMpcPlanner
 from offboard.control.pf_mpc import PfMpcPlanner
+from offboard.control.plan import LazyStates
 from offboard.control.reference import Reference
 from offboard.model import dynamics, kernel_support
 from offboard.simulate import simulate
@@ -113,7 +114,38 @@ def test_improved_rollouts_are_bit_identical(
         plans.append(pl.plan(x, logw, np.array([0.5, 0.0, 0.0, 0.0]), ref, 0.01, push))
     a, b = plans
     assert _same(a.cost, b.cost) and _same(a.u, b.u) and _same(a.sequence, b.sequence)
+    assert isinstance(b.states, LazyStates)  # computed now, by the full rollout
     assert all(_same(sa, sb) for sa, sb in zip(a.states, b.states, strict=True))
+    assert b.states[0] is x and len(b.states) == CFG.planner.horizon + 1
+
+
+@pytest.mark.parametrize("m", SIZES)
+@pytest.mark.parametrize("mode", ["none", "column", "full"])
+def test_rollout_cost_without_states_equals_the_full_rollouts(m: int, mode: str) -> None:
+    from offboard.model import kernel
+
+    rng = np.random.default_rng(40 + m)
+    n = 7
+    x = _states(rng, m)
+    inputs = np.empty((n, 4, m))
+    inputs[:, 0] = rng.uniform(-0.2, 1.2, (n, m))
+    inputs[:, 1:] = rng.normal(0.0, 0.5, (n, 3, m))
+    noise_mode, noise = {
+        "none": (kernel.NOISE_NONE, kernel.EMPTY_NOISE3),
+        "column": (kernel.NOISE_COLUMN, rng.normal(0.0, 1.0, (1, 6, 1))),
+        "full": (kernel.NOISE_FULL, rng.normal(0.0, 1.0, (n, 6, m))),
+    }[mode]
+    consts = dynamics.Stepper(V, 0.1, "numba").kernel_consts
+    assert consts is not None
+    for target in ((20.0, 0.0, -5.0), (0.0, 0.0, -5.0)):
+        ref = Reference.for_planner(np.zeros(3), np.array(target), CFG.planner)
+        packed = kernel.pack_reference(ref.start_ned_m, ref.target_ned_m, ref.ts_m, ref.direction)
+        full, alone = np.empty(m), np.empty(m)
+        kernel.rollout_into(x, inputs, noise, noise_mode, consts, packed, 0.46,
+                            np.empty((n + 1, 12, m)), full)  # fmt: skip
+        kernel.rollout_cost_into(x, inputs, noise, noise_mode, consts, packed, 0.46,
+                                 np.empty((2, 12, m)), alone)  # fmt: skip
+        assert _same(full, alone)
 
 
 @pytest.mark.parametrize("m", SIZES)
@@ -165,12 +197,17 @@ def test_kernel_never_compiles_after_import() -> None:
         kernel.step_into,
         kernel.distance_into,
         kernel.rollout_into,
+        kernel.rollout_cost_into,
         kernel.exp_into,
         kernel.log_into,
         kernel.np_sum,
         kernel.np_dot,
         kernel.normal_scaled_into,
         kernel.smooth_inputs_into,
+        kernel.pcg64_standard_normal_into,
+        kernel.smooth_inputs_pcg64_into,
+        kernel.normal_scaled_pcg64_into,
+        kernel.interp_columns_into,
         update_kernel.weigh_into,
         update_kernel.resample_into,
         pf_mpc_kernel.paper_plan_into,
@@ -222,6 +259,93 @@ def test_kernel_normals_equal_numpys_and_leave_the_same_state() -> None:
     assert _same(ours, theirs) and np.abs(theirs).max() > 3.7
     assert a.bit_generator.state == b.bit_generator.state
     assert a.random() == b.random()
+
+
+def test_inline_pcg64_normals_equal_numpys_and_leave_the_same_state() -> None:
+    """The inline PCG64 + ziggurat: 2.4 M draws in pieces of sizes around its 256-draw blocks
+    (rejections and the tail included), after a 32-bit draw (numpy's buffered half-word is
+    kept), the same numbers and the same state as numpy's own standard_normal."""
+    from offboard.model import kernel
+
+    a, b = np.random.default_rng(22), np.random.default_rng(22)
+    a.integers(0, 2**31, dtype=np.uint32)
+    b.integers(0, 2**31, dtype=np.uint32)
+    stream = kernel.Pcg64Stream.for_generator(a)
+    assert stream is not None
+    for n in (0, 1, 255, 256, 257, 511, 1000, 4097, 2_400_000):
+        ours = np.empty(n)
+        kernel.pcg64_standard_normal_into(stream.begin(), stream.jump, ours)
+        stream.end()
+        theirs = b.standard_normal(n)
+        assert _same(ours, theirs)
+        assert a.bit_generator.state == b.bit_generator.state
+    assert np.abs(theirs).max() > 3.7  # the ziggurat's tail
+    assert a.integers(0, 2**31, dtype=np.uint32) == b.integers(0, 2**31, dtype=np.uint32)
+    assert a.random() == b.random()
+
+
+def test_inline_pcg64_is_used_only_on_pcg64() -> None:
+    from offboard.model import kernel
+
+    assert kernel.pcg64_self_check()
+    for bg in (np.random.MT19937(1), np.random.Philox(1), np.random.SFC64(1)):
+        assert kernel.Pcg64Stream.for_generator(np.random.Generator(bg)) is None
+
+
+@pytest.mark.parametrize("m", SIZES)
+def test_inline_pcg64_smoothing_equals_the_generator_kernels(m: int) -> None:
+    """smooth_inputs_pcg64_into / normal_scaled_pcg64_into against smooth_inputs_into /
+    normal_scaled_into on numba's Generator: the same inputs, xi and state after."""
+    from offboard.model import kernel
+
+    a, b = np.random.default_rng(23 + m), np.random.default_rng(23 + m)
+    n = CFG.planner.horizon
+    lo, hi = (np.ascontiguousarray(v, dtype=float) for v in V.input_limits)
+    std = np.array([0.2, 1.5, 1.5, 0.8])  # wide: many inputs clipped at both limits
+    nominal = np.ascontiguousarray(np.tile([V.hover_thrust, 0.3, -0.2, 0.0], (n, 1)))
+    xi_std = np.array([0.5, 0.5, 0.5, 2.0, 2.0, 2.0])
+    for beta in (0.0, 0.8, 1.0):
+        ours, theirs = np.empty((n, 4, m)), np.empty((n, 4, m))
+        xo, xt = np.empty((n, 6, m)), np.empty((n, 6, m))
+        stream = kernel.Pcg64Stream.for_generator(a)
+        assert stream is not None
+        state = stream.begin()
+        kernel.smooth_inputs_pcg64_into(state, stream.jump, std, beta, nominal, lo, hi, ours)
+        kernel.normal_scaled_pcg64_into(state, stream.jump, xi_std, xo)
+        stream.end()
+        kernel.smooth_inputs_into(b, std, beta, nominal, lo, hi, theirs)
+        kernel.normal_scaled_into(b, xi_std, xt)
+        assert _same(ours, theirs) and _same(xo, xt)
+        assert a.bit_generator.state == b.bit_generator.state
+
+
+def test_interp_columns_follow_numpys_interp() -> None:
+    """The warm start's resampling of the plan (four np.interp calls) in one compiled call:
+    shifted horizons, nodes hit exactly, both ends, NaN and infinite values and times."""
+    from offboard.model import kernel
+
+    rng = np.random.default_rng(31)
+    step = 0.1 * np.arange(40)
+    for trial in range(300):
+        t_old = rng.uniform(-5.0, 50.0) + step
+        shift = rng.choice([0.0, 0.01, 0.1, 0.35, -0.2, 4.0, 10.0, rng.uniform(-1.0, 1.0)])
+        t_new = t_old + shift
+        fp = rng.normal(0.0, 1.0, (40, 4)) * 10.0 ** rng.uniform(-3, 3, 4)
+        if trial % 5 == 0:
+            fp[rng.integers(0, 40, 3), rng.integers(0, 4, 3)] = rng.choice(
+                [np.nan, np.inf, -np.inf]
+            )
+        if trial % 7 == 0:
+            t_new[rng.integers(0, 40)] = np.nan
+        out = np.empty((40, 4))
+        assert kernel.interp_columns_into(t_new, t_old, fp, out)
+        want = np.stack([np.interp(t_new, t_old, fp[:, c]) for c in range(4)], axis=1)
+        assert _same(out, want)
+    out = np.full((3, 4), 7.0)
+    flat = np.array([0.0, 1.0, 1.0])  # not strictly increasing: numpy's search decides there
+    assert not kernel.interp_columns_into(flat, flat, np.zeros((3, 4)), out)
+    assert not kernel.interp_columns_into(flat[:1], flat[:1], np.zeros((1, 4)), out)
+    assert np.all(out == 7.0)
 
 
 @pytest.mark.parametrize("m", SIZES)

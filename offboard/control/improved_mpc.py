@@ -16,13 +16,14 @@ Same particle filter, same model, same cost (eq. 29 against the reference of eq.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from offboard.config import ImprovedParams, PlannerParams
 from offboard.control.cost import PathCost
-from offboard.control.plan import RolloutPlan
+from offboard.control.plan import LazyStates, RolloutPlan
 from offboard.control.policy import Belief, Decision
 from offboard.control.reference import Reference
 from offboard.estimation.disturbance import DisturbanceObserver
@@ -52,6 +53,11 @@ class ImprovedPfMpcPlanner:
         self.backend = backend
         # The rollouts' sin/cos (dynamics.TRIGS): "poly" is the one the kernel vectorizes.
         self._step = dynamics.Stepper(vehicle, self.step_s, backend, improved.rollout_trig)
+        self._pcg64 = None  # the kernel's inline PCG64 on rng, where it reproduces numpy's
+        if self._step.kernel_consts is not None:
+            from offboard.model import kernel
+
+            self._pcg64 = kernel.Pcg64Stream.for_generator(rng)
         self._std = np.asarray(improved.noise_std, dtype=float)
         # xi is specified per dt_s; averaged over a longer step its std shrinks by sqrt(dt/step).
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float) * min(1.0, dt_s / self.step_s))
@@ -72,6 +78,11 @@ class ImprovedPfMpcPlanner:
         t_old = self.nominal_t_s + self._horizon_s
         t_new = t_s + self._horizon_s
         out = np.empty_like(self.nominal)
+        if self._step.kernel_consts is not None:  # np.interp of the four columns in one call
+            from offboard.model import kernel
+
+            if kernel.interp_columns_into(t_new, t_old, np.ascontiguousarray(self.nominal), out):
+                return out
         for i in range(4):
             out[:, i] = np.interp(t_new, t_old, self.nominal[:, i])
         return out
@@ -84,18 +95,23 @@ class ImprovedPfMpcPlanner:
         from offboard.model import kernel
 
         inputs = np.empty((n, 4, m))
+        beta = float(self.improved.noise_smoothing)
+        nominal = np.ascontiguousarray(nominal, dtype=float)
+        xi = np.empty((n, 6, m)) if self._use_xi else None
+        stream = self._pcg64
+        if stream is not None:  # the same draws from the inline PCG64 (kernel.Pcg64Stream)
+            state = stream.begin()
+            kernel.smooth_inputs_pcg64_into(
+                state, stream.jump, self._std, beta, nominal, self._lo_vec, self._hi_vec, inputs
+            )
+            if xi is not None:
+                kernel.normal_scaled_pcg64_into(state, stream.jump, self._xi_std, xi)
+            stream.end()
+            return inputs, xi
         kernel.smooth_inputs_into(
-            self.rng,
-            self._std,
-            float(self.improved.noise_smoothing),
-            np.ascontiguousarray(nominal, dtype=float),
-            self._lo_vec,
-            self._hi_vec,
-            inputs,
+            self.rng, self._std, beta, nominal, self._lo_vec, self._hi_vec, inputs
         )
-        xi = None
-        if self._use_xi:
-            xi = np.empty((n, 6, m))
+        if xi is not None:
             kernel.normal_scaled_into(self.rng, self._xi_std, xi)
         return inputs, xi
 
@@ -106,9 +122,11 @@ class ImprovedPfMpcPlanner:
         xi: np.ndarray | None,
         push: np.ndarray | None,
         reference: Reference,
-    ) -> tuple[np.ndarray, list[np.ndarray]]:
-        """The loop of ``plan`` in one compiled call: eq. 29 costs (M,) and the states, each
-        (M, 12), of xt (12, M) rolled out under inputs (N_P, 4, M) with xi or push."""
+        particles: np.ndarray,
+    ) -> tuple[np.ndarray, LazyStates]:
+        """The loop of ``plan`` in one compiled call: eq. 29 costs (M,) of xt (12, M) = the
+        particles (M, 12) rolled out under inputs (N_P, 4, M) with xi or push, and their
+        states, each (M, 12), the particles first, computed again when first read."""
         from offboard.model import kernel
 
         n, _, m = inputs.shape
@@ -118,23 +136,25 @@ class ImprovedPfMpcPlanner:
             mode, noise = kernel.NOISE_COLUMN, push[None]
         else:
             mode, noise = kernel.NOISE_NONE, kernel.EMPTY_NOISE3
-        buf = np.empty((n + 1, dynamics.NX, m))
+        noise = np.ascontiguousarray(noise, dtype=float)
         cost = np.empty(m)
-        assert self._step.kernel_consts is not None
-        kernel.rollout_into(
-            xt,
-            inputs,
-            np.ascontiguousarray(noise, dtype=float),
-            mode,
-            self._step.kernel_consts,
-            kernel.pack_reference(
-                reference.start_ned_m, reference.target_ned_m, reference.ts_m, reference.direction
-            ),
-            float(self.params.lam),
-            buf,
-            cost,
+        consts = self._step.kernel_consts
+        assert consts is not None
+        packed = kernel.pack_reference(
+            reference.start_ned_m, reference.target_ned_m, reference.ts_m, reference.direction
         )
-        return cost, list(buf.transpose(0, 2, 1))
+        lam = float(self.params.lam)
+        work = np.empty((2, dynamics.NX, m))
+        kernel.rollout_cost_into(xt, inputs, noise, mode, consts, packed, lam, work, cost)
+
+        def states() -> list[np.ndarray]:
+            buf = np.empty((n + 1, dynamics.NX, m))
+            kernel.rollout_into(xt, inputs, noise, mode, consts, packed, lam, buf, np.empty(m))
+            out = list(buf.transpose(0, 2, 1))
+            out[0] = particles
+            return out
+
+        return cost, LazyStates(states)
 
     def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
         """``plan`` on the belief, its rollouts pushed by the belief's disturbance estimate."""
@@ -199,9 +219,9 @@ class ImprovedPfMpcPlanner:
                 xi += push
 
         xt = np.ascontiguousarray(particles.T)
+        states: Sequence[np.ndarray]
         if self._step.kernel_consts is not None:
-            cost, states = self._rollout_kernel(xt, inputs, xi, push, reference)
-            states[0] = particles
+            cost, states = self._rollout_kernel(xt, inputs, xi, push, reference, particles)
         else:
             path_cost = PathCost(reference, p.lam, xt[:3])
             states = [particles]
