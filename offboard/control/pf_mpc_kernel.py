@@ -5,11 +5,8 @@ bit-identical to its numpy lines: the model step and eq. 28 distance of
 OpenBLAS's ddot, and the resampling of ``offboard.estimation.update_kernel`` drawing from the
 planner's own Generator in the same order.
 
-numba's cache is keyed on this file alone: after editing ``offboard/model/kernel.py`` or
-``offboard/estimation/update_kernel.py``, clear ``__pycache__`` (or touch this file) so the
-cached loop is rebuilt with them. (Last rebuilt for issue 13's vectorized step: ``step_into``
-and ``distance_into`` on tiles of particles; ``step_into`` reads its sin/cos from the constants
-vector, K[_TRIG]; the paper planner's is libm's.)
+The cache follows every kernel module's source (``kernel_support.keyed_cache_dir``): editing
+``offboard/model/kernel.py`` or ``offboard/estimation/update_kernel.py`` rebuilds this loop too.
 """
 
 from __future__ import annotations

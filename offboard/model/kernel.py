@@ -52,6 +52,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from numba.np.random import _constants as _zig
 
+from offboard.model.kernel_support import keyed_cache_dir
 from offboard.model.rotations import (
     PITCH_LIMIT_RAD,
     SINCOS_C,
@@ -62,6 +63,9 @@ from offboard.model.rotations import (
     SINCOS_SHIFT,
     SINCOS_TWO_OVER_PI,
 )
+
+# Before the first @njit: every kernel module's cache is keyed on all their sources.
+numba.config.CACHE_DIR = keyed_cache_dir(numba.config.CACHE_DIR)  # type: ignore[attr-defined]
 
 _SVML_SYMBOLS = ("__svml_exp8_ha", "__svml_log8_ha")
 

@@ -12,8 +12,10 @@ without importing numba or the kernel.
 from __future__ import annotations
 
 import ctypes
+import hashlib
 import importlib.util
 from functools import cache
+from pathlib import Path
 
 from offboard.platform_info import blas_core, simd_features
 
@@ -42,6 +44,26 @@ def unsupported_reason() -> str | None:
     if not (core.startswith(version) and core.endswith(name)):
         return f"numpy's BLAS is {core}; the kernel writes out {version} {name}'s sum order"
     return None
+
+
+KERNEL_SOURCES_GLOB = "**/*kernel*.py"
+"""The modules whose compiled functions call one another (offboard/**/)."""
+
+
+def keyed_cache_dir(user_dir: str | None, package: Path | None = None) -> str:
+    """numba's cache directory for the kernels: a folder named after a hash of every kernel
+    module's source, under user_dir (NUMBA_CACHE_DIR) or the package's ``__pycache__``.
+
+    numba keys a cached function on its own file only, so a function in update_kernel.py that
+    inlines kernel.step_into would otherwise load its old machine code after kernel.py changed.
+    """
+    package = package or Path(__file__).resolve().parent.parent
+    digest = hashlib.sha256()
+    for path in sorted(package.glob(KERNEL_SOURCES_GLOB)):
+        digest.update(path.relative_to(package).as_posix().encode())
+        digest.update(path.read_bytes())
+    base = Path(user_dir) if user_dir else package / "__pycache__"
+    return str(base / f"numba-{digest.hexdigest()[:16]}")
 
 
 def effective_backend(requested: str) -> str:
