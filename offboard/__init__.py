@@ -4,4 +4,4 @@ The numerical core (``offboard.model``, ``offboard.estimation``, ``offboard.cont
 ``offboard.controller``) is pure numpy: no sockets, no pymavlink, no wall clock.
 """
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"

@@ -118,9 +118,10 @@ class ImprovedParams:
     disturbance_max_m_s2: float = 8.0
     warm_start: bool = True  # perturb the previous plan shifted in time (off: hover)
     averaging: bool = True  # MPPI average of the sequences (off: the lowest-cost sequence)
-    # sin/cos of the rollouts' model step (offboard.model.dynamics.TRIGS): "libm" (np.sin, as
-    # every recorded flight), or "poly", within 1 ulp of libm's, which the kernel vectorizes.
-    rollout_trig: str = "libm"
+    # sin/cos of the rollouts' model step (offboard.model.dynamics.TRIGS): "poly", within 1 ulp
+    # of libm's, which the kernel vectorizes, or "libm" (np.sin; what flights recorded before
+    # offboard 0.2.0 ran: DEFAULT_CHANGES).
+    rollout_trig: str = "poly"
 
 
 @dataclass(frozen=True)
@@ -388,6 +389,36 @@ def config_from_dict(data: dict[str, Any], base: Config | None = None) -> Config
     if isinstance(vehicle, dict) and "hover_thrust" in vehicle:
         data = {**data, "vehicle": _hover_to_thrust_coeff(vehicle, base.vehicle)}
     return _build(Config, data, base, "")
+
+
+DEFAULT_CHANGES: tuple[tuple[str, str, Any], ...] = (("0.2.0", "improved.rollout_trig", "libm"),)
+"""(version, key, old value): from that version of offboard on, the key's default is today's;
+a flight recorded by an older version ran the old value."""
+
+
+def _version_tuple(version: str) -> tuple[int, ...] | None:
+    parts = version.split(".")
+    return tuple(int(p) for p in parts) if all(p.isdigit() for p in parts) else None
+
+
+def config_from_record(data: dict[str, Any], version: str | None = None) -> Config:
+    """config_from_dict for the configuration a flight recorded (run.json, or ``{}`` for a log
+    with only its banner) by offboard ``version`` (None: unknown): a key the record lacks takes
+    the value it had when the flight flew, the old value of DEFAULT_CHANGES where the version
+    predates the change or is unknown, so a replay runs what flew."""
+    if not isinstance(data, dict):
+        return config_from_dict(data)
+    recorded = _version_tuple(version) if version is not None else None
+    data = dict(data)
+    for since, dotted, old in DEFAULT_CHANGES:
+        changed = _version_tuple(since)
+        if recorded is not None and changed is not None and recorded >= changed:
+            continue
+        section, key = dotted.split(".")
+        table = data.get(section, {})
+        if isinstance(table, dict) and key not in table:
+            data[section] = {**table, key: old}
+    return config_from_dict(data)
 
 
 def gives_hover_thrust(data: dict[str, Any]) -> bool:

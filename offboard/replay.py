@@ -37,10 +37,11 @@ from offboard import resources
 from offboard.config import (
     Config,
     ConfigError,
+    config_from_record,
     load_config,
     with_overrides,
 )
-from offboard.flight.provenance import RunRecord, RunRecordError, parse_banner
+from offboard.flight.provenance import RunRecord, RunRecordError, banner_version, parse_banner
 from offboard.flight.step import step_on_wire
 from offboard.interfaces import Command, Observation
 from offboard.link import convert, tlog_scan
@@ -294,9 +295,10 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
             unusable = " ".join(str(exc).split())
             run = None
     parsed = parse_banner(banner) if run is None and banner is not None else None
-    if parsed is not None:
+    if parsed is not None and banner is not None:
         seed, target = parsed
         origin = "banner"
+        cfg = config_from_record({}, banner_version(banner))  # the defaults of its version
     if unusable is not None:
         rest = (
             "seed and target from its banner"

@@ -6,7 +6,14 @@ from pathlib import Path
 
 import pytest
 
-from offboard.config import Config, ConfigError, config_from_dict, load_config, to_toml
+from offboard.config import (
+    Config,
+    ConfigError,
+    config_from_dict,
+    config_from_record,
+    load_config,
+    to_toml,
+)
 
 
 def test_defaults_are_the_papers_values() -> None:
@@ -51,3 +58,19 @@ def test_toml_round_trip(tmp_path: Path) -> None:
 def test_bad_config_names_the_key(data: dict, needle: str) -> None:
     with pytest.raises(ConfigError, match=needle.replace(".", r"\.")):
         config_from_dict(data)
+
+
+def test_a_recorded_configuration_replays_with_the_defaults_it_flew_with():
+    # improved.rollout_trig became "poly" in 0.2.0: a run.json of 0.1.0 (or of unknown version)
+    # that lacks the key flew "libm"; one of 0.2.0 lacking it, today's default; a key the record
+    # names is kept whatever the version
+    assert Config().improved.rollout_trig == "poly"
+    assert config_from_record({}, "0.1.0").improved.rollout_trig == "libm"
+    assert config_from_record({"improved": {"step_s": 0.05}}, None).improved.rollout_trig == "libm"
+    assert config_from_record({}, "0.2.0").improved.rollout_trig == "poly"
+    assert config_from_record({}, "0.10.1").improved.rollout_trig == "poly"
+    assert config_from_record({}, "garbage").improved.rollout_trig == "libm"
+    kept = {"improved": {"rollout_trig": "poly"}}
+    assert config_from_record(kept, "0.1.0").improved.rollout_trig == "poly"
+    with pytest.raises(ConfigError, match="improved"):  # a malformed record is still refused
+        config_from_record({"improved": 3}, "0.1.0")

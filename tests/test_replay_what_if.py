@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from offboard.cli import main
-from offboard.config import Config, load_config, with_overrides
+from offboard.config import Config, config_from_record, load_config, with_overrides
 from offboard.replay_compare import (
     CHANNELS,
     RecordedSetup,
@@ -128,7 +128,10 @@ def test_setup_changes_name_each_difference():
     banner = RecordedSetup(None, 2, (20.0, 0.0, -5.0), "banner")
     assert setup_changes(banner, other, 2, (20.0, 0.0, -5.0)) == []
     assert setup_changes(RecordedSetup(None, None, None, "none"), other, 9, (0, 0, 0)) == []
-    assert config_changes(cfg, load_config(FIXTURES / "improved" / "config.toml")) == []
+    # the fixture's file is the defaults of the offboard it flew with (0.1.0), not of today's
+    flown = load_config(FIXTURES / "improved" / "config.toml")
+    assert config_changes(config_from_record({}, "0.1.0"), flown) == []
+    assert config_changes(cfg, flown) == ["improved.rollout_trig 'poly' -> 'libm'"]
 
 
 def test_a_changed_recorded_command_with_the_recorded_setup_is_still_a_mismatch(tmp_path, capsys):

@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Any
 
 from offboard import __version__
-from offboard.config import Config, ConfigError, config_from_dict, config_to_dict
+from offboard.config import Config, ConfigError, config_from_record, config_to_dict
 from offboard.platform_info import fingerprint
 
 Vec3 = tuple[float, float, float]
@@ -26,7 +26,9 @@ PROGRAM = "offboard fly"
 RUN_JSON = "run.json"
 UNUSABLE = "_unusable"
 """The key find_run_json puts the reason under when a run.json is there but cannot be read."""
-_BANNER = re.compile(r"^offboard \S+ seed=(-?\d+) target=([-+0-9.eE]+),([-+0-9.eE]+),([-+0-9.eE]+)")
+_BANNER = re.compile(
+    r"^offboard (\S+) seed=(-?\d+) target=([-+0-9.eE]+),([-+0-9.eE]+),([-+0-9.eE]+)"
+)
 
 
 class RunRecordError(ValueError):
@@ -46,10 +48,16 @@ def parse_banner(text: str) -> tuple[int, Vec3] | None:
     if m is None:
         return None
     try:
-        n, e, d = (float(x) for x in m.group(2, 3, 4))
+        n, e, d = (float(x) for x in m.group(3, 4, 5))
     except ValueError:
         return None
-    return int(m.group(1)), (n, e, d)
+    return int(m.group(2)), (n, e, d)
+
+
+def banner_version(text: str) -> str | None:
+    """The offboard version a banner names, or None when ``text`` is not one."""
+    m = _BANNER.match(text)
+    return m.group(1) if m is not None else None
 
 
 @dataclass(frozen=True)
@@ -118,7 +126,8 @@ class RunRecord:
         if not isinstance(raw_cfg, dict):
             raise RunRecordError(f"config must be a table, got {_short(raw_cfg)}")
         try:
-            cfg = config_from_dict(raw_cfg)
+            version = run.get("version")
+            cfg = config_from_record(raw_cfg, version if isinstance(version, str) else None)
         except ConfigError as exc:
             raise RunRecordError(str(exc)) from None
         if "seed" not in run:
