@@ -189,7 +189,7 @@ def test_paper_simulate_commands_hash_identically() -> None:
 def test_kernel_never_compiles_after_import() -> None:
     from offboard.control import pf_mpc_kernel
     from offboard.estimation import update_kernel
-    from offboard.model import kernel
+    from offboard.model import kernel, pcg64_kernel
 
     _command_hash("improved", "numba", 0.3)
     _command_hash("paper", "numba", 0.3)
@@ -204,9 +204,9 @@ def test_kernel_never_compiles_after_import() -> None:
         kernel.np_dot,
         kernel.normal_scaled_into,
         kernel.smooth_inputs_into,
-        kernel.pcg64_standard_normal_into,
-        kernel.smooth_inputs_pcg64_into,
-        kernel.normal_scaled_pcg64_into,
+        pcg64_kernel.pcg64_standard_normal_into,
+        pcg64_kernel.smooth_inputs_pcg64_into,
+        pcg64_kernel.normal_scaled_pcg64_into,
         kernel.interp_columns_into,
         update_kernel.weigh_into,
         update_kernel.resample_into,
@@ -265,16 +265,16 @@ def test_inline_pcg64_normals_equal_numpys_and_leave_the_same_state() -> None:
     """The inline PCG64 + ziggurat: 2.4 M draws in pieces of sizes around its 256-draw blocks
     (rejections and the tail included), after a 32-bit draw (numpy's buffered half-word is
     kept), the same numbers and the same state as numpy's own standard_normal."""
-    from offboard.model import kernel
+    from offboard.model import pcg64_kernel
 
     a, b = np.random.default_rng(22), np.random.default_rng(22)
     a.integers(0, 2**31, dtype=np.uint32)
     b.integers(0, 2**31, dtype=np.uint32)
-    stream = kernel.Pcg64Stream.for_generator(a)
+    stream = pcg64_kernel.Pcg64Stream.for_generator(a)
     assert stream is not None
     for n in (0, 1, 255, 256, 257, 511, 1000, 4097, 2_400_000):
         ours = np.empty(n)
-        kernel.pcg64_standard_normal_into(stream.begin(), stream.jump, ours)
+        pcg64_kernel.pcg64_standard_normal_into(stream.begin(), stream.jump, ours)
         stream.end()
         theirs = b.standard_normal(n)
         assert _same(ours, theirs)
@@ -285,18 +285,18 @@ def test_inline_pcg64_normals_equal_numpys_and_leave_the_same_state() -> None:
 
 
 def test_inline_pcg64_is_used_only_on_pcg64() -> None:
-    from offboard.model import kernel
+    from offboard.model import pcg64_kernel
 
-    assert kernel.pcg64_self_check()
+    assert pcg64_kernel.pcg64_self_check()
     for bg in (np.random.MT19937(1), np.random.Philox(1), np.random.SFC64(1)):
-        assert kernel.Pcg64Stream.for_generator(np.random.Generator(bg)) is None
+        assert pcg64_kernel.Pcg64Stream.for_generator(np.random.Generator(bg)) is None
 
 
 @pytest.mark.parametrize("m", SIZES)
 def test_inline_pcg64_smoothing_equals_the_generator_kernels(m: int) -> None:
     """smooth_inputs_pcg64_into / normal_scaled_pcg64_into against smooth_inputs_into /
     normal_scaled_into on numba's Generator: the same inputs, xi and state after."""
-    from offboard.model import kernel
+    from offboard.model import kernel, pcg64_kernel
 
     a, b = np.random.default_rng(23 + m), np.random.default_rng(23 + m)
     n = CFG.planner.horizon
@@ -307,11 +307,11 @@ def test_inline_pcg64_smoothing_equals_the_generator_kernels(m: int) -> None:
     for beta in (0.0, 0.8, 1.0):
         ours, theirs = np.empty((n, 4, m)), np.empty((n, 4, m))
         xo, xt = np.empty((n, 6, m)), np.empty((n, 6, m))
-        stream = kernel.Pcg64Stream.for_generator(a)
+        stream = pcg64_kernel.Pcg64Stream.for_generator(a)
         assert stream is not None
         state = stream.begin()
-        kernel.smooth_inputs_pcg64_into(state, stream.jump, std, beta, nominal, lo, hi, ours)
-        kernel.normal_scaled_pcg64_into(state, stream.jump, xi_std, xo)
+        pcg64_kernel.smooth_inputs_pcg64_into(state, stream.jump, std, beta, nominal, lo, hi, ours)
+        pcg64_kernel.normal_scaled_pcg64_into(state, stream.jump, xi_std, xo)
         stream.end()
         kernel.smooth_inputs_into(b, std, beta, nominal, lo, hi, theirs)
         kernel.normal_scaled_into(b, xi_std, xt)

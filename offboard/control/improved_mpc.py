@@ -55,9 +55,9 @@ class ImprovedPfMpcPlanner:
         self._step = dynamics.Stepper(vehicle, self.step_s, backend, improved.rollout_trig)
         self._pcg64 = None  # the kernel's inline PCG64 on rng, where it reproduces numpy's
         if self._step.kernel_consts is not None:
-            from offboard.model import kernel
+            from offboard.model import pcg64_kernel
 
-            self._pcg64 = kernel.Pcg64Stream.for_generator(rng)
+            self._pcg64 = pcg64_kernel.Pcg64Stream.for_generator(rng)
         self._std = np.asarray(improved.noise_std, dtype=float)
         # xi is specified per dt_s; averaged over a longer step its std shrinks by sqrt(dt/step).
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float) * min(1.0, dt_s / self.step_s))
@@ -92,20 +92,20 @@ class ImprovedPfMpcPlanner:
     ) -> tuple[np.ndarray, np.ndarray | None]:
         """The sampled inputs (N_P, 4, M) and xi (N_P, 6, M) or None of ``plan``, drawn and
         smoothed by the compiled kernel (bit-identical to the numpy lines, same draw order)."""
-        from offboard.model import kernel
+        from offboard.model import kernel, pcg64_kernel
 
         inputs = np.empty((n, 4, m))
         beta = float(self.improved.noise_smoothing)
         nominal = np.ascontiguousarray(nominal, dtype=float)
         xi = np.empty((n, 6, m)) if self._use_xi else None
         stream = self._pcg64
-        if stream is not None:  # the same draws from the inline PCG64 (kernel.Pcg64Stream)
+        if stream is not None:  # the same draws from the inline PCG64 (pcg64_kernel.Pcg64Stream)
             state = stream.begin()
-            kernel.smooth_inputs_pcg64_into(
+            pcg64_kernel.smooth_inputs_pcg64_into(
                 state, stream.jump, self._std, beta, nominal, self._lo_vec, self._hi_vec, inputs
             )
             if xi is not None:
-                kernel.normal_scaled_pcg64_into(state, stream.jump, self._xi_std, xi)
+                pcg64_kernel.normal_scaled_pcg64_into(state, stream.jump, self._xi_std, xi)
             stream.end()
             return inputs, xi
         kernel.smooth_inputs_into(
