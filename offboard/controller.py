@@ -133,7 +133,6 @@ class OffboardController:
         commands act delay_s after their sample's time (0: the last command since t_last)."""
         pf = self.filter
         dist = self.disturbance
-        v_prior = None
         if t_last is None:
             pf.initialize(obs)
         elif obs.t_s - t_last > self.cfg.filter.max_gap_s:
@@ -143,23 +142,18 @@ class OffboardController:
                 dist.reset()
         else:
             push = None if dist is None else dist.accel_ned_m_s2
+            elapsed = obs.t_s - t_last
             if self.held:
-                pf.predict(self._hover, obs.t_s - t_last, None)
+                segments, push = [(self._hover, elapsed)], None
             elif delay_s <= 0.0:
-                pf.predict(self.u_prev, obs.t_s - t_last, push)
+                segments = [(self.u_prev, elapsed)]
             else:
-                for u, h in self.history.segments(t_last, obs.t_s, delay_s):
-                    pf.predict(u, h, push)
-            reinits = pf.reinit_count
-            if dist is not None:
-                v_prior = pf.estimate()[3:6]
-            pf.update(obs)
-            if pf.reinit_count != reinits:
-                v_prior = None
-        mean = pf.estimate()
-        if dist is not None and v_prior is not None:
-            dist.update(v_prior, mean[3:6])
-        return Belief(pf.particles, pf.logw, mean, self.u_prev, self.disturbance_estimate)
+                segments = self.history.segments(t_last, obs.t_s, delay_s)
+            v_prior, mean = pf.advance(segments, obs, push, want_prior=dist is not None)
+            if dist is not None and v_prior is not None:
+                dist.update(v_prior, mean[3:6])
+            return Belief(pf.particles, pf.logw, mean, self.u_prev, self.disturbance_estimate)
+        return Belief(pf.particles, pf.logw, pf.estimate(), self.u_prev, self.disturbance_estimate)
 
     def _held_check(self, obs: Observation, belief: Belief) -> Belief:
         """Enter or leave the held state from the reported velocity (class docstring); on entry

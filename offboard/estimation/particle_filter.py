@@ -8,6 +8,7 @@ for the remainder), so irregular and sparse telemetry is handled.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -45,10 +46,27 @@ class ParticleFilter:
         self._has_process_noise = bool(np.any(self._process_std > 0))
         self._ones = np.ones(dynamics.NX)
         self._resample = resampler(params.resampling)
+        self._dt_consts: np.ndarray | None = None  # (1, N_CONSTS): one model step of dt_s
         if backend == "numba":
             # Compiled (or loaded from numba's cache) now, when the controller is built, never
             # at the first update in flight.
             from offboard.estimation import update_kernel  # noqa: F401
+
+            consts = self._stepper(self.dt_s).kernel_consts
+            assert consts is not None
+            self._dt_consts = consts[None, :]
+        inv_var = 1.0 / np.concatenate([params.position_var, params.attitude_var, params.rate_var])
+        vel_inv_var = (
+            np.full(3, 1.0 / params.velocity_std_m_s**2)
+            if params.velocity_std_m_s > 0
+            else np.ones(3)
+        )
+        # 1 / the variances of the observation vector (12,), without and with the velocity term.
+        self._inv_var = (
+            np.concatenate([inv_var, np.ones(3)]),
+            np.concatenate([inv_var, vel_inv_var]),
+        )
+        self._has: dict[tuple[bool, bool, bool], np.ndarray] = {}
         self.particles = np.zeros((self.m, dynamics.NX))
         self.logw = np.full(self.m, -math.log(self.m))
         self.t_s: float | None = None
@@ -179,6 +197,130 @@ class ParticleFilter:
             self._resample_regularized(w)
         return self.ess
 
+    def advance(
+        self,
+        segments: Sequence[tuple[np.ndarray, float]],
+        obs: Observation,
+        accel_ned_m_s2: np.ndarray | None = None,
+        want_prior: bool = False,
+    ) -> tuple[np.ndarray | None, np.ndarray]:
+        """One filter step of an initialized filter: ``predict`` over each (input (4,),
+        duration s) of segments with accel_ned_m_s2, then ``update`` with obs. Returns the
+        weighted-mean velocity (3,) m/s NED before the update (when want_prior, and None when
+        the update re-initialized the cloud) and ``estimate()`` (12,) after it.
+
+        The numpy backend makes exactly those calls (the reference); the numba backend makes
+        one compiled call for the predict and the weighing (``update_kernel.predict_weigh_into``)
+        and, when it resamples, one for the draws: the same numbers, bit for bit."""
+        if self.backend == "numba":
+            return self._advance_kernel(segments, obs, accel_ned_m_s2, want_prior)
+        for u, h in segments:
+            self.predict(u, h, accel_ned_m_s2)
+        v_prior = self.estimate()[dynamics.VEL] if want_prior else None
+        reinits = self.reinit_count
+        self.update(obs)
+        if self.reinit_count != reinits:
+            v_prior = None
+        return v_prior, self.estimate()
+
+    def _advance_kernel(
+        self,
+        segments: Sequence[tuple[np.ndarray, float]],
+        obs: Observation,
+        accel_ned_m_s2: np.ndarray | None,
+        want_prior: bool,
+    ) -> tuple[np.ndarray | None, np.ndarray]:
+        """``advance`` on the numba backend (see there)."""
+        from offboard.estimation import update_kernel
+
+        m = self.m
+        consts, inputs = self._model_steps(segments)
+        vel = self._velocity_measured(obs)
+        key = (obs.euler_rad is not None, obs.rates_frd_rad_s is not None, vel is not None)
+        has = self._has.get(key)
+        if has is None:
+            has = self._has[key] = np.array(key, np.int64)
+        y = np.zeros(12)
+        y[:3] = obs.pos_ned_m
+        if key[0]:
+            y[3:6] = obs.euler_rad
+        if key[1]:
+            y[6:9] = obs.rates_frd_rad_s
+        if vel is not None:
+            y[9:12] = vel
+        pushed = accel_ned_m_s2 is not None
+        accel = np.ascontiguousarray(accel_ned_m_s2, dtype=float) if pushed else self._ones[:3]
+        xt = np.ascontiguousarray(self.particles.T)
+        out = np.empty((dynamics.NX, m))
+        new_logw = np.empty(m)
+        w = np.empty(m)
+        w_prior = np.empty(m)
+        w_post = np.empty(m)
+        n_eff = update_kernel.predict_weigh_into(
+            self.rng,
+            xt,
+            consts,
+            inputs,
+            self._process_std,
+            self._has_process_noise,
+            accel,
+            pushed,
+            np.ascontiguousarray(self.logw, dtype=float),
+            y,
+            self._inv_var[vel is not None],
+            has,
+            float(self.params.reinit_sigma**2),
+            want_prior,
+            out,
+            new_logw,
+            w,
+            w_prior,
+            w_post,
+        )
+        self.particles = out.T
+        if n_eff < 0.0:  # lost: ``update``'s re-initialization
+            v = self.estimate()[dynamics.VEL]
+            self.reinit_count += 1
+            self.initialize(obs, v if np.all(np.isfinite(v)) else None)
+            return None, self.estimate()
+        x = self.particles
+        v_prior = (w_prior @ x)[dynamics.VEL] if want_prior else None
+        self.logw, self.ess = new_logw, float(n_eff)
+        self.t_s = obs.t_s
+        if self.ess < self.params.resample_threshold * m:
+            self._resample_regularized(w)
+            return v_prior, self.estimate()
+        return v_prior, _mean_state(w_post, x)
+
+    def _model_steps(
+        self, segments: Sequence[tuple[np.ndarray, float]]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The model steps ``predict`` takes over segments: their kernel constants
+        (S, N_CONSTS) and inputs (S, 4), C-contiguous."""
+        dt = self.dt_s
+        if len(segments) == 1:
+            u, h = segments[0]
+            if h > 0.0 and int(h / dt + 1e-9) == 1 and h - dt <= 1e-9:
+                assert self._dt_consts is not None
+                return self._dt_consts, np.array(u, dtype=float).reshape(1, dynamics.NU)
+        consts: list[np.ndarray] = []
+        inputs: list[np.ndarray] = []
+        for u, h in segments:
+            if h <= 0.0:
+                continue
+            n_full = int(h / dt + 1e-9)
+            rest = h - n_full * dt
+            for size in [dt] * n_full + ([rest] if rest > 1e-9 else []):
+                k = self._stepper(size).kernel_consts
+                assert k is not None
+                consts.append(k)
+                inputs.append(u)
+        if not consts:
+            from offboard.model.kernel import N_CONSTS
+
+            return np.empty((0, N_CONSTS)), np.empty((0, dynamics.NU))
+        return np.array(consts), np.array(inputs, dtype=float).reshape(-1, dynamics.NU)
+
     def _weigh(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, float] | None:
         """Eq. 18-20 on numpy: (new log-weights (M,), normalized weights (M,), N_eff), or None
         when the cloud has lost the vehicle (see ``update``)."""
@@ -253,18 +395,53 @@ class ParticleFilter:
         mean = w @ x
         d = x - mean
         cov = (d * w[:, None]).T @ d
-        idx = self._ancestors(w)
-        x = x[idx]
         h2 = self.params.regularization**2
-        if h2 > 0.0:
-            vals, vecs = np.linalg.eigh(cov)
-            root = vecs * np.sqrt(np.maximum(vals, 0.0))
-            a = math.sqrt(1.0 - h2)
-            x = a * x + (1.0 - a) * mean
-            x += math.sqrt(h2) * (self._standard_normal(x.shape) @ root.T)
+        if self.backend == "numba":
+            x = self._resampled_kernel(w, x, mean, cov, h2)
+        else:
+            idx = self._ancestors(w)
+            x = x[idx]
+            if h2 > 0.0:
+                vals, vecs = np.linalg.eigh(cov)
+                root = vecs * np.sqrt(np.maximum(vals, 0.0))
+                a = math.sqrt(1.0 - h2)
+                x = a * x + (1.0 - a) * mean
+                x += math.sqrt(h2) * (self._standard_normal(x.shape) @ root.T)
         self.particles = x
         self.logw = np.full(self.m, -math.log(self.m))
         self.resample_count += 1
+
+    def _resampled_kernel(
+        self, w: np.ndarray, x: np.ndarray, mean: np.ndarray, cov: np.ndarray, h2: float
+    ) -> np.ndarray:
+        """The numpy branch of ``_resample_regularized`` with its draws, gather and shrink in
+        one compiled call (``update_kernel.resample_shrink_into``); the products stay numpy's."""
+        from offboard.estimation import update_kernel
+
+        root = None
+        if h2 > 0.0:
+            try:
+                vals, vecs = np.linalg.eigh(cov)
+            except np.linalg.LinAlgError:
+                self._ancestors(w)  # the uniforms the numpy branch draws before eigh raises
+                raise
+            root = vecs * np.sqrt(np.maximum(vals, 0.0))
+        out = np.empty((self.m, dynamics.NX))
+        z = np.empty((self.m, dynamics.NX)) if root is not None else out
+        update_kernel.resample_shrink_into(
+            self.rng,
+            update_kernel.SCHEME_CODES[self.params.resampling],
+            np.ascontiguousarray(w, dtype=float),
+            np.ascontiguousarray(x.T),
+            np.ascontiguousarray(mean, dtype=float),
+            math.sqrt(1.0 - h2),
+            root is not None,
+            out,
+            z,
+        )
+        if root is not None:
+            out += math.sqrt(h2) * (z @ root.T)
+        return out
 
     def weights(self) -> np.ndarray:
         """Normalized weights (M,)."""
@@ -272,9 +449,13 @@ class ParticleFilter:
 
     def estimate(self) -> np.ndarray:
         """Weighted mean state (12,); angles averaged on the circle."""
-        w = self.weights()
-        x = self.particles
-        mean = w @ x
-        ang = x[:, dynamics.ATT]
-        mean[dynamics.ATT] = np.arctan2(w @ np.sin(ang), w @ np.cos(ang))
-        return mean
+        return _mean_state(self.weights(), self.particles)
+
+
+def _mean_state(w: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The mean state (12,) of particles x (M, 12) under normalized weights w (M,); angles
+    averaged on the circle."""
+    mean = w @ x
+    ang = x[:, dynamics.ATT]
+    mean[dynamics.ATT] = np.arctan2(w @ np.sin(ang), w @ np.cos(ang))
+    return mean

@@ -198,3 +198,168 @@ def resample_into(gen, scheme: int, w: np.ndarray, out: np.ndarray) -> None:
         cdf[i] = acc
     cdf[m - 1] = 1.0
     _searchsorted_right(cdf, u, out)
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _normalized_into(logw: np.ndarray, w: np.ndarray) -> None:
+    """resampling.normalized_weights(logw) into w (M,): exp(logw - np.max(logw)) / its sum
+    (np.max propagates NaN; numpy's SVML exp and pairwise sum)."""
+    m = logw.shape[0]
+    top = logw[0]
+    for j in range(1, m):
+        v = logw[j]
+        if v > top or v != v:
+            top = v
+            if v != v:
+                break
+    for j in range(m):
+        w[j] = logw[j] - top
+    kernel.exp_into(w, w)
+    total = kernel.np_sum(w)
+    for j in range(m):
+        w[j] = w[j] / total
+
+
+@njit(
+    types.float64(
+        GENERATOR,
+        types.float64[:, ::1],
+        types.float64[:, ::1],
+        types.float64[:, ::1],
+        types.float64[::1],
+        types.boolean,
+        types.float64[::1],
+        types.boolean,
+        types.float64[::1],
+        types.float64[::1],
+        types.float64[::1],
+        types.int64[::1],
+        types.float64,
+        types.boolean,
+        types.float64[:, ::1],
+        types.float64[::1],
+        types.float64[::1],
+        types.float64[::1],
+        types.float64[::1],
+    ),
+    **_OPTS,
+)
+def predict_weigh_into(
+    gen,
+    xt: np.ndarray,
+    step_consts: np.ndarray,
+    step_inputs: np.ndarray,
+    process_std: np.ndarray,
+    noisy: bool,
+    accel: np.ndarray,
+    pushed: bool,
+    logw: np.ndarray,
+    obs: np.ndarray,
+    inv_var: np.ndarray,
+    has: np.ndarray,
+    reinit_chi2: float,
+    want_prior: bool,
+    out: np.ndarray,
+    new_logw: np.ndarray,
+    w: np.ndarray,
+    w_prior: np.ndarray,
+    w_post: np.ndarray,
+) -> float:
+    """One filter step in one call, bit-identical to ``ParticleFilter.predict`` over each
+    model step then ``ParticleFilter.update`` without its resampling, on the numba backend.
+
+    xt (12, M): the particles (particles.T, C-contiguous). Model step s of S: constants
+    step_consts[s] (S, N_CONSTS) (``Stepper.kernel_consts`` of its size), input
+    step_inputs[s] (S, 4); per step, when ``noisy``, the process noise N(0, 1) * process_std
+    (6,) is drawn from gen (M, 6) in C order as ``_process_noise`` draws it, plus accel (3,)
+    m/s^2 NED when ``pushed`` (the disturbance estimate). out (12, M) receives the predicted
+    particles (xt copied when S = 0). Then ``weigh_into`` on them (F-ordered particles, as
+    predict leaves them) into new_logw, w (M,). w_prior (M,): the normalized weights of logw
+    (what ``estimate`` weighs before the update) when want_prior; w_post (M,): those of
+    new_logw. Returns N_eff, or -1.0 when the cloud has lost the vehicle (w, w_post
+    meaningless; the caller re-initializes)."""
+    n_steps = step_consts.shape[0]
+    m = xt.shape[1]
+    if n_steps == 0:
+        out[:, :] = xt
+    else:
+        ut = np.empty((4, m))
+        nt = np.empty((6, m))  # unread when mode is NOISE_NONE
+        mode = kernel.NOISE_FULL if (noisy or pushed) else kernel.NOISE_NONE
+        cur = xt
+        for s in range(n_steps):
+            for i in range(4):
+                ui = step_inputs[s, i]
+                for j in range(m):
+                    ut[i, j] = ui
+            if noisy:
+                for j in range(m):
+                    for c in range(6):
+                        nt[c, j] = gen.standard_normal() * process_std[c]
+                if pushed:
+                    for c in range(3):
+                        a = accel[c]
+                        for j in range(m):
+                            nt[c, j] += a
+            elif pushed:
+                for c in range(6):
+                    a = accel[c] if c < 3 else 0.0
+                    for j in range(m):
+                        nt[c, j] = 0.0 + a
+            nxt = out if s == n_steps - 1 else np.empty((12, m))
+            kernel.step_into(cur, ut, nt, mode, step_consts[s], nxt)
+            cur = nxt
+    if want_prior:
+        _normalized_into(logw, w_prior)
+    n_eff = weigh_into(out, m > 1, logw, obs, inv_var, has, reinit_chi2, new_logw, w)
+    if n_eff >= 0.0:
+        _normalized_into(new_logw, w_post)
+    return n_eff
+
+
+@njit(
+    types.void(
+        GENERATOR,
+        types.int64,
+        types.float64[::1],
+        types.float64[:, ::1],
+        types.float64[::1],
+        types.float64,
+        types.boolean,
+        types.float64[:, ::1],
+        types.float64[:, ::1],
+    ),
+    **_OPTS,
+)
+def resample_shrink_into(
+    gen,
+    scheme: int,
+    w: np.ndarray,
+    xt: np.ndarray,
+    mean: np.ndarray,
+    a: float,
+    regularized: bool,
+    out: np.ndarray,
+    z: np.ndarray,
+) -> None:
+    """The draws and the elementwise half of ``ParticleFilter._resample_regularized``:
+    ancestors of w (M,) by resampling.SCHEMES[scheme] (``resample_into``), out (M, 12) the
+    particles xt (12, M) (particles.T) copied from them; when regularized, shrunk towards
+    mean (12,) by a (``a * x + (1 - a) * mean``) and z (M, 12) drawn N(0, 1) in C order after
+    the ancestors' uniforms (the numpy path's order); the caller adds sqrt(h^2) z @ root.T."""
+    m = w.shape[0]
+    idx = np.empty(m, dtype=np.int64)
+    resample_into(gen, scheme, w, idx)
+    b = 1.0 - a
+    for i in range(m):
+        k = idx[i]
+        if regularized:
+            for c in range(12):
+                out[i, c] = a * xt[c, k] + b * mean[c]
+        else:
+            for c in range(12):
+                out[i, c] = xt[c, k]
+    if regularized:
+        for i in range(m):
+            for c in range(12):
+                z[i, c] = gen.standard_normal() * 1.0
