@@ -116,7 +116,7 @@ class OffboardController:
         reference = Reference.for_planner(obs.pos_ned_m, self.target_ned_m, self.cfg.planner)
         decision = self.policy.act(belief, reference, obs.t_s + self.latency_s)
         u = decision.u
-        if not np.all(np.isfinite(u)):
+        if not _all_finite(u):
             self.nan_commands += 1
             u = self._hover.copy()
         u = np.minimum(np.maximum(u, self._lo), self._hi)
@@ -183,7 +183,7 @@ class OffboardController:
         m = xt.shape[1]
         d = belief.disturbance_ned_m_s2
         push = None
-        if np.any(d):
+        if d.any():
             push = np.zeros((6, 1))
             push[:3, 0] = d
         dt = self.cfg.dt_s
@@ -234,8 +234,15 @@ def _finite_vec3(v: np.ndarray, name: str) -> np.ndarray:
     return a
 
 
+def _all_finite(v: Any) -> bool:
+    """np.all(np.isfinite(v)), on floats for the float64 vectors the controller handles."""
+    if type(v) is np.ndarray and v.ndim == 1 and v.dtype == np.float64:
+        return all(map(math.isfinite, v.tolist()))
+    return bool(np.all(np.isfinite(v)))
+
+
 def _valid(obs: Observation) -> bool:
-    return math.isfinite(obs.t_s) and bool(np.all(np.isfinite(obs.pos_ned_m)))
+    return math.isfinite(obs.t_s) and _all_finite(obs.pos_ned_m)
 
 
 def _sanitized(obs: Observation) -> Observation:
@@ -243,7 +250,7 @@ def _sanitized(obs: Observation) -> Observation:
     bad = [
         name
         for name in ("euler_rad", "rates_frd_rad_s", "vel_ned_m_s")
-        if getattr(obs, name) is not None and not np.all(np.isfinite(getattr(obs, name)))
+        if getattr(obs, name) is not None and not _all_finite(getattr(obs, name))
     ]
     dropped: dict[str, Any] = dict.fromkeys(bad)
     return dataclasses.replace(obs, **dropped) if bad else obs

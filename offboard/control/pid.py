@@ -17,6 +17,7 @@ Time is the observation's; the integrator and the derivative filter advance by t
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -88,10 +89,14 @@ class CascadedPid:
         if dt > 0.0:
             # Anti-windup: integrate only while the thrust vector is not limited.
             grow = self._ki * err * dt
-            if saturated:
-                grow = np.where(np.sign(grow) == np.sign(self.integral_m_s2), 0.0, grow)
             lim = pr.integrator_limit_m_s2
-            self.integral_m_s2 = np.clip(self.integral_m_s2 + grow, -lim, lim)
+            held = self.integral_m_s2.tolist()
+            grown = []
+            for g, i in zip(grow.tolist(), held, strict=True):
+                if saturated and _sign(g) == _sign(i):
+                    g = 0.0
+                grown.append(_clip(i + g, -lim, lim))
+            self.integral_m_s2 = np.array(grown)
         R = rotation_matrix(state[None, dynamics.ATT])[0]
         up_body = -R[:, 2]
         thrust = float(np.clip(thrust_vec @ up_body, pr.thrust_min, pr.thrust_max))
@@ -133,13 +138,32 @@ class CascadedPid:
     def _attitude_rates(self, R: np.ndarray, thrust_vec: np.ndarray) -> np.ndarray:
         """Body rates (3,) rad/s from the rotation error to the attitude with body up along
         thrust_vec and heading yaw_rad (the geometric error of Lee et al., PX4's P law)."""
-        z_des = -thrust_vec / np.linalg.norm(thrust_vec)  # body down axis, NED
+        z_des = -thrust_vec / math.sqrt(thrust_vec.dot(thrust_vec))  # body down axis, NED
         psi = self.params.yaw_rad
-        x_c = np.array([math.cos(psi), math.sin(psi), 0.0])
-        y_des = np.cross(z_des, x_c)
-        y_des /= np.linalg.norm(y_des)
-        x_des = np.cross(y_des, z_des)
+        x_c = (math.cos(psi), math.sin(psi), 0.0)
+        y_des = np.array(_cross(z_des.tolist(), x_c))
+        y_des /= math.sqrt(y_des.dot(y_des))
+        x_des = np.array(_cross(y_des.tolist(), z_des.tolist()))
         R_des = np.column_stack([x_des, y_des, z_des])
         e = 0.5 * (R_des.T @ R - R.T @ R_des)
         e_vee = np.array([e[2, 1], e[0, 2], e[1, 0]])
         return -self._katt * e_vee
+
+
+def _sign(x: float) -> float:
+    """np.sign of one float: -1, 0 or 1 (NaN for NaN)."""
+    return x if x != x else (1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0)
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """np.clip of one float, numpy's way: max(x, lo) then min(., hi), NaN kept, ties to the
+    bound."""
+    if x != x:
+        return x
+    x = x if x > lo else lo
+    return x if x < hi else hi
+
+
+def _cross(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
+    """np.cross of two 3-vectors, the same products and differences (each rounded once)."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])

@@ -8,6 +8,8 @@ rollouts carry d, so a steady push is compensated instead of leaving a steady-st
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -21,11 +23,26 @@ class DisturbanceObserver:
 
     def update(self, vel_prior_ned_m_s: np.ndarray, vel_post_ned_m_s: np.ndarray) -> None:
         """Fold in one update: weighted-mean velocity (3,) m/s before and after the weights."""
-        step = (vel_post_ned_m_s - vel_prior_ned_m_s) / self.time_constant_s
-        if not np.all(np.isfinite(step)):
+        tc = self.time_constant_s
+        step = [
+            (b - a) / tc
+            for a, b in zip(vel_prior_ned_m_s.tolist(), vel_post_ned_m_s.tolist(), strict=True)
+        ]
+        if not all(map(math.isfinite, step)):
             return
-        np.clip(self.accel_ned_m_s2 + step, -self.max_m_s2, self.max_m_s2,
-                out=self.accel_ned_m_s2)  # fmt: skip
+        lim = self.max_m_s2
+        d = self.accel_ned_m_s2
+        for i, (now, s) in enumerate(zip(d.tolist(), step, strict=True)):
+            d[i] = _clip(now + s, -lim, lim)
 
     def reset(self) -> None:
         self.accel_ned_m_s2[:] = 0.0
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    """np.clip of one float, numpy's way: max(x, lo) then min(., hi), NaN kept, ties to the
+    bound."""
+    if x != x:
+        return x
+    x = x if x > lo else lo
+    return x if x < hi else hi
