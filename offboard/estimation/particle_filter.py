@@ -19,6 +19,12 @@ from offboard.model import dynamics
 from offboard.model.params import VehicleParams
 from offboard.model.rotations import wrap_angle
 
+DRAWN_BY_NUMPY_MAX = 1200
+"""On the numba backend the predict's normal draws are numpy's (``rng.standard_normal``) up to
+this many per step, numba's beyond: a compiled call taking the Generator costs about 9 us more
+(numba types and unboxes it), and numba draws about 7 ns faster per number than numpy's 10 ns,
+so they break even near 1300. Either gives the same numbers in the same order."""
+
 
 class ParticleFilter:
     """Bootstrap particle filter over the paper's model.
@@ -256,27 +262,17 @@ class ParticleFilter:
         w = np.empty(m)
         w_prior = np.empty(m)
         w_post = np.empty(m)
-        n_eff = update_kernel.predict_weigh_into(
-            self.rng,
-            xt,
-            consts,
-            inputs,
-            self._process_std,
-            self._has_process_noise,
-            accel,
-            pushed,
-            np.ascontiguousarray(self.logw, dtype=float),
-            y,
-            self._inv_var[vel is not None],
-            has,
-            float(self.params.reinit_sigma**2),
-            want_prior,
-            out,
-            new_logw,
-            w,
-            w_prior,
-            w_post,
-        )
+        noisy = self._has_process_noise
+        draws = consts.shape[0] * m * 6 if noisy else 0
+        args = (xt, consts, inputs, self._process_std, noisy, accel, pushed,
+                np.ascontiguousarray(self.logw, dtype=float), y, self._inv_var[vel is not None],
+                has, float(self.params.reinit_sigma**2), want_prior, out, new_logw, w, w_prior,
+                w_post)  # fmt: skip
+        if draws <= DRAWN_BY_NUMPY_MAX:  # the same numbers, whichever draws them
+            z = self.rng.standard_normal((consts.shape[0] if noisy else 0, m, 6))
+            n_eff = update_kernel.predict_weigh_drawn_into(z, *args)
+        else:
+            n_eff = update_kernel.predict_weigh_into(self.rng, *args)
         self.particles = out.T
         if n_eff < 0.0:  # lost: ``update``'s re-initialization
             v = self.estimate()[dynamics.VEL]

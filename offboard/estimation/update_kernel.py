@@ -220,30 +220,92 @@ def _normalized_into(logw: np.ndarray, w: np.ndarray) -> None:
         w[j] = w[j] / total
 
 
-@njit(
-    types.float64(
-        GENERATOR,
-        types.float64[:, ::1],
-        types.float64[:, ::1],
-        types.float64[:, ::1],
-        types.float64[::1],
-        types.boolean,
-        types.float64[::1],
-        types.boolean,
-        types.float64[::1],
-        types.float64[::1],
-        types.float64[::1],
-        types.int64[::1],
-        types.float64,
-        types.boolean,
-        types.float64[:, ::1],
-        types.float64[::1],
-        types.float64[::1],
-        types.float64[::1],
-        types.float64[::1],
-    ),
-    **_OPTS,
+_PREDICT_WEIGH_ARGS = (
+    types.float64[:, ::1],  # xt
+    types.float64[:, ::1],  # step_consts
+    types.float64[:, ::1],  # step_inputs
+    types.float64[::1],  # process_std
+    types.boolean,  # noisy
+    types.float64[::1],  # accel
+    types.boolean,  # pushed
+    types.float64[::1],  # logw
+    types.float64[::1],  # obs
+    types.float64[::1],  # inv_var
+    types.int64[::1],  # has
+    types.float64,  # reinit_chi2
+    types.boolean,  # want_prior
+    types.float64[:, ::1],  # out
+    types.float64[::1],  # new_logw
+    types.float64[::1],  # w
+    types.float64[::1],  # w_prior
+    types.float64[::1],  # w_post
 )
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _predict_weigh(
+    z,
+    xt,
+    step_consts,
+    step_inputs,
+    process_std,
+    noisy,
+    accel,
+    pushed,
+    logw,
+    obs,
+    inv_var,
+    has,
+    reinit_chi2,
+    want_prior,
+    out,
+    new_logw,
+    w,
+    w_prior,
+    w_post,
+):
+    """``predict_weigh_into`` with the process noise's N(0, 1) draws z (S, M, 6) made."""
+    n_steps = step_consts.shape[0]
+    m = xt.shape[1]
+    if n_steps == 0:
+        out[:, :] = xt
+    else:
+        ut = np.empty((4, m))
+        nt = np.empty((6, m))  # unread when mode is NOISE_NONE
+        mode = kernel.NOISE_FULL if (noisy or pushed) else kernel.NOISE_NONE
+        cur = xt
+        for s in range(n_steps):
+            for i in range(4):
+                ui = step_inputs[s, i]
+                for j in range(m):
+                    ut[i, j] = ui
+            if noisy:
+                zs = z[s]
+                for j in range(m):
+                    for c in range(6):
+                        nt[c, j] = zs[j, c] * process_std[c]
+                if pushed:
+                    for c in range(3):
+                        a = accel[c]
+                        for j in range(m):
+                            nt[c, j] += a
+            elif pushed:
+                for c in range(6):
+                    a = accel[c] if c < 3 else 0.0
+                    for j in range(m):
+                        nt[c, j] = 0.0 + a
+            nxt = out if s == n_steps - 1 else np.empty((12, m))
+            kernel.step_into(cur, ut, nt, mode, step_consts[s], nxt)
+            cur = nxt
+    if want_prior:
+        _normalized_into(logw, w_prior)
+    n_eff = weigh_into(out, m > 1, logw, obs, inv_var, has, reinit_chi2, new_logw, w)
+    if n_eff >= 0.0:
+        _normalized_into(new_logw, w_post)
+    return n_eff
+
+
+@njit(types.float64(GENERATOR, *_PREDICT_WEIGH_ARGS), **_OPTS)
 def predict_weigh_into(
     gen,
     xt: np.ndarray,
@@ -271,50 +333,53 @@ def predict_weigh_into(
     xt (12, M): the particles (particles.T, C-contiguous). Model step s of S: constants
     step_consts[s] (S, N_CONSTS) (``Stepper.kernel_consts`` of its size), input
     step_inputs[s] (S, 4); per step, when ``noisy``, the process noise N(0, 1) * process_std
-    (6,) is drawn from gen (M, 6) in C order as ``_process_noise`` draws it, plus accel (3,)
-    m/s^2 NED when ``pushed`` (the disturbance estimate). out (12, M) receives the predicted
-    particles (xt copied when S = 0). Then ``weigh_into`` on them (F-ordered particles, as
-    predict leaves them) into new_logw, w (M,). w_prior (M,): the normalized weights of logw
-    (what ``estimate`` weighs before the update) when want_prior; w_post (M,): those of
-    new_logw. Returns N_eff, or -1.0 when the cloud has lost the vehicle (w, w_post
-    meaningless; the caller re-initializes)."""
-    n_steps = step_consts.shape[0]
+    (6,), drawn from gen (M, 6) in C order as ``_process_noise`` draws it (all steps' draws
+    first: the states do not change them), plus accel (3,) m/s^2 NED when ``pushed`` (the
+    disturbance estimate). out (12, M) receives the predicted particles (xt copied when
+    S = 0). Then ``weigh_into`` on them (F-ordered particles, as predict leaves them) into
+    new_logw, w (M,). w_prior (M,): the normalized weights of logw (what ``estimate`` weighs
+    before the update) when want_prior; w_post (M,): those of new_logw. Returns N_eff, or -1.0
+    when the cloud has lost the vehicle (w, w_post meaningless; the caller re-initializes)."""
     m = xt.shape[1]
-    if n_steps == 0:
-        out[:, :] = xt
-    else:
-        ut = np.empty((4, m))
-        nt = np.empty((6, m))  # unread when mode is NOISE_NONE
-        mode = kernel.NOISE_FULL if (noisy or pushed) else kernel.NOISE_NONE
-        cur = xt
-        for s in range(n_steps):
-            for i in range(4):
-                ui = step_inputs[s, i]
-                for j in range(m):
-                    ut[i, j] = ui
-            if noisy:
-                for j in range(m):
-                    for c in range(6):
-                        nt[c, j] = gen.standard_normal() * process_std[c]
-                if pushed:
-                    for c in range(3):
-                        a = accel[c]
-                        for j in range(m):
-                            nt[c, j] += a
-            elif pushed:
-                for c in range(6):
-                    a = accel[c] if c < 3 else 0.0
-                    for j in range(m):
-                        nt[c, j] = 0.0 + a
-            nxt = out if s == n_steps - 1 else np.empty((12, m))
-            kernel.step_into(cur, ut, nt, mode, step_consts[s], nxt)
-            cur = nxt
-    if want_prior:
-        _normalized_into(logw, w_prior)
-    n_eff = weigh_into(out, m > 1, logw, obs, inv_var, has, reinit_chi2, new_logw, w)
-    if n_eff >= 0.0:
-        _normalized_into(new_logw, w_post)
-    return n_eff
+    z = np.empty((step_consts.shape[0] if noisy else 0, m, 6))
+    for s in range(z.shape[0]):
+        for j in range(m):
+            for c in range(6):
+                z[s, j, c] = gen.standard_normal()
+    return _predict_weigh(z, xt, step_consts, step_inputs, process_std, noisy, accel, pushed,
+                          logw, obs, inv_var, has, reinit_chi2, want_prior, out, new_logw, w,
+                          w_prior, w_post)  # fmt: skip
+
+
+@njit(types.float64(types.float64[:, :, ::1], *_PREDICT_WEIGH_ARGS), **_OPTS)
+def predict_weigh_drawn_into(
+    z: np.ndarray,
+    xt: np.ndarray,
+    step_consts: np.ndarray,
+    step_inputs: np.ndarray,
+    process_std: np.ndarray,
+    noisy: bool,
+    accel: np.ndarray,
+    pushed: bool,
+    logw: np.ndarray,
+    obs: np.ndarray,
+    inv_var: np.ndarray,
+    has: np.ndarray,
+    reinit_chi2: float,
+    want_prior: bool,
+    out: np.ndarray,
+    new_logw: np.ndarray,
+    w: np.ndarray,
+    w_prior: np.ndarray,
+    w_post: np.ndarray,
+) -> float:
+    """``predict_weigh_into`` with the N(0, 1) draws z (S, M, 6) made by the caller
+    (``rng.standard_normal((S, M, 6))``: the same numbers): a call that takes a numpy
+    Generator costs about 9 us more (numba's typing and unboxing of it), which at a few
+    particles is more than numpy's drawing them."""
+    return _predict_weigh(z, xt, step_consts, step_inputs, process_std, noisy, accel, pushed,
+                          logw, obs, inv_var, has, reinit_chi2, want_prior, out, new_logw, w,
+                          w_prior, w_post)  # fmt: skip
 
 
 @njit(
