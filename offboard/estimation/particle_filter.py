@@ -422,19 +422,31 @@ class ParticleFilter:
                 self._ancestors(w)  # the uniforms the numpy branch draws before eigh raises
                 raise
             root = vecs * np.sqrt(np.maximum(vals, 0.0))
-        out = np.empty((self.m, dynamics.NX))
-        z = np.empty((self.m, dynamics.NX)) if root is not None else out
-        update_kernel.resample_shrink_into(
-            self.rng,
-            update_kernel.SCHEME_CODES[self.params.resampling],
-            np.ascontiguousarray(w, dtype=float),
-            np.ascontiguousarray(x.T),
-            np.ascontiguousarray(mean, dtype=float),
-            math.sqrt(1.0 - h2),
-            root is not None,
-            out,
-            z,
-        )
+        m = self.m
+        scheme = self.params.resampling
+        code = update_kernel.SCHEME_CODES[scheme]
+        a = math.sqrt(1.0 - h2)
+        out = np.empty((m, dynamics.NX))
+        xt = np.ascontiguousarray(x.T)
+        mean = np.ascontiguousarray(mean, dtype=float)
+        w = np.ascontiguousarray(w, dtype=float)
+        if m * dynamics.NX <= DRAWN_BY_NUMPY_MAX:  # the same numbers, whichever draws them
+            rng = self.rng
+            if scheme == "systematic":
+                draws = np.array([rng.random()])
+            elif scheme == "stratified":
+                draws = rng.random(m)
+            else:
+                draws = rng.exponential(size=m + 1)
+            update_kernel.resample_shrink_drawn_into(
+                code, draws, w, xt, mean, a, root is not None, out
+            )
+            z = rng.standard_normal((m, dynamics.NX)) if root is not None else out
+        else:
+            z = np.empty((m, dynamics.NX)) if root is not None else out
+            update_kernel.resample_shrink_into(
+                self.rng, code, w, xt, mean, a, root is not None, out, z
+            )
         if root is not None:
             out += math.sqrt(h2) * (z @ root.T)
         return out

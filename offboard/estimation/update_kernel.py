@@ -167,29 +167,35 @@ def _searchsorted_right(cdf: np.ndarray, u: np.ndarray, out: np.ndarray) -> None
         out[i] = lo
 
 
-@njit(types.void(GENERATOR, types.int64, types.float64[::1], types.int64[::1]), **_OPTS)
-def resample_into(gen, scheme: int, w: np.ndarray, out: np.ndarray) -> None:
-    """Ancestor indices (M,) of normalized weights w (M,) by resampling.SCHEMES[scheme], with
-    the same draws from gen as the numpy scheme makes."""
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _scheme_draws(gen, scheme: int, m: int) -> np.ndarray:
+    """The numbers resampling.SCHEMES[scheme] draws for M particles, in its order: one uniform
+    (systematic), M uniforms (stratified), M + 1 standard exponentials (multinomial)."""
+    n = 1 if scheme == SYSTEMATIC else m if scheme == STRATIFIED else m + 1
+    d = np.empty(n)
+    for i in range(n):
+        d[i] = gen.random() if scheme != MULTINOMIAL else gen.standard_exponential()
+    return d
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _ancestors_from(scheme: int, w: np.ndarray, draws: np.ndarray, out: np.ndarray) -> None:
+    """Ancestor indices (M,) of normalized weights w (M,) by resampling.SCHEMES[scheme] from
+    its draws (``_scheme_draws``), the numpy scheme's operations in its order."""
     m = w.shape[0]
     u = np.empty(m)
     if scheme == SYSTEMATIC:
-        r = gen.random()
+        r = draws[0]
         for i in range(m):
             u[i] = (r + float(i)) / m
     elif scheme == STRATIFIED:
         for i in range(m):
-            u[i] = gen.random()
-        for i in range(m):
-            u[i] = (u[i] + float(i)) / m
+            u[i] = (draws[i] + float(i)) / m
     else:
-        e = np.empty(m + 1)
-        for i in range(m + 1):
-            e[i] = gen.standard_exponential()
-        total = kernel.np_sum(e)
+        total = kernel.np_sum(draws)
         acc = 0.0
         for i in range(m):
-            acc = e[i] if i == 0 else acc + e[i]
+            acc = draws[i] if i == 0 else acc + draws[i]
             u[i] = acc / total
     cdf = np.empty(m)
     acc = 0.0
@@ -198,6 +204,13 @@ def resample_into(gen, scheme: int, w: np.ndarray, out: np.ndarray) -> None:
         cdf[i] = acc
     cdf[m - 1] = 1.0
     _searchsorted_right(cdf, u, out)
+
+
+@njit(types.void(GENERATOR, types.int64, types.float64[::1], types.int64[::1]), **_OPTS)
+def resample_into(gen, scheme: int, w: np.ndarray, out: np.ndarray) -> None:
+    """Ancestor indices (M,) of normalized weights w (M,) by resampling.SCHEMES[scheme], with
+    the same draws from gen as the numpy scheme makes."""
+    _ancestors_from(scheme, w, _scheme_draws(gen, scheme, w.shape[0]), out)
 
 
 @njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
@@ -382,20 +395,32 @@ def predict_weigh_drawn_into(
                           w_prior, w_post)  # fmt: skip
 
 
-@njit(
-    types.void(
-        GENERATOR,
-        types.int64,
-        types.float64[::1],
-        types.float64[:, ::1],
-        types.float64[::1],
-        types.float64,
-        types.boolean,
-        types.float64[:, ::1],
-        types.float64[:, ::1],
-    ),
-    **_OPTS,
+_SHRINK_ARGS = (
+    types.float64[::1],  # w
+    types.float64[:, ::1],  # xt
+    types.float64[::1],  # mean
+    types.float64,  # a
+    types.boolean,  # regularized
+    types.float64[:, ::1],  # out
 )
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _gather_shrink(idx, xt, mean, a, regularized, out):
+    """out (M, 12) = particles xt (12, M) of the ancestors idx (M,), shrunk towards mean (12,)
+    by a (``a * x + (1 - a) * mean``) when regularized."""
+    b = 1.0 - a
+    for i in range(idx.shape[0]):
+        k = idx[i]
+        if regularized:
+            for c in range(12):
+                out[i, c] = a * xt[c, k] + b * mean[c]
+        else:
+            for c in range(12):
+                out[i, c] = xt[c, k]
+
+
+@njit(types.void(GENERATOR, types.int64, *_SHRINK_ARGS, types.float64[:, ::1]), **_OPTS)
 def resample_shrink_into(
     gen,
     scheme: int,
@@ -414,17 +439,28 @@ def resample_shrink_into(
     the ancestors' uniforms (the numpy path's order); the caller adds sqrt(h^2) z @ root.T."""
     m = w.shape[0]
     idx = np.empty(m, dtype=np.int64)
-    resample_into(gen, scheme, w, idx)
-    b = 1.0 - a
-    for i in range(m):
-        k = idx[i]
-        if regularized:
-            for c in range(12):
-                out[i, c] = a * xt[c, k] + b * mean[c]
-        else:
-            for c in range(12):
-                out[i, c] = xt[c, k]
+    _ancestors_from(scheme, w, _scheme_draws(gen, scheme, m), idx)
+    _gather_shrink(idx, xt, mean, a, regularized, out)
     if regularized:
         for i in range(m):
             for c in range(12):
                 z[i, c] = gen.standard_normal() * 1.0
+
+
+@njit(types.void(types.int64, types.float64[::1], *_SHRINK_ARGS), **_OPTS)
+def resample_shrink_drawn_into(
+    scheme: int,
+    draws: np.ndarray,
+    w: np.ndarray,
+    xt: np.ndarray,
+    mean: np.ndarray,
+    a: float,
+    regularized: bool,
+    out: np.ndarray,
+) -> None:
+    """``resample_shrink_into`` with the scheme's draws (``rng.random()``, ``rng.random(M)`` or
+    ``rng.exponential(size=M + 1)``) and the normals z made by the caller: no Generator to
+    unbox (see ``predict_weigh_drawn_into``)."""
+    idx = np.empty(w.shape[0], dtype=np.int64)
+    _ancestors_from(scheme, w, draws, idx)
+    _gather_shrink(idx, xt, mean, a, regularized, out)
