@@ -40,6 +40,56 @@ def test_history_gives_the_command_in_effect_and_its_segments() -> None:
     assert [(float(u[2]), round(d, 9)) for u, d in h.segments(1.2, 1.7, 0.0)] == [(1.0, 0.5)]
 
 
+def _means_reference(
+    stamps_s: list[float], cmds: list[np.ndarray], initial: np.ndarray, t0_s: float, t1_s: float,
+    d: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """CommandHistory.means as first written (arrays built from the lists, np.where for the
+    ends before every stamp): the reference its faster form must equal bit for bit."""
+    import bisect
+
+    lo = max(bisect.bisect_right(stamps_s, t0_s - float(d.max())) - 1, 0)
+    hi = bisect.bisect_right(stamps_s, t1_s - float(d.min()))
+    if hi <= lo:
+        i = bisect.bisect_right(stamps_s, t0_s - float(d.max()))
+        return np.broadcast_to(cmds[i - 1] if i > 0 else initial, (d.size, 4)).copy()
+    stamps = np.array(stamps_s[lo:hi])
+    u = np.array(cmds[lo:hi])
+    area = np.zeros((stamps.size, 4))
+    np.cumsum(u[:-1] * np.diff(stamps)[:, None], axis=0, out=area[1:])
+    ends = np.concatenate((t0_s - d, t1_s - d))
+    i = np.searchsorted(stamps, ends, side="right")
+    k = np.maximum(i - 1, 0)
+    since = (ends - stamps[k])[:, None]
+    level = np.where((i > 0)[:, None], u[k], initial)
+    integral = np.where((i > 0)[:, None], area[k], 0.0) + level * since
+    return (integral[d.size :] - integral[: d.size]) / (t1_s - t0_s)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_history_means_equal_the_reference_bit_for_bit(seed: int) -> None:
+    """Over a long history (its arrays compacted and grown, old commands cut, a command replaced
+    for the same sample, irregular stamps) the means of every window equal the reference's."""
+    rng = np.random.default_rng(seed)
+    initial = rng.normal(0.0, 1.0, 4)
+    hist = CommandHistory(initial, keep_s=0.35 + 0.3 * seed)
+    delays = 0.01 * np.arange(31)
+    t = 0.0
+    compared = 0
+    for step in range(600):
+        t += float(rng.choice([0.01, 0.004, 0.02, 0.1]))
+        hist.add(t, rng.normal(0.0, 1.0, 4))
+        if step % 7 == 3:
+            hist.add(t, rng.normal(0.0, 1.0, 4))  # a second command for the same sample
+        t0 = t - float(rng.uniform(0.0, 0.3))
+        t1 = t0 + float(rng.uniform(0.001, 0.05))
+        ours = hist.means(t0, t1, delays)
+        ref = _means_reference(hist._t, hist._u, hist._initial, t0, t1, delays)
+        assert np.array_equal(ours.view(np.int64), ref.view(np.int64)), step
+        compared += 1
+    assert compared == 600 and len(hist._t) < 600  # old commands were cut
+
+
 def test_history_forgets_old_commands_but_keeps_the_one_still_acting() -> None:
     h = CommandHistory(_u(0.0), keep_s=1.0)
     for k in range(1, 101):

@@ -56,18 +56,37 @@ class CommandHistory:
         self._t: list[float] = []
         self._u: list[np.ndarray] = []
         self._initial = np.array(initial, dtype=float)
+        # The same stamps and commands as arrays, _t[i] at _tb[_off + i] (``means`` slices
+        # them), and the command acting before them all (_initial) at _ub[_off - 1].
+        self._tb = np.empty(64)
+        self._ub = np.empty((64, 4))
+        self._ub[0] = self._initial
+        self._off = 1
 
     def add(self, t_s: float, u: np.ndarray) -> None:
-        if self._t and t_s <= self._t[-1]:
-            self._u[-1] = np.array(u, dtype=float)  # a second command for the same sample
+        cmd = np.array(u, dtype=float)
+        n = len(self._t)
+        if n and t_s <= self._t[-1]:
+            self._u[-1] = cmd  # a second command for the same sample
+            self._ub[self._off + n - 1] = cmd
             return
         self._t.append(t_s)
-        self._u.append(np.array(u, dtype=float))
+        self._u.append(cmd)
+        off = self._off
+        if off + n == self._tb.shape[0]:  # full: move the kept ones down, or grow
+            cap = self._tb.shape[0] * (2 if 2 * (n + 1) > self._tb.shape[0] else 1)
+            tb, ub = np.empty(cap), np.empty((cap, 4))
+            tb[1 : n + 1] = self._tb[off : off + n]
+            ub[: n + 1] = self._ub[off - 1 : off + n]
+            self._tb, self._ub, self._off = tb, ub, 1
+        self._tb[self._off + n] = t_s
+        self._ub[self._off + n] = cmd
         cut = bisect.bisect_left(self._t, t_s - self.keep_s) - 1
         if cut > 0:
             self._initial = self._u[cut - 1]
             del self._t[:cut]
             del self._u[:cut]
+            self._off += cut
 
     def at(self, t_s: float) -> np.ndarray:
         i = bisect.bisect_right(self._t, t_s)
@@ -106,17 +125,18 @@ class CommandHistory:
         hi = bisect.bisect_right(self._t, t1_s - float(d.min()))
         if hi <= lo:
             return np.broadcast_to(self.at(t0_s - float(d.max())), (d.size, 4)).copy()
-        stamps = np.array(self._t[lo:hi])
-        u = np.array(self._u[lo:hi])
-        # area[k]: the integral of the command from stamps[0] to stamps[k].
-        area = np.zeros((stamps.size, 4))
-        np.cumsum(u[:-1] * np.diff(stamps)[:, None], axis=0, out=area[1:])
+        off = self._off
+        stamps = self._tb[off + lo : off + hi]
+        # u_before[j]: the command acting before stamps[j] (j = 0: the one before them all,
+        # used only when lo = 0, where it is _initial); area[j]: the integral of the command
+        # from stamps[0] to stamps[j - 1] (0 for j = 0, 1).
+        u_before = self._ub[off + lo - 1 : off + hi]
+        area = np.zeros((stamps.size + 1, 4))
+        np.cumsum(u_before[1:-1] * (stamps[1:] - stamps[:-1])[:, None], axis=0, out=area[2:])
         ends = np.concatenate((t0_s - d, t1_s - d))
         i = np.searchsorted(stamps, ends, side="right")  # stamps <= each end
-        k = np.maximum(i - 1, 0)
-        since = (ends - stamps[k])[:, None]
-        level = np.where((i > 0)[:, None], u[k], self._initial)
-        integral = np.where((i > 0)[:, None], area[k], 0.0) + level * since
+        since = (ends - stamps[np.maximum(i - 1, 0)])[:, None]
+        integral = area[i] + u_before[i] * since
         return (integral[d.size :] - integral[: d.size]) / (t1_s - t0_s)
 
 
@@ -170,7 +190,7 @@ class LatencyEstimator:
             return
         rates = np.asarray(rates_frd_rad_s, dtype=float)
         prev = self._prev
-        if prev is not None and np.array_equal(prev[1], rates):
+        if prev is not None and prev[1].tolist() == rates.tolist():
             return  # the same ATTITUDE paired again: no new measurement of the rates
         self._prev = (t_s, rates.copy())
         if prev is None:
