@@ -220,6 +220,16 @@ class ParticleFilter:
         and, when it resamples, one for the draws: the same numbers, bit for bit."""
         if self.backend == "numba":
             return self._advance_kernel(segments, obs, accel_ned_m_s2, want_prior)
+        return self._advance_numpy(segments, obs, accel_ned_m_s2, want_prior)
+
+    def _advance_numpy(
+        self,
+        segments: Sequence[tuple[np.ndarray, float]],
+        obs: Observation,
+        accel_ned_m_s2: np.ndarray | None,
+        want_prior: bool,
+    ) -> tuple[np.ndarray | None, np.ndarray]:
+        """``advance`` as the separate calls (the reference)."""
         for u, h in segments:
             self.predict(u, h, accel_ned_m_s2)
         v_prior = self.estimate()[dynamics.VEL] if want_prior else None
@@ -256,7 +266,14 @@ class ParticleFilter:
             y[9:12] = vel
         pushed = accel_ned_m_s2 is not None
         accel = np.ascontiguousarray(accel_ned_m_s2, dtype=float) if pushed else self._ones[:3]
-        xt = np.ascontiguousarray(self.particles.T)
+        x = self.particles
+        # predict leaves the particles F-ordered (numpy's sums follow the layout) unless no
+        # segment has a positive duration: then they are left as they are.
+        moved = any(h > 0.0 for _, h in segments)
+        if not (moved or x.flags.c_contiguous or x.flags.f_contiguous):
+            return self._advance_numpy(segments, obs, accel_ned_m_s2, want_prior)
+        f_order = m > 1 if moved else bool(x.flags.f_contiguous and not x.flags.c_contiguous)
+        xt = np.ascontiguousarray(x.T)
         out = np.empty((dynamics.NX, m))
         new_logw = np.empty(m)
         w = np.empty(m)
@@ -266,14 +283,15 @@ class ParticleFilter:
         draws = consts.shape[0] * m * 6 if noisy else 0
         args = (xt, consts, inputs, self._process_std, noisy, accel, pushed,
                 np.ascontiguousarray(self.logw, dtype=float), y, self._inv_var[vel is not None],
-                has, float(self.params.reinit_sigma**2), want_prior, out, new_logw, w, w_prior,
-                w_post)  # fmt: skip
+                has, float(self.params.reinit_sigma**2), want_prior, f_order, out, new_logw, w,
+                w_prior, w_post)  # fmt: skip
         if draws <= DRAWN_BY_NUMPY_MAX:  # the same numbers, whichever draws them
             z = self.rng.standard_normal((consts.shape[0] if noisy else 0, m, 6))
             n_eff = update_kernel.predict_weigh_drawn_into(z, *args)
         else:
             n_eff = update_kernel.predict_weigh_into(self.rng, *args)
-        self.particles = out.T
+        if moved:
+            self.particles = out.T
         if n_eff < 0.0:  # lost: ``update``'s re-initialization
             v = self.estimate()[dynamics.VEL]
             self.reinit_count += 1

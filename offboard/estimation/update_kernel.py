@@ -247,6 +247,7 @@ _PREDICT_WEIGH_ARGS = (
     types.int64[::1],  # has
     types.float64,  # reinit_chi2
     types.boolean,  # want_prior
+    types.boolean,  # f_order
     types.float64[:, ::1],  # out
     types.float64[::1],  # new_logw
     types.float64[::1],  # w
@@ -271,6 +272,7 @@ def _predict_weigh(
     has,
     reinit_chi2,
     want_prior,
+    f_order,
     out,
     new_logw,
     w,
@@ -312,7 +314,7 @@ def _predict_weigh(
             cur = nxt
     if want_prior:
         _normalized_into(logw, w_prior)
-    n_eff = weigh_into(out, m > 1, logw, obs, inv_var, has, reinit_chi2, new_logw, w)
+    n_eff = weigh_into(out, f_order, logw, obs, inv_var, has, reinit_chi2, new_logw, w)
     if n_eff >= 0.0:
         _normalized_into(new_logw, w_post)
     return n_eff
@@ -334,6 +336,7 @@ def predict_weigh_into(
     has: np.ndarray,
     reinit_chi2: float,
     want_prior: bool,
+    f_order: bool,
     out: np.ndarray,
     new_logw: np.ndarray,
     w: np.ndarray,
@@ -349,9 +352,10 @@ def predict_weigh_into(
     (6,), drawn from gen (M, 6) in C order as ``_process_noise`` draws it (all steps' draws
     first: the states do not change them), plus accel (3,) m/s^2 NED when ``pushed`` (the
     disturbance estimate). out (12, M) receives the predicted particles (xt copied when
-    S = 0). Then ``weigh_into`` on them (F-ordered particles, as predict leaves them) into
-    new_logw, w (M,). w_prior (M,): the normalized weights of logw (what ``estimate`` weighs
-    before the update) when want_prior; w_post (M,): those of new_logw. Returns N_eff, or -1.0
+    S = 0). Then ``weigh_into`` on them (f_order: whether the filter's particles (M, 12) are
+    F-ordered, as predict leaves them) into new_logw, w (M,). w_prior (M,): the normalized
+    weights of logw (what ``estimate`` weighs before the update) when want_prior; w_post (M,):
+    those of new_logw. Returns N_eff, or -1.0
     when the cloud has lost the vehicle (w, w_post meaningless; the caller re-initializes)."""
     m = xt.shape[1]
     z = np.empty((step_consts.shape[0] if noisy else 0, m, 6))
@@ -360,7 +364,8 @@ def predict_weigh_into(
             for c in range(6):
                 z[s, j, c] = gen.standard_normal()
     return _predict_weigh(z, xt, step_consts, step_inputs, process_std, noisy, accel, pushed,
-                          logw, obs, inv_var, has, reinit_chi2, want_prior, out, new_logw, w,
+                          logw, obs, inv_var, has, reinit_chi2, want_prior, f_order, out,
+                          new_logw, w,
                           w_prior, w_post)  # fmt: skip
 
 
@@ -380,6 +385,7 @@ def predict_weigh_drawn_into(
     has: np.ndarray,
     reinit_chi2: float,
     want_prior: bool,
+    f_order: bool,
     out: np.ndarray,
     new_logw: np.ndarray,
     w: np.ndarray,
@@ -391,7 +397,8 @@ def predict_weigh_drawn_into(
     Generator costs about 9 us more (numba's typing and unboxing of it), which at a few
     particles is more than numpy's drawing them."""
     return _predict_weigh(z, xt, step_consts, step_inputs, process_std, noisy, accel, pushed,
-                          logw, obs, inv_var, has, reinit_chi2, want_prior, out, new_logw, w,
+                          logw, obs, inv_var, has, reinit_chi2, want_prior, f_order, out,
+                          new_logw, w,
                           w_prior, w_post)  # fmt: skip
 
 
