@@ -99,7 +99,7 @@ class CascadedPid:
             self.integral_m_s2 = np.array(grown)
         R = rotation_matrix(state[None, dynamics.ATT])[0]
         up_body = -R[:, 2]
-        thrust = float(np.clip(thrust_vec @ up_body, pr.thrust_min, pr.thrust_max))
+        thrust = _clip(float(thrust_vec @ up_body), pr.thrust_min, pr.thrust_max)
         rates = self._attitude_rates(R, thrust_vec)
         u = np.array([thrust, *rates])
         return np.minimum(np.maximum(u, self._lo), self._hi)
@@ -144,7 +144,7 @@ class CascadedPid:
         y_des = np.array(_cross(z_des.tolist(), x_c))
         y_des /= math.sqrt(y_des.dot(y_des))
         x_des = np.array(_cross(y_des.tolist(), z_des.tolist()))
-        R_des = np.column_stack([x_des, y_des, z_des])
+        R_des = np.array([x_des, y_des, z_des]).T.copy()  # np.column_stack's C-ordered (3, 3)
         e = 0.5 * (R_des.T @ R - R.T @ R_des)
         e_vee = np.array([e[2, 1], e[0, 2], e[1, 0]])
         return -self._katt * e_vee
@@ -156,12 +156,13 @@ def _sign(x: float) -> float:
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
-    """np.clip of one float, numpy's way: max(x, lo) then min(., hi), NaN kept, ties to the
-    bound."""
+    """np.clip of one float as numpy computes it (measured, numpy 2.4): NaN kept, x kept on a
+    tie with a bound (so -0.0 stays -0.0 against a bound of 0.0), else the bound it passed."""
     if x != x:
         return x
-    x = x if x > lo else lo
-    return x if x < hi else hi
+    if x < lo:
+        x = lo
+    return hi if x > hi else x
 
 
 def _cross(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:

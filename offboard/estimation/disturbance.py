@@ -40,9 +40,10 @@ class DisturbanceObserver:
 
 
 def _clip(x: float, lo: float, hi: float) -> float:
-    """np.clip of one float, numpy's way: max(x, lo) then min(., hi), NaN kept, ties to the
-    bound."""
+    """np.clip of one float as numpy computes it (measured, numpy 2.4): NaN kept, x kept on a
+    tie with a bound (so -0.0 stays -0.0 against a bound of 0.0), else the bound it passed."""
     if x != x:
         return x
-    x = x if x > lo else lo
-    return x if x < hi else hi
+    if x < lo:
+        x = lo
+    return hi if x > hi else x
