@@ -153,3 +153,24 @@ def test_the_fused_functions_never_compile_after_import() -> None:
         update_kernel.resample_into,
     ):
         assert len(fn.signatures) == 1, fn
+
+
+@pytest.mark.parametrize("controller", ["improved", "paper"])
+def test_flights_with_latency_and_velocity_fly_the_same_commands(controller: str) -> None:
+    """A 4 s simulate with a fixed 50 ms latency (the filter predicts over several commands
+    per sample) and the reported velocity weighed: numba's commands equal numpy's."""
+    from offboard.config import with_overrides
+    from offboard.simulate import simulate
+
+    runs = []
+    for backend in ("numpy", "numba"):
+        cfg = with_overrides(
+            CFG,
+            controller=controller,
+            backend=backend,
+            **{"latency.mode": "fixed", "latency.latency_s": 0.05, "filter.velocity_std_m_s": 0.2},
+        )
+        runs.append(simulate(cfg, seed=4, duration_s=4.0))
+    a, b = runs
+    assert _same(a.commands, b.commands) and _same(a.ess, b.ess)
+    assert a.summary["filter_resamples"] == b.summary["filter_resamples"] > 0
