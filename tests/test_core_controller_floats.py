@@ -4,6 +4,8 @@ observer and the PID baseline give numpy's results bit for bit, special values i
 from __future__ import annotations
 
 import itertools
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,7 +22,7 @@ def _bits(x: float) -> int:
 
 
 @pytest.mark.parametrize("clip", [pid._clip, disturbance._clip])
-def test_clip_is_numpys(clip) -> None:  # type: ignore[no-untyped-def]
+def test_clip_is_numpys(clip: Callable[[float, float, float], float]) -> None:
     bounds = [(-1.0, 1.0), (0.12, 1.0), (-0.0, 0.0), (0.0, 0.0), (-2.0, -2.0)]
     for x, (lo, hi) in itertools.product(SPECIAL, bounds):
         ours = clip(x, lo, hi)
@@ -46,7 +48,9 @@ def test_cross_is_numpys() -> None:
 
 
 def test_all_finite_is_numpys() -> None:
-    values = [np.array(v) for v in itertools.product([0.0, 1.0, np.inf, -np.inf, np.nan], repeat=3)]
+    values: list[Any] = [
+        np.array(v) for v in itertools.product([0.0, 1.0, np.inf, -np.inf, np.nan], repeat=3)
+    ]
     values += [np.zeros(0), np.ones((2, 3)), np.array([1, 2, 3]), np.array([1.0, np.nan, 2.0, 3.0])]
     values += [[1.0, 2.0, 3.0], [1.0, float("nan"), 3.0]]
     for v in values:

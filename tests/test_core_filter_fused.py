@@ -56,7 +56,7 @@ def _run(
     push: bool,
     resampling: str = "systematic",
     regularization: float = CFG.filter.regularization,
-    process_var: tuple[float, ...] | None = None,
+    process_var: tuple[float, float, float, float, float, float] | None = None,
     steps: int = 14,
 ) -> tuple[int, int]:
     """Both backends through the same random steps; returns (resamplings, re-inits)."""
@@ -86,7 +86,7 @@ def _run(
             vel_ned_m_s=None if k == 6 else rng.normal(0.0, 0.2, 3),
         )
         accel = rng.normal(0.0, 0.3, 3) if push else None
-        got = []
+        got: list[tuple[np.ndarray | None, np.ndarray]] = []
         for pf in pfs:
             if not pf.initialized:
                 pf.initialize(obs)

@@ -51,8 +51,8 @@ def _means_reference(
     lo = max(bisect.bisect_right(stamps_s, t0_s - float(d.max())) - 1, 0)
     hi = bisect.bisect_right(stamps_s, t1_s - float(d.min()))
     if hi <= lo:
-        i = bisect.bisect_right(stamps_s, t0_s - float(d.max()))
-        return np.broadcast_to(cmds[i - 1] if i > 0 else initial, (d.size, 4)).copy()
+        j = bisect.bisect_right(stamps_s, t0_s - float(d.max()))
+        return np.broadcast_to(cmds[j - 1] if j > 0 else initial, (d.size, 4)).copy()
     stamps = np.array(stamps_s[lo:hi])
     u = np.array(cmds[lo:hi])
     area = np.zeros((stamps.size, 4))
