@@ -74,11 +74,16 @@ class CommandHistory:
         self._u.append(cmd)
         off = self._off
         if off + n == self._tb.shape[0]:  # full: move the kept ones down, or grow
-            cap = self._tb.shape[0] * (2 if 2 * (n + 1) > self._tb.shape[0] else 1)
-            tb, ub = np.empty(cap), np.empty((cap, 4))
-            tb[1 : n + 1] = self._tb[off : off + n]
-            ub[: n + 1] = self._ub[off - 1 : off + n]
-            self._tb, self._ub, self._off = tb, ub, 1
+            if 4 * (n + 1) > 3 * self._tb.shape[0]:  # to 4x what is kept: moves stay rare
+                cap = 4 * (n + 1)
+                tb, ub = np.empty(cap), np.empty((cap, 4))
+                tb[1 : n + 1] = self._tb[off : off + n]
+                ub[: n + 1] = self._ub[off - 1 : off + n]
+                self._tb, self._ub = tb, ub
+            else:  # in place (numpy copies overlapping slices as if through a buffer)
+                self._tb[1 : n + 1] = self._tb[off : off + n]
+                self._ub[: n + 1] = self._ub[off - 1 : off + n]
+            self._off = 1
         self._tb[self._off + n] = t_s
         self._ub[self._off + n] = cmd
         cut = bisect.bisect_left(self._t, t_s - self.keep_s) - 1

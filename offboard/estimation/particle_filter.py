@@ -72,7 +72,8 @@ class ParticleFilter:
             np.concatenate([inv_var, np.ones(3)]),
             np.concatenate([inv_var, vel_inv_var]),
         )
-        self._has: dict[tuple[bool, bool, bool], np.ndarray] = {}
+        # The kernel's flags vector (update_kernel.FLAG_*) by its seven booleans.
+        self._flags: dict[tuple[bool, ...], np.ndarray] = {}
         self.particles = np.zeros((self.m, dynamics.NX))
         self.logw = np.full(self.m, -math.log(self.m))
         self.t_s: float | None = None
@@ -252,10 +253,20 @@ class ParticleFilter:
         m = self.m
         consts, inputs = self._model_steps(segments)
         vel = self._velocity_measured(obs)
-        key = (obs.euler_rad is not None, obs.rates_frd_rad_s is not None, vel is not None)
-        has = self._has.get(key)
-        if has is None:
-            has = self._has[key] = np.array(key, np.int64)
+        x = self.particles
+        # predict leaves the particles F-ordered (numpy's sums follow the layout) unless no
+        # segment has a positive duration: then they are left as they are.
+        moved = any(h > 0.0 for _, h in segments)
+        if not (moved or x.flags.c_contiguous or x.flags.f_contiguous):
+            return self._advance_numpy(segments, obs, accel_ned_m_s2, want_prior)
+        f_order = m > 1 if moved else bool(x.flags.f_contiguous and not x.flags.c_contiguous)
+        noisy = self._has_process_noise
+        pushed = accel_ned_m_s2 is not None
+        key = (obs.euler_rad is not None, obs.rates_frd_rad_s is not None, vel is not None,
+               noisy, pushed, want_prior, f_order)  # fmt: skip
+        flags = self._flags.get(key)
+        if flags is None:
+            flags = self._flags[key] = np.array(key, np.int64)
         y = np.zeros(12)
         y[:3] = obs.pos_ned_m
         if key[0]:
@@ -264,27 +275,18 @@ class ParticleFilter:
             y[6:9] = obs.rates_frd_rad_s
         if vel is not None:
             y[9:12] = vel
-        pushed = accel_ned_m_s2 is not None
         accel = np.ascontiguousarray(accel_ned_m_s2, dtype=float) if pushed else self._ones[:3]
-        x = self.particles
-        # predict leaves the particles F-ordered (numpy's sums follow the layout) unless no
-        # segment has a positive duration: then they are left as they are.
-        moved = any(h > 0.0 for _, h in segments)
-        if not (moved or x.flags.c_contiguous or x.flags.f_contiguous):
-            return self._advance_numpy(segments, obs, accel_ned_m_s2, want_prior)
-        f_order = m > 1 if moved else bool(x.flags.f_contiguous and not x.flags.c_contiguous)
         xt = np.ascontiguousarray(x.T)
         out = np.empty((dynamics.NX, m))
         new_logw = np.empty(m)
         w = np.empty(m)
         w_prior = np.empty(m)
         w_post = np.empty(m)
-        noisy = self._has_process_noise
         draws = consts.shape[0] * m * 6 if noisy else 0
-        args = (xt, consts, inputs, self._process_std, noisy, accel, pushed,
+        args = (xt, consts, inputs, self._process_std, accel,
                 np.ascontiguousarray(self.logw, dtype=float), y, self._inv_var[vel is not None],
-                has, float(self.params.reinit_sigma**2), want_prior, f_order, out, new_logw, w,
-                w_prior, w_post)  # fmt: skip
+                flags, float(self.params.reinit_sigma**2), out, new_logw, w, w_prior,
+                w_post)  # fmt: skip
         if draws <= DRAWN_BY_NUMPY_MAX:  # the same numbers, whichever draws them
             z = self.rng.standard_normal((consts.shape[0] if noisy else 0, m, 6))
             n_eff = update_kernel.predict_weigh_drawn_into(z, *args)

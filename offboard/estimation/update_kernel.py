@@ -233,55 +233,41 @@ def _normalized_into(logw: np.ndarray, w: np.ndarray) -> None:
         w[j] = w[j] / total
 
 
+FLAG_NOISY, FLAG_PUSHED, FLAG_PRIOR, FLAG_F_ORDER = 3, 4, 5, 6
+"""Indices in the flags vector (7,) int64 of ``predict_weigh_into``, after ``has``'s three."""
+
 _PREDICT_WEIGH_ARGS = (
     types.float64[:, ::1],  # xt
     types.float64[:, ::1],  # step_consts
     types.float64[:, ::1],  # step_inputs
     types.float64[::1],  # process_std
-    types.boolean,  # noisy
     types.float64[::1],  # accel
-    types.boolean,  # pushed
     types.float64[::1],  # logw
     types.float64[::1],  # obs
     types.float64[::1],  # inv_var
-    types.int64[::1],  # has
+    types.int64[::1],  # flags
     types.float64,  # reinit_chi2
-    types.boolean,  # want_prior
-    types.boolean,  # f_order
     types.float64[:, ::1],  # out
     types.float64[::1],  # new_logw
     types.float64[::1],  # w
     types.float64[::1],  # w_prior
     types.float64[::1],  # w_post
 )
+"""15 arguments (16 with the draws): not 20, whose argument tuples CPython keeps on its free
+list of 20-tuples (2000 of them, 400 kB that tracemalloc counts as growth in a flight's first
+2000 steps)."""
 
 
-@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+@njit(**{k: v for k, v in _OPTS.items() if k != "cache"})
 def _predict_weigh(
-    z,
-    xt,
-    step_consts,
-    step_inputs,
-    process_std,
-    noisy,
-    accel,
-    pushed,
-    logw,
-    obs,
-    inv_var,
-    has,
-    reinit_chi2,
-    want_prior,
-    f_order,
-    out,
-    new_logw,
-    w,
-    w_prior,
-    w_post,
-):
+    z, xt, step_consts, step_inputs, process_std, accel, logw, obs, inv_var, flags, reinit_chi2,
+    out, new_logw, w, w_prior, w_post,
+):  # fmt: skip
     """``predict_weigh_into`` with the process noise's N(0, 1) draws z (S, M, 6) made."""
     n_steps = step_consts.shape[0]
     m = xt.shape[1]
+    noisy = flags[FLAG_NOISY] != 0
+    pushed = flags[FLAG_PUSHED] != 0
     if n_steps == 0:
         out[:, :] = xt
     else:
@@ -312,9 +298,10 @@ def _predict_weigh(
             nxt = out if s == n_steps - 1 else np.empty((12, m))
             kernel.step_into(cur, ut, nt, mode, step_consts[s], nxt)
             cur = nxt
-    if want_prior:
+    if flags[FLAG_PRIOR] != 0:
         _normalized_into(logw, w_prior)
-    n_eff = weigh_into(out, f_order, logw, obs, inv_var, has, reinit_chi2, new_logw, w)
+    f_order = flags[FLAG_F_ORDER] != 0
+    n_eff = weigh_into(out, f_order, logw, obs, inv_var, flags, reinit_chi2, new_logw, w)
     if n_eff >= 0.0:
         _normalized_into(new_logw, w_post)
     return n_eff
@@ -327,16 +314,12 @@ def predict_weigh_into(
     step_consts: np.ndarray,
     step_inputs: np.ndarray,
     process_std: np.ndarray,
-    noisy: bool,
     accel: np.ndarray,
-    pushed: bool,
     logw: np.ndarray,
     obs: np.ndarray,
     inv_var: np.ndarray,
-    has: np.ndarray,
+    flags: np.ndarray,
     reinit_chi2: float,
-    want_prior: bool,
-    f_order: bool,
     out: np.ndarray,
     new_logw: np.ndarray,
     w: np.ndarray,
@@ -348,25 +331,25 @@ def predict_weigh_into(
 
     xt (12, M): the particles (particles.T, C-contiguous). Model step s of S: constants
     step_consts[s] (S, N_CONSTS) (``Stepper.kernel_consts`` of its size), input
-    step_inputs[s] (S, 4); per step, when ``noisy``, the process noise N(0, 1) * process_std
-    (6,), drawn from gen (M, 6) in C order as ``_process_noise`` draws it (all steps' draws
-    first: the states do not change them), plus accel (3,) m/s^2 NED when ``pushed`` (the
-    disturbance estimate). out (12, M) receives the predicted particles (xt copied when
-    S = 0). Then ``weigh_into`` on them (f_order: whether the filter's particles (M, 12) are
-    F-ordered, as predict leaves them) into new_logw, w (M,). w_prior (M,): the normalized
-    weights of logw (what ``estimate`` weighs before the update) when want_prior; w_post (M,):
-    those of new_logw. Returns N_eff, or -1.0
-    when the cloud has lost the vehicle (w, w_post meaningless; the caller re-initializes)."""
+    step_inputs[s] (S, 4). flags (7,) int64: ``has`` (whether the angles, the rates, the
+    velocity are weighed), then FLAG_NOISY, FLAG_PUSHED, FLAG_PRIOR, FLAG_F_ORDER. Per step,
+    when noisy, the process noise N(0, 1) * process_std (6,), drawn from gen (M, 6) in C order
+    as ``_process_noise`` draws it (all steps' draws first: the states do not change them),
+    plus accel (3,) m/s^2 NED when pushed (the disturbance estimate). out (12, M) receives the
+    predicted particles (xt copied when S = 0). Then ``weigh_into`` on them (F_ORDER: whether
+    the filter's particles (M, 12) are F-ordered, as predict leaves them) into new_logw,
+    w (M,). w_prior (M,): the normalized weights of logw (what ``estimate`` weighs before the
+    update) when PRIOR; w_post (M,): those of new_logw. Returns N_eff, or -1.0 when the cloud
+    has lost the vehicle (w, w_post meaningless; the caller re-initializes)."""
     m = xt.shape[1]
-    z = np.empty((step_consts.shape[0] if noisy else 0, m, 6))
+    z = np.empty((step_consts.shape[0] if flags[FLAG_NOISY] != 0 else 0, m, 6))
     for s in range(z.shape[0]):
         for j in range(m):
             for c in range(6):
                 z[s, j, c] = gen.standard_normal()
-    return _predict_weigh(z, xt, step_consts, step_inputs, process_std, noisy, accel, pushed,
-                          logw, obs, inv_var, has, reinit_chi2, want_prior, f_order, out,
-                          new_logw, w,
-                          w_prior, w_post)  # fmt: skip
+    return _predict_weigh(z, xt, step_consts, step_inputs, process_std, accel, logw, obs,
+                          inv_var, flags, reinit_chi2, out, new_logw, w, w_prior,
+                          w_post)  # fmt: skip
 
 
 @njit(types.float64(types.float64[:, :, ::1], *_PREDICT_WEIGH_ARGS), **_OPTS)
@@ -376,16 +359,12 @@ def predict_weigh_drawn_into(
     step_consts: np.ndarray,
     step_inputs: np.ndarray,
     process_std: np.ndarray,
-    noisy: bool,
     accel: np.ndarray,
-    pushed: bool,
     logw: np.ndarray,
     obs: np.ndarray,
     inv_var: np.ndarray,
-    has: np.ndarray,
+    flags: np.ndarray,
     reinit_chi2: float,
-    want_prior: bool,
-    f_order: bool,
     out: np.ndarray,
     new_logw: np.ndarray,
     w: np.ndarray,
@@ -396,10 +375,9 @@ def predict_weigh_drawn_into(
     (``rng.standard_normal((S, M, 6))``: the same numbers): a call that takes a numpy
     Generator costs about 9 us more (numba's typing and unboxing of it), which at a few
     particles is more than numpy's drawing them."""
-    return _predict_weigh(z, xt, step_consts, step_inputs, process_std, noisy, accel, pushed,
-                          logw, obs, inv_var, has, reinit_chi2, want_prior, f_order, out,
-                          new_logw, w,
-                          w_prior, w_post)  # fmt: skip
+    return _predict_weigh(z, xt, step_consts, step_inputs, process_std, accel, logw, obs,
+                          inv_var, flags, reinit_chi2, out, new_logw, w, w_prior,
+                          w_post)  # fmt: skip
 
 
 _SHRINK_ARGS = (
