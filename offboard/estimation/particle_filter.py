@@ -20,10 +20,11 @@ from offboard.model.params import VehicleParams
 from offboard.model.rotations import wrap_angle
 
 DRAWN_BY_NUMPY_MAX = 1200
-"""On the numba backend the predict's normal draws are numpy's (``rng.standard_normal``) up to
-this many per step, numba's beyond: a compiled call taking the Generator costs about 9 us more
-(numba types and unboxes it), and numba draws about 7 ns faster per number than numpy's 10 ns,
-so they break even near 1300. Either gives the same numbers in the same order."""
+"""On the numba backend a step's normal draws (the predict's process noise, the resampling's
+draws and normals) are numpy's (``rng``'s own methods) up to this many numbers, numba's beyond:
+a compiled call taking the Generator costs about 9 us more (numba types and unboxes it), and
+numba draws about 7 ns faster per number than numpy's 10 ns, so they break even near 1300.
+Either gives the same numbers in the same order."""
 
 
 class ParticleFilter:

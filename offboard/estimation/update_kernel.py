@@ -12,6 +12,11 @@ the filter's own numpy Generator: the same numbers, in the same order, as numpy'
 numba's cache is keyed on this file alone: after editing ``offboard/model/kernel.py``, clear
 ``__pycache__`` (or touch this file) so the cached functions are rebuilt with it.
 
+``predict_weigh_into`` is the whole filter step of ``ParticleFilter.advance`` in one call (the
+predict's model steps and process noise, the weighing, the normalized weights the estimates
+use); ``resample_shrink_into`` the resampling's draws, gather and shrink. Their
+``*_drawn_into`` twins take the draws made by the caller with numpy instead of the Generator.
+
 Observation vector ``obs`` (12,): position NED m, Euler angles rad, body rates rad/s, reported
 velocity NED m/s; ``inv_var`` (12,): 1 / the matching variances; ``has`` (3,) int64: whether the
 angles, the rates, the velocity are weighed.
