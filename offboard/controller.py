@@ -116,7 +116,7 @@ class OffboardController:
         reference = Reference.for_planner(obs.pos_ned_m, self.target_ned_m, self.cfg.planner)
         decision = self.policy.act(belief, reference, obs.t_s + self.latency_s)
         u = decision.u
-        if not np.all(np.isfinite(u)):
+        if not _all_finite(u):
             self.nan_commands += 1
             u = self._hover.copy()
         u = np.minimum(np.maximum(u, self._lo), self._hi)
@@ -133,7 +133,6 @@ class OffboardController:
         commands act delay_s after their sample's time (0: the last command since t_last)."""
         pf = self.filter
         dist = self.disturbance
-        v_prior = None
         if t_last is None:
             pf.initialize(obs)
         elif obs.t_s - t_last > self.cfg.filter.max_gap_s:
@@ -143,23 +142,18 @@ class OffboardController:
                 dist.reset()
         else:
             push = None if dist is None else dist.accel_ned_m_s2
+            elapsed = obs.t_s - t_last
             if self.held:
-                pf.predict(self._hover, obs.t_s - t_last, None)
+                segments, push = [(self._hover, elapsed)], None
             elif delay_s <= 0.0:
-                pf.predict(self.u_prev, obs.t_s - t_last, push)
+                segments = [(self.u_prev, elapsed)]
             else:
-                for u, h in self.history.segments(t_last, obs.t_s, delay_s):
-                    pf.predict(u, h, push)
-            reinits = pf.reinit_count
-            if dist is not None:
-                v_prior = pf.estimate()[3:6]
-            pf.update(obs)
-            if pf.reinit_count != reinits:
-                v_prior = None
-        mean = pf.estimate()
-        if dist is not None and v_prior is not None:
-            dist.update(v_prior, mean[3:6])
-        return Belief(pf.particles, pf.logw, mean, self.u_prev, self.disturbance_estimate)
+                segments = self.history.segments(t_last, obs.t_s, delay_s)
+            v_prior, mean = pf.advance(segments, obs, push, want_prior=dist is not None)
+            if dist is not None and v_prior is not None:
+                dist.update(v_prior, mean[3:6])
+            return Belief(pf.particles, pf.logw, mean, self.u_prev, self.disturbance_estimate)
+        return Belief(pf.particles, pf.logw, pf.estimate(), self.u_prev, self.disturbance_estimate)
 
     def _held_check(self, obs: Observation, belief: Belief) -> Belief:
         """Enter or leave the held state from the reported velocity (class docstring); on entry
@@ -189,7 +183,7 @@ class OffboardController:
         m = xt.shape[1]
         d = belief.disturbance_ned_m_s2
         push = None
-        if np.any(d):
+        if d.any():
             push = np.zeros((6, 1))
             push[:3, 0] = d
         dt = self.cfg.dt_s
@@ -240,8 +234,15 @@ def _finite_vec3(v: np.ndarray, name: str) -> np.ndarray:
     return a
 
 
+def _all_finite(v: Any) -> bool:
+    """np.all(np.isfinite(v)), on floats for the float64 vectors the controller handles."""
+    if type(v) is np.ndarray and v.ndim == 1 and v.dtype == np.float64:
+        return all(map(math.isfinite, v.tolist()))
+    return bool(np.all(np.isfinite(v)))
+
+
 def _valid(obs: Observation) -> bool:
-    return math.isfinite(obs.t_s) and bool(np.all(np.isfinite(obs.pos_ned_m)))
+    return math.isfinite(obs.t_s) and _all_finite(obs.pos_ned_m)
 
 
 def _sanitized(obs: Observation) -> Observation:
@@ -249,7 +250,7 @@ def _sanitized(obs: Observation) -> Observation:
     bad = [
         name
         for name in ("euler_rad", "rates_frd_rad_s", "vel_ned_m_s")
-        if getattr(obs, name) is not None and not np.all(np.isfinite(getattr(obs, name)))
+        if getattr(obs, name) is not None and not _all_finite(getattr(obs, name))
     ]
     dropped: dict[str, Any] = dict.fromkeys(bad)
     return dataclasses.replace(obs, **dropped) if bad else obs

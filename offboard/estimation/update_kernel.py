@@ -12,6 +12,11 @@ the filter's own numpy Generator: the same numbers, in the same order, as numpy'
 numba's cache is keyed on this file alone: after editing ``offboard/model/kernel.py``, clear
 ``__pycache__`` (or touch this file) so the cached functions are rebuilt with it.
 
+``predict_weigh_into`` is the whole filter step of ``ParticleFilter.advance`` in one call (the
+predict's model steps and process noise, the weighing, the normalized weights the estimates
+use); ``resample_shrink_into`` the resampling's draws, gather and shrink. Their
+``*_drawn_into`` twins take the draws made by the caller with numpy instead of the Generator.
+
 Observation vector ``obs`` (12,): position NED m, Euler angles rad, body rates rad/s, reported
 velocity NED m/s; ``inv_var`` (12,): 1 / the matching variances; ``has`` (3,) int64: whether the
 angles, the rates, the velocity are weighed.
@@ -167,29 +172,35 @@ def _searchsorted_right(cdf: np.ndarray, u: np.ndarray, out: np.ndarray) -> None
         out[i] = lo
 
 
-@njit(types.void(GENERATOR, types.int64, types.float64[::1], types.int64[::1]), **_OPTS)
-def resample_into(gen, scheme: int, w: np.ndarray, out: np.ndarray) -> None:
-    """Ancestor indices (M,) of normalized weights w (M,) by resampling.SCHEMES[scheme], with
-    the same draws from gen as the numpy scheme makes."""
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _scheme_draws(gen, scheme: int, m: int) -> np.ndarray:
+    """The numbers resampling.SCHEMES[scheme] draws for M particles, in its order: one uniform
+    (systematic), M uniforms (stratified), M + 1 standard exponentials (multinomial)."""
+    n = 1 if scheme == SYSTEMATIC else m if scheme == STRATIFIED else m + 1
+    d = np.empty(n)
+    for i in range(n):
+        d[i] = gen.random() if scheme != MULTINOMIAL else gen.standard_exponential()
+    return d
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _ancestors_from(scheme: int, w: np.ndarray, draws: np.ndarray, out: np.ndarray) -> None:
+    """Ancestor indices (M,) of normalized weights w (M,) by resampling.SCHEMES[scheme] from
+    its draws (``_scheme_draws``), the numpy scheme's operations in its order."""
     m = w.shape[0]
     u = np.empty(m)
     if scheme == SYSTEMATIC:
-        r = gen.random()
+        r = draws[0]
         for i in range(m):
             u[i] = (r + float(i)) / m
     elif scheme == STRATIFIED:
         for i in range(m):
-            u[i] = gen.random()
-        for i in range(m):
-            u[i] = (u[i] + float(i)) / m
+            u[i] = (draws[i] + float(i)) / m
     else:
-        e = np.empty(m + 1)
-        for i in range(m + 1):
-            e[i] = gen.standard_exponential()
-        total = kernel.np_sum(e)
+        total = kernel.np_sum(draws)
         acc = 0.0
         for i in range(m):
-            acc = e[i] if i == 0 else acc + e[i]
+            acc = draws[i] if i == 0 else acc + draws[i]
             u[i] = acc / total
     cdf = np.empty(m)
     acc = 0.0
@@ -198,3 +209,248 @@ def resample_into(gen, scheme: int, w: np.ndarray, out: np.ndarray) -> None:
         cdf[i] = acc
     cdf[m - 1] = 1.0
     _searchsorted_right(cdf, u, out)
+
+
+@njit(types.void(GENERATOR, types.int64, types.float64[::1], types.int64[::1]), **_OPTS)
+def resample_into(gen, scheme: int, w: np.ndarray, out: np.ndarray) -> None:
+    """Ancestor indices (M,) of normalized weights w (M,) by resampling.SCHEMES[scheme], with
+    the same draws from gen as the numpy scheme makes."""
+    _ancestors_from(scheme, w, _scheme_draws(gen, scheme, w.shape[0]), out)
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _normalized_into(logw: np.ndarray, w: np.ndarray) -> None:
+    """resampling.normalized_weights(logw) into w (M,): exp(logw - np.max(logw)) / its sum
+    (np.max propagates NaN; numpy's SVML exp and pairwise sum)."""
+    m = logw.shape[0]
+    top = logw[0]
+    for j in range(1, m):
+        v = logw[j]
+        if v > top or v != v:
+            top = v
+            if v != v:
+                break
+    for j in range(m):
+        w[j] = logw[j] - top
+    kernel.exp_into(w, w)
+    total = kernel.np_sum(w)
+    for j in range(m):
+        w[j] = w[j] / total
+
+
+FLAG_NOISY, FLAG_PUSHED, FLAG_PRIOR, FLAG_F_ORDER = 3, 4, 5, 6
+"""Indices in the flags vector (7,) int64 of ``predict_weigh_into``, after ``has``'s three."""
+
+_PREDICT_WEIGH_ARGS = (
+    types.float64[:, ::1],  # xt
+    types.float64[:, ::1],  # step_consts
+    types.float64[:, ::1],  # step_inputs
+    types.float64[::1],  # process_std
+    types.float64[::1],  # accel
+    types.float64[::1],  # logw
+    types.float64[::1],  # obs
+    types.float64[::1],  # inv_var
+    types.int64[::1],  # flags
+    types.float64,  # reinit_chi2
+    types.float64[:, ::1],  # out
+    types.float64[::1],  # new_logw
+    types.float64[::1],  # w
+    types.float64[::1],  # w_prior
+    types.float64[::1],  # w_post
+)
+"""15 arguments (16 with the draws): not 20, whose argument tuples CPython keeps on its free
+list of 20-tuples (2000 of them, 400 kB that tracemalloc counts as growth in a flight's first
+2000 steps)."""
+
+
+@njit(**{k: v for k, v in _OPTS.items() if k != "cache"})
+def _predict_weigh(
+    z, xt, step_consts, step_inputs, process_std, accel, logw, obs, inv_var, flags, reinit_chi2,
+    out, new_logw, w, w_prior, w_post,
+):  # fmt: skip
+    """``predict_weigh_into`` with the process noise's N(0, 1) draws z (S, M, 6) made."""
+    n_steps = step_consts.shape[0]
+    m = xt.shape[1]
+    noisy = flags[FLAG_NOISY] != 0
+    pushed = flags[FLAG_PUSHED] != 0
+    if n_steps == 0:
+        out[:, :] = xt
+    else:
+        ut = np.empty((4, m))
+        nt = np.empty((6, m))  # unread when mode is NOISE_NONE
+        mode = kernel.NOISE_FULL if (noisy or pushed) else kernel.NOISE_NONE
+        cur = xt
+        for s in range(n_steps):
+            for i in range(4):
+                ui = step_inputs[s, i]
+                for j in range(m):
+                    ut[i, j] = ui
+            if noisy:
+                zs = z[s]
+                for j in range(m):
+                    for c in range(6):
+                        nt[c, j] = zs[j, c] * process_std[c]
+                if pushed:
+                    for c in range(3):
+                        a = accel[c]
+                        for j in range(m):
+                            nt[c, j] += a
+            elif pushed:
+                for c in range(6):
+                    a = accel[c] if c < 3 else 0.0
+                    for j in range(m):
+                        nt[c, j] = 0.0 + a
+            nxt = out if s == n_steps - 1 else np.empty((12, m))
+            kernel.step_into(cur, ut, nt, mode, step_consts[s], nxt)
+            cur = nxt
+    if flags[FLAG_PRIOR] != 0:
+        _normalized_into(logw, w_prior)
+    f_order = flags[FLAG_F_ORDER] != 0
+    n_eff = weigh_into(out, f_order, logw, obs, inv_var, flags, reinit_chi2, new_logw, w)
+    if n_eff >= 0.0:
+        _normalized_into(new_logw, w_post)
+    return n_eff
+
+
+@njit(types.float64(GENERATOR, *_PREDICT_WEIGH_ARGS), **_OPTS)
+def predict_weigh_into(
+    gen,
+    xt: np.ndarray,
+    step_consts: np.ndarray,
+    step_inputs: np.ndarray,
+    process_std: np.ndarray,
+    accel: np.ndarray,
+    logw: np.ndarray,
+    obs: np.ndarray,
+    inv_var: np.ndarray,
+    flags: np.ndarray,
+    reinit_chi2: float,
+    out: np.ndarray,
+    new_logw: np.ndarray,
+    w: np.ndarray,
+    w_prior: np.ndarray,
+    w_post: np.ndarray,
+) -> float:
+    """One filter step in one call, bit-identical to ``ParticleFilter.predict`` over each
+    model step then ``ParticleFilter.update`` without its resampling, on the numba backend.
+
+    xt (12, M): the particles (particles.T, C-contiguous). Model step s of S: constants
+    step_consts[s] (S, N_CONSTS) (``Stepper.kernel_consts`` of its size), input
+    step_inputs[s] (S, 4). flags (7,) int64: ``has`` (whether the angles, the rates, the
+    velocity are weighed), then FLAG_NOISY, FLAG_PUSHED, FLAG_PRIOR, FLAG_F_ORDER. Per step,
+    when noisy, the process noise N(0, 1) * process_std (6,), drawn from gen (M, 6) in C order
+    as ``_process_noise`` draws it (all steps' draws first: the states do not change them),
+    plus accel (3,) m/s^2 NED when pushed (the disturbance estimate). out (12, M) receives the
+    predicted particles (xt copied when S = 0). Then ``weigh_into`` on them (F_ORDER: whether
+    the filter's particles (M, 12) are F-ordered, as predict leaves them) into new_logw,
+    w (M,). w_prior (M,): the normalized weights of logw (what ``estimate`` weighs before the
+    update) when PRIOR; w_post (M,): those of new_logw. Returns N_eff, or -1.0 when the cloud
+    has lost the vehicle (w, w_post meaningless; the caller re-initializes)."""
+    m = xt.shape[1]
+    z = np.empty((step_consts.shape[0] if flags[FLAG_NOISY] != 0 else 0, m, 6))
+    for s in range(z.shape[0]):
+        for j in range(m):
+            for c in range(6):
+                z[s, j, c] = gen.standard_normal()
+    return _predict_weigh(z, xt, step_consts, step_inputs, process_std, accel, logw, obs,
+                          inv_var, flags, reinit_chi2, out, new_logw, w, w_prior,
+                          w_post)  # fmt: skip
+
+
+@njit(types.float64(types.float64[:, :, ::1], *_PREDICT_WEIGH_ARGS), **_OPTS)
+def predict_weigh_drawn_into(
+    z: np.ndarray,
+    xt: np.ndarray,
+    step_consts: np.ndarray,
+    step_inputs: np.ndarray,
+    process_std: np.ndarray,
+    accel: np.ndarray,
+    logw: np.ndarray,
+    obs: np.ndarray,
+    inv_var: np.ndarray,
+    flags: np.ndarray,
+    reinit_chi2: float,
+    out: np.ndarray,
+    new_logw: np.ndarray,
+    w: np.ndarray,
+    w_prior: np.ndarray,
+    w_post: np.ndarray,
+) -> float:
+    """``predict_weigh_into`` with the N(0, 1) draws z (S, M, 6) made by the caller
+    (``rng.standard_normal((S, M, 6))``: the same numbers): a call that takes a numpy
+    Generator costs about 9 us more (numba's typing and unboxing of it), which at a few
+    particles is more than numpy's drawing them."""
+    return _predict_weigh(z, xt, step_consts, step_inputs, process_std, accel, logw, obs,
+                          inv_var, flags, reinit_chi2, out, new_logw, w, w_prior,
+                          w_post)  # fmt: skip
+
+
+_SHRINK_ARGS = (
+    types.float64[::1],  # w
+    types.float64[:, ::1],  # xt
+    types.float64[::1],  # mean
+    types.float64,  # a
+    types.boolean,  # regularized
+    types.float64[:, ::1],  # out
+)
+
+
+@njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
+def _gather_shrink(idx, xt, mean, a, regularized, out):
+    """out (M, 12) = particles xt (12, M) of the ancestors idx (M,), shrunk towards mean (12,)
+    by a (``a * x + (1 - a) * mean``) when regularized."""
+    b = 1.0 - a
+    for i in range(idx.shape[0]):
+        k = idx[i]
+        if regularized:
+            for c in range(12):
+                out[i, c] = a * xt[c, k] + b * mean[c]
+        else:
+            for c in range(12):
+                out[i, c] = xt[c, k]
+
+
+@njit(types.void(GENERATOR, types.int64, *_SHRINK_ARGS, types.float64[:, ::1]), **_OPTS)
+def resample_shrink_into(
+    gen,
+    scheme: int,
+    w: np.ndarray,
+    xt: np.ndarray,
+    mean: np.ndarray,
+    a: float,
+    regularized: bool,
+    out: np.ndarray,
+    z: np.ndarray,
+) -> None:
+    """The draws and the elementwise half of ``ParticleFilter._resample_regularized``:
+    ancestors of w (M,) by resampling.SCHEMES[scheme] (``resample_into``), out (M, 12) the
+    particles xt (12, M) (particles.T) copied from them; when regularized, shrunk towards
+    mean (12,) by a (``a * x + (1 - a) * mean``) and z (M, 12) drawn N(0, 1) in C order after
+    the ancestors' uniforms (the numpy path's order); the caller adds sqrt(h^2) z @ root.T."""
+    m = w.shape[0]
+    idx = np.empty(m, dtype=np.int64)
+    _ancestors_from(scheme, w, _scheme_draws(gen, scheme, m), idx)
+    _gather_shrink(idx, xt, mean, a, regularized, out)
+    if regularized:
+        for i in range(m):
+            for c in range(12):
+                z[i, c] = gen.standard_normal() * 1.0
+
+
+@njit(types.void(types.int64, types.float64[::1], *_SHRINK_ARGS), **_OPTS)
+def resample_shrink_drawn_into(
+    scheme: int,
+    draws: np.ndarray,
+    w: np.ndarray,
+    xt: np.ndarray,
+    mean: np.ndarray,
+    a: float,
+    regularized: bool,
+    out: np.ndarray,
+) -> None:
+    """``resample_shrink_into`` with the scheme's draws (``rng.random()``, ``rng.random(M)`` or
+    ``rng.exponential(size=M + 1)``) and the normals z made by the caller: no Generator to
+    unbox (see ``predict_weigh_drawn_into``)."""
+    idx = np.empty(w.shape[0], dtype=np.int64)
+    _ancestors_from(scheme, w, draws, idx)
+    _gather_shrink(idx, xt, mean, a, regularized, out)
