@@ -210,6 +210,10 @@ def test_kernel_never_compiles_after_import() -> None:
         kernel.interp_columns_into,
         update_kernel.weigh_into,
         update_kernel.resample_into,
+        update_kernel.predict_weigh_into,
+        update_kernel.predict_weigh_drawn_into,
+        update_kernel.resample_shrink_into,
+        update_kernel.resample_shrink_drawn_into,
         pf_mpc_kernel.paper_plan_into,
     )
     for fn in compiled:

@@ -9,8 +9,8 @@ building blocks from it: the three-column products of the likelihood are numpy's
 sum and N_eff's dot OpenBLAS's ddot. Uniform and exponential draws are numba's Generator on
 the filter's own numpy Generator: the same numbers, in the same order, as numpy's.
 
-numba's cache is keyed on this file alone: after editing ``offboard/model/kernel.py``, clear
-``__pycache__`` (or touch this file) so the cached functions are rebuilt with it.
+The cache follows every kernel module's source (``kernel_support.keyed_cache_dir``): editing
+``offboard/model/kernel.py`` rebuilds these functions too.
 
 ``predict_weigh_into`` is the whole filter step of ``ParticleFilter.advance`` in one call (the
 predict's model steps and process noise, the weighing, the normalized weights the estimates
