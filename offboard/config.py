@@ -110,6 +110,9 @@ class ImprovedParams:
 
     step_s: float = 0.05  # prediction step; horizon = planner.horizon * step_s
     temperature: float = 0.3  # in units of the eq. 29 cost
+    # Cost units per m/s of each rollout's speed at the end of the horizon, added to eq. 29
+    # for the weights only (0: eq. 29 alone, the paper's cost; docs/controllers.md).
+    terminal_speed_weight: float = 0.0
     noise_std: tuple[float, float, float, float] = (0.05, 0.2, 0.2, 0.02)  # thrust, p, q, r
     noise_smoothing: float = 0.9  # AR(1) coefficient of the noise along the horizon
     process_noise: bool = False  # roll out with xi (eq. 23); off: the filter cloud carries it
@@ -222,6 +225,11 @@ class Config:
                 f"improved.rollout_trig must be one of libm, poly, got {im.rollout_trig!r}"
             )
         _check_positive("improved.temperature", im.temperature)
+        if not (math.isfinite(im.terminal_speed_weight) and im.terminal_speed_weight >= 0):
+            raise ConfigError(
+                "improved.terminal_speed_weight must be a non-negative number (cost units per "
+                f"m/s, 0: eq. 29 alone), got {im.terminal_speed_weight}"
+            )
         _check_positive("improved.disturbance_max_m_s2", im.disturbance_max_m_s2)
         if not (
             math.isfinite(im.disturbance_time_constant_s) and im.disturbance_time_constant_s >= 0

@@ -210,7 +210,10 @@ class ImprovedPfMpcPlanner:
                 states.append(xt.T)
                 path_cost.add_step(xt)
             cost = path_cost.finish(xt)
-        logq = (logw - np.max(logw)) - (cost - np.min(cost)) / self.improved.temperature
+        score = cost
+        if self.improved.terminal_speed_weight > 0:
+            score = cost + self.improved.terminal_speed_weight * terminal_speed(states[-1])
+        logq = (logw - np.max(logw)) - (score - np.min(score)) / self.improved.temperature
         if self.improved.averaging:
             q = np.exp(logq - np.max(logq))
             q /= q.sum()
@@ -227,3 +230,9 @@ class ImprovedPfMpcPlanner:
             states=states,
             inputs=inputs.transpose(0, 2, 1),
         )
+
+
+def terminal_speed(final_states: np.ndarray) -> np.ndarray:
+    """Speed (M,) m/s of the rollouts' final states (M, 12): |velocity NED|."""
+    v = final_states[:, 3:6]
+    return np.sqrt(np.einsum("ij,ij->i", v, v))
