@@ -135,3 +135,21 @@ def test_paper_profile_replays_a_recorded_flight_command_for_command(tmp_path) -
 def test_replay_refuses_profile_and_config_together(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["replay", "x.tlog", "--profile", "paper", "--config", "c.toml"]) == 2
     assert "not both" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["arducopter-sitl", "px4-sih-quadx"])
+def test_sitl_profiles_hold_the_target_on_their_model(name: str) -> None:
+    # The 5 m leg of the real-autopilot benchmark with the profile's model as the truth: with
+    # the 2 s default horizon arducopter-sitl wandered 0.6-1.2 m around the target (0 of 4
+    # seeds within 15 s); its 1 s horizon and terminal-speed cost hold it (docs/controllers.md).
+    import numpy as np
+
+    from offboard.simulate import simulate
+
+    cfg = config_from_args(_args(profile=name))
+    target = (5.0, 0.0, -3.0)
+    r = simulate(cfg, target, 0, 15.0, (0.0, 0.0, -3.0))
+    assert r.summary["reached"] and r.summary["time_to_target_s"] <= 15.0
+    last_5_s = r.t_s >= 10.0
+    dist = np.linalg.norm(r.true_ned_m[last_5_s] - np.asarray(target), axis=1)
+    assert dist.max() < 0.5
