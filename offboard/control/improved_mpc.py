@@ -123,10 +123,11 @@ class ImprovedPfMpcPlanner:
         push: np.ndarray | None,
         reference: Reference,
         particles: np.ndarray,
-    ) -> tuple[np.ndarray, LazyStates]:
+    ) -> tuple[np.ndarray, LazyStates, np.ndarray]:
         """The loop of ``plan`` in one compiled call: eq. 29 costs (M,) of xt (12, M) = the
-        particles (M, 12) rolled out under inputs (N_P, 4, M) with xi or push, and their
-        states, each (M, 12), the particles first, computed again when first read."""
+        particles (M, 12) rolled out under inputs (N_P, 4, M) with xi or push, their states,
+        each (M, 12), the particles first, computed again when first read, and the final
+        states (M, 12), left in the work buffer (the same bits as the states' last)."""
         from offboard.model import kernel
 
         n, _, m = inputs.shape
@@ -154,7 +155,8 @@ class ImprovedPfMpcPlanner:
             out[0] = particles
             return out
 
-        return cost, LazyStates(states)
+        final = work[(n - 1) % 2].T if n > 0 else particles
+        return cost, LazyStates(states), final
 
     def act(self, belief: Belief, reference: Reference, t_s: float) -> Decision:
         """``plan`` on the belief, its rollouts pushed by the belief's disturbance estimate."""
@@ -221,7 +223,7 @@ class ImprovedPfMpcPlanner:
         xt = np.ascontiguousarray(particles.T)
         states: Sequence[np.ndarray]
         if self._step.kernel_consts is not None:
-            cost, states = self._rollout_kernel(xt, inputs, xi, push, reference, particles)
+            cost, states, final = self._rollout_kernel(xt, inputs, xi, push, reference, particles)
         else:
             path_cost = PathCost(reference, p.lam, xt[:3])
             states = [particles]
@@ -230,9 +232,10 @@ class ImprovedPfMpcPlanner:
                 states.append(xt.T)
                 path_cost.add_step(xt)
             cost = path_cost.finish(xt)
+            final = states[-1]
         score = cost
         if self.improved.terminal_speed_weight > 0:
-            score = cost + self.improved.terminal_speed_weight * terminal_speed(states[-1])
+            score = cost + self.improved.terminal_speed_weight * terminal_speed(final)
         logq = (logw - np.max(logw)) - (score - np.min(score)) / self.improved.temperature
         if self.improved.averaging:
             q = np.exp(logq - np.max(logq))
