@@ -407,6 +407,12 @@ def check_replay(tmp_path: Path, data: bytes, capsys: Any) -> None:
 
 @few(40)
 @given(data=mutated(BUILT))
+# one HEARTBEAT: the first scan in a process built 32 MB of dense per-id CRC tables (a helper's
+# run, 2026-12-15); the tables are now the dialect's sorted ids
+@example(
+    data=b"\x00\x06\n$\x18\x1e@\x00\xfd\t\x00\x00\x00\x01\x01\x00\x00\x00\x00\x00\x00"
+    b"\x00\x02\x0c\x01\x04\x03\r\xa1\x00"
+)
 def test_a_mutated_vehicle_log_replays_or_is_one_line(tmp_path, capsys, data):
     check_readers(data)
     check_replay(tmp_path, data, capsys)

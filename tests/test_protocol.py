@@ -245,3 +245,18 @@ def test_packages_leave_mavlink20_unset_and_connections_speak_mavlink2():
     )
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "ok"
+
+
+def test_crc_tables_look_up_every_dialect_id_and_refuse_the_rest():
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    t = framing.crc_tables()
+    ids = np.array(sorted(mavlink.mavlink_map), dtype=np.int64)
+    known, extra = t.lookup(ids)
+    assert known.all()
+    assert extra.tolist() == [mavlink.mavlink_map[int(i)].crc_extra for i in ids]
+    unknown = np.array([1, 2**24 - 1, int(ids.max()) + 1, 12000], dtype=np.int64)
+    unknown = unknown[~np.isin(unknown, ids)]
+    known, extra = t.lookup(unknown)
+    assert not known.any() and not extra.any()
+    assert t.ids.nbytes + t.extras.nbytes < 2**16  # not a table of all 2**24 ids

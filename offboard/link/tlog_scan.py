@@ -88,7 +88,7 @@ def scan_bytes(data: bytes) -> TlogIndex:
         version, signed, sysid, compid, msgid = h.version, h.signed, h.sysid, h.compid, h.msgid
         ts_bytes = arr[(off - STAMP_LEN)[:, None] + np.arange(STAMP_LEN)[None, :]]
         t_us = np.ascontiguousarray(ts_bytes).view(">u8").reshape(n).astype(np.int64)
-        known = framing.crc_tables().known[msgid]
+        known = framing.crc_tables().lookup(msgid)[0]
         crc_ok = framing.crc_ok_all(arr, off, length, signed, msgid) & known
     else:
         version = sysid = compid = np.zeros(0, dtype=np.uint8)

@@ -157,24 +157,28 @@ def packet_crc_ok(packet: Buffer) -> bool:
 
 @dataclass(frozen=True)
 class CrcTables:
-    """Per message id (0 .. 2**24 - 1): known to the dialect, its crc_extra; names of known ids."""
+    """The dialect's message ids (K,) int64 ascending, their crc_extra (K,) uint8, their names."""
 
-    known: np.ndarray  # bool (2**24,)
-    extra: np.ndarray  # uint8 (2**24,)
+    ids: np.ndarray
+    extras: np.ndarray
     names: dict[int, str]
+
+    def lookup(self, msgid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(known (N,) bool, crc_extra (N,) uint8, 0 where unknown) of message ids (N,)."""
+        mid = np.asarray(msgid, dtype=np.int64)
+        i = np.minimum(np.searchsorted(self.ids, mid), self.ids.size - 1)
+        known = self.ids[i] == mid
+        return known, np.where(known, self.extras[i], 0).astype(np.uint8)
 
 
 @cache
 def crc_tables() -> CrcTables:
-    """The dialect's tables for vectorized checks (built once, on first use: 32 MB)."""
-    known = np.zeros(1 << 24, dtype=bool)
-    extra = np.zeros(1 << 24, dtype=np.uint8)
-    names: dict[int, str] = {}
-    for mid, cls in mavlink.mavlink_map.items():
-        known[mid] = True
-        extra[mid] = cls.crc_extra
-        names[mid] = cls.msgname
-    return CrcTables(known, extra, names)
+    """The dialect's tables for vectorized checks (built once, on first use)."""
+    pairs = sorted((mid, cls.crc_extra) for mid, cls in mavlink.mavlink_map.items())
+    ids = np.array([mid for mid, _ in pairs], dtype=np.int64)
+    extras = np.array([extra for _, extra in pairs], dtype=np.uint8)
+    names = {mid: cls.msgname for mid, cls in mavlink.mavlink_map.items()}
+    return CrcTables(ids, extras, names)
 
 
 def crc_ok_all(
@@ -195,7 +199,7 @@ def crc_ok_all(
     order = np.argsort(-covered, kind="stable")
     cov = covered[order]
     o = off[order] + 1
-    extra = crc_tables().extra[msgid[order]].astype(np.uint32)
+    extra = crc_tables().lookup(msgid[order])[1].astype(np.uint32)
     neg = -cov  # ascending
     crc = np.full(n, 0xFFFF, dtype=np.uint32)
     for c in range(int(cov[0]) + 1):
