@@ -13,10 +13,12 @@ work goes first (SITL modules, then the other ``slow`` tests, each unit kept who
 the next unit to whichever worker runs low, so long units started last would leave one worker
 finishing alone.
 
-Workers: ``-n auto`` starts WORKERS_PER_CORE per core (``pytest_xdist_auto_num_workers``). Two
-per core were tried: on this shared 2-core machine (load average 9-11 with the other sessions)
-five flights failed (the stub's offboard-loss failsafe in real time, the lockstep clock's stall
-patience), so it is one per core; raise it on a quiet or bigger machine (``-n 4``).
+Workers: ``-n auto`` starts WORKERS_PER_CORE per core (``pytest_xdist_auto_num_workers``), 1.5:
+about half of the suite's wall time is real-time flights waiting on the clock, which a third
+worker fills. Measured on this 2-core machine, quiet (load 0.4-2.6), without ../shared/sitl, one
+run each: 2 workers 3 min 24 s, 3 workers 2 min 41 s, 4 workers 2 min 24 s, all passing. Earlier,
+two per core failed five real-time flights at load 9-11 from other sessions (the stub's
+offboard-loss failsafe, the lockstep clock's stall patience), hence 1.5 and not 2.
 """
 
 from __future__ import annotations
@@ -33,13 +35,13 @@ SLOW_MODULES = {
     "test_stub_flight",
     "test_stub_fly_ardupilot",
 }
-WORKERS_PER_CORE = 1
+WORKERS_PER_CORE = 1.5
 
 
 @pytest.hookimpl(optionalhook=True)  # -p no:xdist: no such hook
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return WORKERS_PER_CORE * max(1, cores or 1)
+    return max(1, round(WORKERS_PER_CORE * max(1, cores or 1)))
 
 
 def _shares_a_module_fixture(item: pytest.Item) -> bool:
