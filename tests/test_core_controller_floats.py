@@ -4,13 +4,11 @@ observer and the PID baseline give numpy's results bit for bit, special values i
 from __future__ import annotations
 
 import itertools
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
-import pytest
 
-from offboard.control import pid
+from offboard import scalar
 from offboard.controller import _all_finite
 from offboard.estimation import disturbance
 
@@ -21,8 +19,8 @@ def _bits(x: float) -> int:
     return int(np.float64(x).view(np.int64))
 
 
-@pytest.mark.parametrize("clip", [pid._clip, disturbance._clip])
-def test_clip_is_numpys(clip: Callable[[float, float, float], float]) -> None:
+def test_clip_is_numpys() -> None:
+    clip = scalar.clip
     bounds = [(-1.0, 1.0), (0.12, 1.0), (-0.0, 0.0), (0.0, 0.0), (-2.0, -2.0)]
     for x, (lo, hi) in itertools.product(SPECIAL, bounds):
         ours = clip(x, lo, hi)
@@ -31,9 +29,9 @@ def test_clip_is_numpys(clip: Callable[[float, float, float], float]) -> None:
 
 
 def test_sign_compares_as_numpys() -> None:
-    """pid._sign is only compared (==) with another sign: equal where np.sign's are."""
+    """scalar.sign is only compared (==) with another sign: equal where np.sign's are."""
     for a, b in itertools.product(SPECIAL, SPECIAL):
-        assert (pid._sign(a) == pid._sign(b)) == bool(np.sign(a) == np.sign(b)), (a, b)
+        assert (scalar.sign(a) == scalar.sign(b)) == bool(np.sign(a) == np.sign(b)), (a, b)
 
 
 def test_cross_is_numpys() -> None:
@@ -41,7 +39,7 @@ def test_cross_is_numpys() -> None:
     cases = [rng.normal(0.0, 10.0, (2, 3)) for _ in range(2000)]
     cases += [np.array([[1e308, -1e308, 3.0], [2.0, 2.0, -0.0]]), np.zeros((2, 3))]
     for a, b in cases:
-        ours = np.array(pid._cross(a.tolist(), b.tolist()))
+        ours = np.array(scalar.cross(a.tolist(), b.tolist()))
         with np.errstate(over="ignore"):  # the 1e308 case overflows to inf in both
             theirs = np.cross(a, b)
         assert np.array_equal(ours.view(np.int64), theirs.view(np.int64))

@@ -17,11 +17,11 @@ Time is the observation's; the integrator and the derivative filter advance by t
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
 
+from offboard import scalar
 from offboard.config import PidParams
 from offboard.control.policy import Belief, Decision
 from offboard.control.reference import Reference
@@ -93,13 +93,13 @@ class CascadedPid:
             held = self.integral_m_s2.tolist()
             grown = []
             for g, i in zip(grow.tolist(), held, strict=True):
-                if saturated and _sign(g) == _sign(i):
+                if saturated and scalar.sign(g) == scalar.sign(i):
                     g = 0.0
-                grown.append(_clip(i + g, -lim, lim))
+                grown.append(scalar.clip(i + g, -lim, lim))
             self.integral_m_s2 = np.array(grown)
         R = rotation_matrix(state[None, dynamics.ATT])[0]
         up_body = -R[:, 2]
-        thrust = _clip(float(thrust_vec @ up_body), pr.thrust_min, pr.thrust_max)
+        thrust = scalar.clip(float(thrust_vec @ up_body), pr.thrust_min, pr.thrust_max)
         rates = self._attitude_rates(R, thrust_vec)
         u = np.array([thrust, *rates])
         return np.minimum(np.maximum(u, self._lo), self._hi)
@@ -141,30 +141,10 @@ class CascadedPid:
         z_des = -thrust_vec / math.sqrt(thrust_vec.dot(thrust_vec))  # body down axis, NED
         psi = self.params.yaw_rad
         x_c = (math.cos(psi), math.sin(psi), 0.0)
-        y_des = np.array(_cross(z_des.tolist(), x_c))
+        y_des = np.array(scalar.cross(z_des.tolist(), x_c))
         y_des /= math.sqrt(y_des.dot(y_des))
-        x_des = np.array(_cross(y_des.tolist(), z_des.tolist()))
+        x_des = np.array(scalar.cross(y_des.tolist(), z_des.tolist()))
         R_des = np.array([x_des, y_des, z_des]).T.copy()  # np.column_stack's C-ordered (3, 3)
         e = 0.5 * (R_des.T @ R - R.T @ R_des)
         e_vee = np.array([e[2, 1], e[0, 2], e[1, 0]])
         return -self._katt * e_vee
-
-
-def _sign(x: float) -> float:
-    """np.sign of one float: -1, 0 or 1 (NaN for NaN)."""
-    return x if x != x else (1.0 if x > 0.0 else -1.0 if x < 0.0 else 0.0)
-
-
-def _clip(x: float, lo: float, hi: float) -> float:
-    """np.clip of one float as numpy computes it (measured, numpy 2.4): NaN kept, x kept on a
-    tie with a bound (so -0.0 stays -0.0 against a bound of 0.0), else the bound it passed."""
-    if x != x:
-        return x
-    if x < lo:
-        x = lo
-    return hi if x > hi else x
-
-
-def _cross(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
-    """np.cross of two 3-vectors, the same products and differences (each rounded once)."""
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])

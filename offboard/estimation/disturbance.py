@@ -12,6 +12,8 @@ import math
 
 import numpy as np
 
+from offboard import scalar
+
 
 class DisturbanceObserver:
     """d <- clip(d + (v_post - v_prior) / time_constant_s, +-max_m_s2), per filter update."""
@@ -33,17 +35,7 @@ class DisturbanceObserver:
         lim = self.max_m_s2
         d = self.accel_ned_m_s2
         for i, (now, s) in enumerate(zip(d.tolist(), step, strict=True)):
-            d[i] = _clip(now + s, -lim, lim)
+            d[i] = scalar.clip(now + s, -lim, lim)
 
     def reset(self) -> None:
         self.accel_ned_m_s2[:] = 0.0
-
-
-def _clip(x: float, lo: float, hi: float) -> float:
-    """np.clip of one float as numpy computes it (measured, numpy 2.4): NaN kept, x kept on a
-    tie with a bound (so -0.0 stays -0.0 against a bound of 0.0), else the bound it passed."""
-    if x != x:
-        return x
-    if x < lo:
-        x = lo
-    return hi if x > hi else x
