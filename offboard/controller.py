@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from offboard import scalar
 from offboard.config import Config
 from offboard.control.plan import PlanView
 from offboard.control.policy import Belief, Policy, make_policy
@@ -116,7 +117,7 @@ class OffboardController:
         reference = Reference.for_planner(obs.pos_ned_m, self.target_ned_m, self.cfg.planner)
         decision = self.policy.act(belief, reference, obs.t_s + self.latency_s)
         u = decision.u
-        if not _all_finite(u):
+        if not scalar.all_finite(u):
             self.nan_commands += 1
             u = self._hover.copy()
         u = np.minimum(np.maximum(u, self._lo), self._hi)
@@ -234,15 +235,8 @@ def _finite_vec3(v: np.ndarray, name: str) -> np.ndarray:
     return a
 
 
-def _all_finite(v: Any) -> bool:
-    """np.all(np.isfinite(v)), on floats for the float64 vectors the controller handles."""
-    if type(v) is np.ndarray and v.ndim == 1 and v.dtype == np.float64:
-        return all(map(math.isfinite, v.tolist()))
-    return bool(np.all(np.isfinite(v)))
-
-
 def _valid(obs: Observation) -> bool:
-    return math.isfinite(obs.t_s) and _all_finite(obs.pos_ned_m)
+    return math.isfinite(obs.t_s) and scalar.all_finite(obs.pos_ned_m)
 
 
 def _sanitized(obs: Observation) -> Observation:
@@ -250,7 +244,7 @@ def _sanitized(obs: Observation) -> Observation:
     bad = [
         name
         for name in ("euler_rad", "rates_frd_rad_s", "vel_ned_m_s")
-        if getattr(obs, name) is not None and not _all_finite(getattr(obs, name))
+        if getattr(obs, name) is not None and not scalar.all_finite(getattr(obs, name))
     ]
     dropped: dict[str, Any] = dict.fromkeys(bad)
     return dataclasses.replace(obs, **dropped) if bad else obs

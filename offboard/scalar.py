@@ -8,7 +8,11 @@ them on special values), so replacing a numpy call by one of them changes no com
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
 
 
 def sign(x: float) -> float:
@@ -30,3 +34,10 @@ def clip(x: float, lo: float, hi: float) -> float:
 def cross(a: Sequence[float], b: Sequence[float]) -> tuple[float, float, float]:
     """np.cross of two 3-vectors, the same products and differences (each rounded once)."""
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+def all_finite(v: Any) -> bool:
+    """np.all(np.isfinite(v)), on floats for a 1-D float64 array (the controller's vectors)."""
+    if type(v) is np.ndarray and v.ndim == 1 and v.dtype == np.float64:
+        return all(map(math.isfinite, v.tolist()))
+    return bool(np.all(np.isfinite(v)))

@@ -9,7 +9,6 @@ from typing import Any
 import numpy as np
 
 from offboard import scalar
-from offboard.controller import _all_finite
 from offboard.estimation import disturbance
 
 SPECIAL = [0.0, -0.0, 1.0, -1.0, 2.5, -3.75, 1e-300, -1e308, np.inf, -np.inf, np.nan]
@@ -52,7 +51,7 @@ def test_all_finite_is_numpys() -> None:
     values += [np.zeros(0), np.ones((2, 3)), np.array([1, 2, 3]), np.array([1.0, np.nan, 2.0, 3.0])]
     values += [[1.0, 2.0, 3.0], [1.0, float("nan"), 3.0]]
     for v in values:
-        assert _all_finite(v) == bool(np.all(np.isfinite(v))), v
+        assert scalar.all_finite(v) == bool(np.all(np.isfinite(v))), v
 
 
 def test_disturbance_update_is_the_numpy_formula() -> None:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from offboard.estimation.resampling import SCHEMES, ess, normalized_weights
+from offboard.estimation.resampling import SCHEMES, ess, normalized_weights, scheme_draws
 
 
 def test_ess_is_m_for_equal_weights_and_one_for_one_hot() -> None:
@@ -55,3 +55,11 @@ def test_stratified_counts_vary_less_than_multinomial() -> None:
         c = np.array([np.bincount(f(w, rng), minlength=10) for _ in range(2000)])
         var[name] = c.var(axis=0).sum()
     assert var["stratified"] < var["multinomial"]
+
+
+@pytest.mark.parametrize("name", ["systematic", "stratified", "multinomial"])
+def test_scheme_draws_are_what_the_scheme_takes(name: str) -> None:
+    a, b = np.random.default_rng(4), np.random.default_rng(4)
+    SCHEMES[name](np.full(7, 1 / 7), a)
+    scheme_draws(name, b, 7)
+    assert a.bit_generator.state == b.bit_generator.state  # the same draws were taken

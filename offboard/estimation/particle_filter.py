@@ -13,7 +13,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from offboard.config import FilterParams
-from offboard.estimation.resampling import ess, normalized_weights, resampler
+from offboard.estimation.resampling import ess, normalized_weights, resampler, scheme_draws
 from offboard.interfaces import Observation
 from offboard.model import dynamics
 from offboard.model.params import VehicleParams
@@ -110,15 +110,19 @@ class ParticleFilter:
         a known extra acceleration (3,) m/s^2 NED when given (a disturbance estimate)."""
         if elapsed_s <= 0.0:
             return
-        n_full = int(elapsed_s / self.dt_s + 1e-9)
-        rest = elapsed_s - n_full * self.dt_s
         ut = np.array(np.broadcast_to(u, (self.m, dynamics.NU)).T, dtype=float, order="C")
         xt = np.ascontiguousarray(self.particles.T)
-        for h in [self.dt_s] * n_full + ([rest] if rest > 1e-9 else []):
+        for h in self._step_sizes(elapsed_s):
             noise = self._process_noise(accel_ned_m_s2)
             nt = None if noise is None else np.ascontiguousarray(noise.T)
             xt = self._stepper(h)(xt, ut, nt)
         self.particles = xt.T
+
+    def _step_sizes(self, elapsed_s: float) -> list[float]:
+        """The model steps (s) predict takes over elapsed_s > 0: whole dt_s, then the rest."""
+        n_full = int(elapsed_s / self.dt_s + 1e-9)
+        rest = elapsed_s - n_full * self.dt_s
+        return [self.dt_s] * n_full + ([rest] if rest > 1e-9 else [])
 
     def _stepper(self, h_s: float) -> dynamics.Stepper:
         """The particle step of size h_s on this filter's backend (one per step size)."""
@@ -314,10 +318,9 @@ class ParticleFilter:
     ) -> tuple[np.ndarray, np.ndarray]:
         """The model steps ``predict`` takes over segments: their kernel constants
         (S, N_CONSTS) and inputs (S, 4), C-contiguous."""
-        dt = self.dt_s
         if len(segments) == 1:
             u, h = segments[0]
-            if h > 0.0 and int(h / dt + 1e-9) == 1 and h - dt <= 1e-9:
+            if h > 0.0 and self._step_sizes(h) == [self.dt_s]:
                 assert self._dt_consts is not None
                 return self._dt_consts, np.array(u, dtype=float).reshape(1, dynamics.NU)
         consts: list[np.ndarray] = []
@@ -325,9 +328,7 @@ class ParticleFilter:
         for u, h in segments:
             if h <= 0.0:
                 continue
-            n_full = int(h / dt + 1e-9)
-            rest = h - n_full * dt
-            for size in [dt] * n_full + ([rest] if rest > 1e-9 else []):
+            for size in self._step_sizes(h):
                 k = self._stepper(size).kernel_consts
                 assert k is not None
                 consts.append(k)
@@ -453,12 +454,7 @@ class ParticleFilter:
         w = np.ascontiguousarray(w, dtype=float)
         if m * dynamics.NX <= DRAWN_BY_NUMPY_MAX:  # the same numbers, whichever draws them
             rng = self.rng
-            if scheme == "systematic":
-                draws = np.array([rng.random()])
-            elif scheme == "stratified":
-                draws = rng.random(m)
-            else:
-                draws = rng.exponential(size=m + 1)
+            draws = scheme_draws(scheme, rng, m)
             update_kernel.resample_shrink_drawn_into(
                 code, draws, w, xt, mean, a, root is not None, out
             )

@@ -53,6 +53,17 @@ def multinomial(w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return _inverse_cdf(w, u)
 
 
+def scheme_draws(name: str, rng: np.random.Generator, m: int) -> np.ndarray:
+    """The draws the scheme called ``name`` takes from rng for M particles, in its order: one
+    uniform (systematic), M uniforms (stratified) or M + 1 exponentials (multinomial), for a
+    compiled scheme that is handed them (``update_kernel.resample_shrink_drawn_into``)."""
+    if name == "systematic":
+        return np.array([rng.random()])
+    if name == "stratified":
+        return rng.random(m)
+    return rng.exponential(size=m + 1)
+
+
 SCHEMES: dict[str, Resampler] = {
     "systematic": systematic,
     "stratified": stratified,
