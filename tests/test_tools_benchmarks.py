@@ -82,3 +82,16 @@ def test_losses_carry_the_paired_p_value() -> None:
     assert (
         "- `wind`: pid has the lower time to target s (0.5 vs 1), p = 0.3, not significant." in lost
     )
+
+
+def test_realization_section_carries_the_verdict() -> None:
+    mod = _load()
+    assert mod.realization_section(None) == []
+    verdict = {"worse": [], "worse_uncorrected": ["paper: step ms"], "better": []}
+    data = {"controller": "improved", "seeds": list(range(40)), "wall_s": 300.0,
+            "base": {"improved.rollout_trig": "libm"}, "candidate": {},
+            "comparison": {"paper": {}}, "verdict": verdict}  # fmt: skip
+    text = "\n".join(mod.realization_section(data))
+    assert "docs/realization.md, 300 s of flights" in text
+    assert "- worse (Benjamini-Hochberg q < 0.05): none." in text
+    assert "- worse before the correction (p < 0.05): paper: step ms." in text

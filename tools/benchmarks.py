@@ -264,7 +264,8 @@ def main() -> int:
         data, figures = fly_all(args, img)
         (out / "benchmarks.json").write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
     md = render(data, figures, load_scaling(out / "scaling.json"),
-                load_real_autopilots(out / "real_autopilots.json"))  # fmt: skip
+                load_real_autopilots(out / "real_autopilots.json"),
+                load_realization(out / "realization.json"))  # fmt: skip
     (out / "benchmarks.md").write_text(md, encoding="utf-8")
     print(f"wrote {out / 'benchmarks.md'} ({data['compare_wall_s']:.0f} s of flights)")
     return 0
@@ -354,9 +355,35 @@ def real_autopilots_section(data: dict[str, Any] | None) -> list[str]:
     return lines
 
 
+def load_realization(path: Path) -> dict[str, Any] | None:
+    """docs/realization.json, the paired comparison tools/realization.py writes, or None."""
+    if not path.exists():
+        return None
+    data: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
+    return data
+
+
+def realization_section(data: dict[str, Any] | None) -> list[str]:
+    """The "A change of the math" section: tools/realization.py's verdict on the improved
+    planner's last change of realization (the trig of its rollout), seed by seed."""
+    if data is None:
+        return []
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from realization import summary_lines
+
+    return ["## A change of the planner's math, judged seed by seed", "",
+            "A change of the math, even by one ulp (libm's sin and cos against the polynomial "
+            "ones of `improved.rollout_trig`), makes every flight another realization, so each "
+            "figure above moves by chance, either way. tools/realization.py flies the two "
+            "configurations on more seeds and tests each figure seed by seed "
+            f"(docs/realization.md, {data['wall_s']:.0f} s of flights):", "",
+            *summary_lines(data), ""]  # fmt: skip
+
+
 def render(data: dict[str, Any], figures: list[tuple[str, str]],
            scaling: dict[str, Any] | None = None,
-           real_autopilots: dict[str, Any] | None = None) -> str:  # fmt: skip
+           real_autopilots: dict[str, Any] | None = None,
+           realization: dict[str, Any] | None = None) -> str:  # fmt: skip
     results, ablation = data["results"], data["ablation"]
     timings, seeds = data["bench_controller_step_ms"], data["seeds"]
     commit, compare_s = data["commit"], data["compare_wall_s"]
@@ -446,6 +473,7 @@ def render(data: dict[str, Any], figures: list[tuple[str, str]],
               ""]  # fmt: skip
     lines += scaling_section(scaling)
     lines += real_autopilots_section(real_autopilots)
+    lines += realization_section(realization)
     if figures:
         lines += ["## Figures", ""]
         for title, rel in figures:
