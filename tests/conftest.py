@@ -19,6 +19,11 @@ worker fills. Measured on this 2-core machine, quiet (load 0.4-2.6), without ../
 run each: 2 workers 3 min 24 s, 3 workers 2 min 41 s, 4 workers 2 min 24 s, all passing. Earlier,
 two per core failed five real-time flights at load 9-11 from other sessions (the stub's
 offboard-loss failsafe, the lockstep clock's stall patience), hence 1.5 and not 2.
+
+SITL: the real autopilot tests (``sitl``) are one unit on one worker of their own, one more than
+the above when a SITL is here (``sitl_available``). They are about 165 s of flights, boots and
+pre-arm waits on the wall clock, using about a fifth of one core: spread over the workers, they
+kept three of them waiting at the start while the CPU idled.
 """
 
 from __future__ import annotations
@@ -36,12 +41,20 @@ SLOW_MODULES = {
     "test_stub_fly_ardupilot",
 }
 WORKERS_PER_CORE = 1.5
+SITL_GROUP = "sitl"
+
+
+def sitl_available() -> bool:
+    """Whether a real autopilot SITL is here (tests/sitl.py's rule), so the SITL tests run."""
+    import sitl
+
+    return any(sitl.skip_reason(kind) is None for kind in ("px4", "arducopter"))
 
 
 @pytest.hookimpl(optionalhook=True)  # -p no:xdist: no such hook
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int:
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
-    return max(1, round(WORKERS_PER_CORE * max(1, cores or 1)))
+    return max(1, round(WORKERS_PER_CORE * max(1, cores or 1))) + int(sitl_available())
 
 
 def _shares_a_module_fixture(item: pytest.Item) -> bool:
@@ -63,6 +76,8 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
         module = pymodule.__name__.rsplit(".", 1)[-1] if pymodule is not None else ""
         if module in SLOW_MODULES:
             item.add_marker(pytest.mark.slow)
+        if item.get_closest_marker("sitl") is not None:
+            item.add_marker(pytest.mark.xdist_group(SITL_GROUP))
         if _shares_a_module_fixture(item) and item.get_closest_marker("xdist_group") is None:
             item.add_marker(pytest.mark.xdist_group(module))
     items[:] = longest_first(items)

@@ -1,8 +1,10 @@
 """Our session's handshake against the real ArduCopter SITL and the stub's ArduPilot personality:
 the same modes, the same ACK results, the streams it needs seen on both.
 
-Needs ../shared/sitl/arducopter (skipped with one line where it is absent); about 60 s (the real
-SITL passes its pre-arm checks after ~27 s and has a position after ~40 s).
+Needs ../shared/sitl/arducopter (skipped with one line where it is absent). The real SITL passes
+its pre-arm checks after ~27 s of its time and has a position after ~40 s: it boots at
+``--speedup`` BOOT_SPEEDUP and is set back to real time (SIM_SPEEDUP = 1) before the handshake,
+so the test takes about 15 s instead of 50.
 """
 
 from __future__ import annotations
@@ -26,18 +28,23 @@ from offboard.protocol.dialect import mavlink
 
 NEEDED = ("HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE", "SYS_STATUS", "COMMAND_ACK")
 ENV = {**os.environ, "MAVLINK20": "1"}
+BOOT_SPEEDUP = 10
 
 pytestmark = [pytest.mark.sitl, pytest.mark.slow]
 
 
-def _prepare(conn: Connection, timeout_s: float) -> None:
-    """Before the session: GUID_OPTIONS = 8, position requested, pre-arm passed, a position."""
+def _prepare(conn: Connection, timeout_s: float, real_time: bool) -> None:
+    """Before the session: GUID_OPTIONS = 8, position requested, pre-arm passed, a position;
+    real_time: then SIM_SPEEDUP = 1 (a SITL booted faster than real time) confirmed."""
     end = time.monotonic() + timeout_s
     prearm = have_pos = have_param = False
+    slow = not real_time
     last = 0.0
-    while time.monotonic() < end and not (prearm and have_pos and have_param):
+    while time.monotonic() < end and not (prearm and have_pos and have_param and slow):
         if time.monotonic() - last > 1.0:
             last = time.monotonic()
+            if prearm and have_pos and have_param:
+                conn.send(mavlink.MAVLink_param_set_message(1, 1, b"SIM_SPEEDUP", 1.0, 9))
             conn.send(mavlink.MAVLink_param_set_message(1, 1, b"GUID_OPTIONS", 8.0, 6))
             for msg_id in (1, 30, 32):  # SYS_STATUS, ATTITUDE, LOCAL_POSITION_NED
                 conn.send(
@@ -56,7 +63,9 @@ def _prepare(conn: Connection, timeout_s: float) -> None:
                 have_pos = True
             elif t == "PARAM_VALUE" and m.param_id == "GUID_OPTIONS":
                 have_param = m.param_value == 8
-    assert prearm and have_pos and have_param, (prearm, have_pos, have_param)
+            elif t == "PARAM_VALUE" and m.param_id == "SIM_SPEEDUP":
+                slow = m.param_value == 1
+    assert prearm and have_pos and have_param and slow, (prearm, have_pos, have_param, slow)
     drain = time.monotonic() + 1.0  # the ACKs of the requests above are not the session's
     while time.monotonic() < drain:
         conn.wait(0.05)
@@ -64,11 +73,12 @@ def _prepare(conn: Connection, timeout_s: float) -> None:
             pass
 
 
-def handshake(url: str, hover: float, timeout_s: float) -> dict:
-    """Run our Session to ACTIVE, then land; -> modes, ACK results and messages seen."""
+def handshake(url: str, hover: float, timeout_s: float, real_time: bool = False) -> dict:
+    """Run our Session to ACTIVE, then land; -> modes, ACK results and messages seen (real_time:
+    set SIM_SPEEDUP = 1 first)."""
     conn = Connection(url)
     try:
-        _prepare(conn, timeout_s)
+        _prepare(conn, timeout_s, real_time)
         s = Session(hover, SessionSettings(land=True, connect_timeout_s=10.0))
         modes: list[str] = []
         results: list[tuple[int, int]] = []
@@ -104,13 +114,20 @@ def test_handshake_matches_real_arducopter(tmp_path: Path) -> None:
         pytest.skip(skip_reason("arducopter") or "no ArduCopter SITL")
     port = free_udp_port()
     sitl = subprocess.Popen(
-        [str(sitl_run), str(tmp_path / "sitl"), "--serial0", f"udpclient:127.0.0.1:{port}"],
+        [
+            str(sitl_run),
+            str(tmp_path / "sitl"),
+            "--serial0",
+            f"udpclient:127.0.0.1:{port}",
+            "--speedup",
+            str(BOOT_SPEEDUP),
+        ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
         start_new_session=True,
     )
     try:
-        real = handshake(f"udpin:127.0.0.1:{port}", 0.37, 90.0)
+        real = handshake(f"udpin:127.0.0.1:{port}", 0.37, 90.0, real_time=True)
     finally:
         os.killpg(sitl.pid, signal.SIGTERM)
         try:
