@@ -12,7 +12,10 @@ the controller process's CPU time then (s). Printed per run, then as ranges over
 - ``connect+arm``: to "armed" (handshake, the step timed on a copy, OFFBOARD, arming);
 - ``flight``: to "leaving OFFBOARD" (the flight: both processes' per-frame work, alternating);
 - ``end``: to the process's exit (summary, stub stopped, records, interpreter teardown);
-- ``total`` wall, and CPU: the controller process's own, the stub's (its RUSAGE_CHILDREN).
+- ``total`` wall, and CPU: the controller process's own, the stub's (its RUSAGE_CHILDREN);
+- ``commands``: sha256 (first 16 hex digits) of the SET_ATTITUDE_TARGET fields the controller
+  sent (offboard.tlog: time_boot_ms, type_mask, thrust, body rates) and of the stub's truth.csv:
+  in lockstep the same seed must give the same figures before and after a change of speed.
 
 The machine may be shared: compare figures measured in one invocation (``--repeat``), as ranges.
 A benchmark that prints figures, not a test: it asserts nothing.
@@ -21,6 +24,7 @@ A benchmark that prints figures, not a test: it asserts nothing.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import resource
@@ -70,6 +74,22 @@ sys.stdout.raw.write("@@demo_timeline " + json.dumps({
 sys.stdout.raw.flush()
 sys.exit(code)
 """
+
+
+def commands_hash(log_dir: Path) -> str:
+    """sha256 (16 hex digits) of the setpoints in DIR/offboard.tlog, in order."""
+    from offboard.link.tlog import iter_messages
+
+    h = hashlib.sha256()
+    for _, m in iter_messages(log_dir / "offboard.tlog"):
+        if m.get_type() == "SET_ATTITUDE_TARGET":
+            fields = (m.time_boot_ms, m.type_mask, m.thrust, m.body_roll_rate)
+            h.update(repr((*fields, m.body_pitch_rate, m.body_yaw_rate)).encode())
+    return h.hexdigest()[:16]
+
+
+def truth_hash(log_dir: Path) -> str:
+    return hashlib.sha256((log_dir / "truth.csv").read_bytes()).hexdigest()[:16]
 
 
 def one_run(demo_args: list[str], log_dir: Path) -> dict[str, float]:
@@ -134,6 +154,8 @@ def main(argv: list[str] | None = None) -> int:
                 f"{r['cpu_before_arming']:.2f}, flight {r['cpu_flight']:.2f}), stub "
                 f"{r['cpu_stub']:.2f} s"
             )
+            base_k = base / f"run{k + 1}"
+            print(f"  commands {commands_hash(base_k)}  truth.csv {truth_hash(base_k)}")
     if len(runs) > 1:
         print("ranges over the runs (min-max, s):")
         for name in runs[0]:
