@@ -28,6 +28,7 @@ from offboard.estimation.particle_filter import ParticleFilter
 from offboard.estimation.resampling import normalized_weights
 from offboard.interfaces import Command, Observation
 from offboard.model import dynamics
+from offboard.model.kernel_support import effective_backend, import_numba_array_maths
 from offboard.platform_info import pin_blas_threads
 
 RESTING_SPEED_M_S = 0.1
@@ -70,6 +71,8 @@ class OffboardController:
         self.target_ned_m = _finite_vec3(target_ned_m, "target")
         self.rng = rng
         v = cfg.vehicle
+        if effective_backend(cfg.backend) == "numba" and cfg.controller != "pid":
+            import_numba_array_maths()  # before the kernels load (kernel_support says why)
         self.policy: Policy = make_policy(cfg.controller, cfg, rng)
         # The filter predicts with the policy's particle step: the compiled kernel for the
         # PF-MPC policies (compiled or loaded from cache here, before any arming), numpy for pid.

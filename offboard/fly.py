@@ -13,19 +13,24 @@ import concurrent.futures
 import contextlib
 import copy
 import dataclasses
-import datetime as _dt
 import signal
 import sys
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any
 
 import numpy as np
 
-from offboard.config import PAPER_TARGET_NED_M, Config, config_to_dict, to_toml, with_overrides
+from offboard.config import config_to_dict, to_toml, with_overrides
+from offboard.flight import collector
 from offboard.flight.clock import SessionClock
+
+# FlyOptions, DEFAULT_URL, default_log_dir and Output live in import-light modules (the demo
+# starts its stub before it imports this one); they are still importable from here.
+from offboard.flight.options import DEFAULT_URL as DEFAULT_URL
+from offboard.flight.options import FlyOptions, default_log_dir
 from offboard.flight.outcome import (
     EXIT_INTERRUPTED,
     Level,
@@ -43,6 +48,7 @@ from offboard.flight.summary import (
     controller_counters,
     latency_figures,
 )
+from offboard.flight.terminal import Output
 from offboard.interfaces import CommandSource, Observation
 from offboard.link import convert
 from offboard.link.connection import Connection, LinkError
@@ -53,7 +59,6 @@ from offboard.link.session import Session, SessionSettings
 from offboard.link.tlog import TlogWriter
 from offboard.metrics import percentiles_ms
 
-DEFAULT_URL = "udpin:0.0.0.0:14540"
 EXIT_IO = 1
 EXIT_TOO_SLOW = 2  # the controller's step is slower than the control period: not flown
 MAX_BATCH = 500  # messages drained per pass at most
@@ -64,31 +69,6 @@ WARMUP_SLOW_STOP = 2  # stop timing once this many overran: the p99 of 100 is ov
 DURATION_WALL_SLACK_S = 1.0  # --duration: the session clock may run this far past it at most
 GIL_SWITCH_INTERVAL_S = 0.0005  # while the controller steps in a worker thread (real time)
 TRACE_POINTS = 4096  # points the flight's trace (for the demo's plot) keeps at most
-
-
-@dataclass
-class FlyOptions:
-    """Everything one flight needs (the CLI flags, parsed)."""
-
-    cfg: Config
-    url: str = DEFAULT_URL
-    target_ned_m: tuple[float, float, float] = PAPER_TARGET_NED_M
-    seed: int = 0
-    duration_s: float | None = None
-    log_dir: Path | None = None  # None: runs/<UTC timestamp>/
-    json_path: Path | None = None
-    land: bool = False
-    key: bytes | None = None
-    connect_timeout_s: float = 10.0
-    control_rate_hz: float | None = None  # None: 1 / cfg.dt_s
-    system_id: int | None = None
-    verbosity: int = 1  # 0 quiet, 1 normal, 2 verbose
-    controller_factory: Callable[[Config, np.ndarray, int], CommandSource] | None = None
-    progress_period_s: float = 1.0  # vehicle seconds between progress lines
-    lockstep: bool = False  # the vehicle is a lockstep simulator: timers on its clock
-    lockstep_stall_s: float = 2.0  # lockstep: wall s without telemetry before the wall drives
-    # --profile/--config set the hover thrust; if not, the autopilot's hover parameter is used.
-    thrust_scale_given: bool = True
 
 
 class Trace:
@@ -193,66 +173,6 @@ class FlightResult:
     summary: dict[str, Any]
     log_dir: Path | None
     record: FlightRecord | None = None
-
-
-class Output:
-    """Human output: phase lines and the summary on stdout; warnings and errors on stderr."""
-
-    def __init__(
-        self,
-        verbosity: int = 1,
-        out: TextIO | None = None,
-        err: TextIO | None = None,
-        prefix: str = "offboard fly",
-    ) -> None:
-        self.verbosity = verbosity
-        self.out = out or sys.stdout
-        self.err = err or sys.stderr
-        self.prefix = prefix
-        self._progress_open = False
-        self.tty = bool(getattr(self.out, "isatty", lambda: False)())
-
-    def _end_progress(self) -> None:
-        if self._progress_open:
-            self.out.write("\n")
-            self._progress_open = False
-
-    def line(self, text: str, level: int = 1) -> None:
-        if self.verbosity >= level:
-            self._end_progress()
-            self.out.write(text + "\n")
-            self.out.flush()
-
-    def progress(self, text: str) -> None:
-        if self.verbosity < 1:
-            return
-        if self.tty:
-            self.out.write("\r" + text + "   ")
-            self._progress_open = True
-        else:
-            self.out.write(text + "\n")
-        self.out.flush()
-
-    def warning(self, text: str) -> None:
-        if self.verbosity >= 1:
-            self._end_progress()
-            self.err.write(f"{self.prefix}: warning: {text}\n")
-            self.err.flush()
-
-    def error(self, text: str) -> None:
-        self._end_progress()
-        self.err.write(f"{self.prefix}: error: {text}\n")
-        self.err.flush()
-
-
-def default_log_dir(base: Path = Path("runs")) -> Path:
-    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%d-%H%M%S")
-    path = base / stamp
-    n = 1
-    while path.exists():
-        n += 1
-        path = base / f"{stamp}-{n}"
-    return path
 
 
 def run_record(opts: FlyOptions, rate_hz: float) -> RunRecord:
@@ -398,38 +318,54 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     cfg = opts.cfg
     rate_hz = opts.control_rate_hz or cfg.link.telemetry_rate_hz or 1.0 / cfg.dt_s
     period_s = 1.0 / rate_hz
-    factory = opts.controller_factory
-    if factory is None:
-        from offboard.controller import make_controller
+    # The start (the controller's build, its kernels, the logs, the link) runs with the
+    # garbage collector off, and what it made is frozen for the flight (flight.collector).
+    with collector.paused():
+        factory = opts.controller_factory
+        if factory is None:
+            from offboard.controller import make_controller
 
-        factory = make_controller
-    controller = factory(cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed)
-    hover_thrust = controller.hover_command(0.0).thrust
-    max_rate = cfg.vehicle.max_rate_rad_s
+            factory = make_controller
+        controller = factory(cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed)
+        hover_thrust = controller.hover_command(0.0).thrust
+        max_rate = cfg.vehicle.max_rate_rad_s
 
-    log_dir = opts.log_dir or default_log_dir()
-    try:
-        log_dir.mkdir(parents=True, exist_ok=True)
-        provenance = run_record(opts, rate_hz)
-        record = provenance.to_json()
-        write_json(log_dir / RUN_JSON, record)
-        (log_dir / "config.toml").write_text(to_toml(cfg), encoding="utf-8")
-        tlog = TlogWriter(log_dir / "offboard.tlog")
-    except OSError as exc:
-        out.error(f"cannot write the logs in {log_dir}: {exc.strerror or exc}")
-        return FlightResult(EXIT_IO, {}, None)
+        log_dir = opts.log_dir or default_log_dir()
+        try:
+            log_dir.mkdir(parents=True, exist_ok=True)
+            provenance = run_record(opts, rate_hz)
+            record = provenance.to_json()
+            write_json(log_dir / RUN_JSON, record)
+            (log_dir / "config.toml").write_text(to_toml(cfg), encoding="utf-8")
+            tlog = TlogWriter(log_dir / "offboard.tlog")
+        except OSError as exc:
+            out.error(f"cannot write the logs in {log_dir}: {exc.strerror or exc}")
+            return FlightResult(EXIT_IO, {}, None)
 
-    settings = SessionSettings(
-        control_rate_hz=rate_hz, connect_timeout_s=opts.connect_timeout_s, land=opts.land
-    )
-    session = Session(
-        hover_thrust,
-        settings,
-        system_id=opts.system_id,
-        signing=opts.key is not None,
-        banner=provenance.banner(),
-    )
-    rec = FlightRecord(FlightStats(opts.target_ned_m, period_s, HOVER_ESTIMATE_TAIL_S))
+        settings = SessionSettings(
+            control_rate_hz=rate_hz, connect_timeout_s=opts.connect_timeout_s, land=opts.land
+        )
+        session = Session(
+            hover_thrust,
+            settings,
+            system_id=opts.system_id,
+            signing=opts.key is not None,
+            banner=provenance.banner(),
+        )
+        rec = FlightRecord(FlightStats(opts.target_ned_m, period_s, HOVER_ESTIMATE_TAIL_S))
+
+        try:
+            conn = Connection(
+                opts.url,
+                key=opts.key,
+                tlog=tlog,
+                vehicle=lambda: session.vehicle,
+                on_warning=out.warning,
+            )
+        except LinkError as exc:
+            tlog.close()
+            out.error(str(exc))
+            return FlightResult(EXIT_IO, {}, log_dir)
 
     def on_events(events: list[Event]) -> CommandSource | None:
         """The vehicle's hover parameter: logged; the prior when no profile gave one (a new
@@ -463,18 +399,6 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
                 )
         return None
 
-    try:
-        conn = Connection(
-            opts.url,
-            key=opts.key,
-            tlog=tlog,
-            vehicle=lambda: session.vehicle,
-            on_warning=out.warning,
-        )
-    except LinkError as exc:
-        tlog.close()
-        out.error(str(exc))
-        return FlightResult(EXIT_IO, {}, log_dir)
     out.line(f"waiting for a vehicle on {conn.url} (logs in {log_dir})")
     reason: str | None = None  # instead of the session's
     try:
@@ -508,6 +432,7 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
     finally:
         conn.close()
         tlog.close()
+        collector.thawed()
     summary = summarize(rec, session, opts, period_s)
     summary["exit_code"] = code
     if reason is not None:

@@ -1,6 +1,6 @@
 """Where the wall and CPU time of ``offboard demo`` go: start, flight, end.
 
-    python tools/demo_timeline.py [--repeat 3] [--keep DIR] [-- DEMO FLAGS...]
+    python tools/demo_timeline.py [--repeat 3] [--keep DIR] [--src DIR ...] [-- DEMO FLAGS...]
 
 Each repeat runs ``offboard demo`` (lockstep, 20 s of flight unless the flags say otherwise) in a
 fresh interpreter, exactly as the ``offboard`` entry point does (``offboard.cli.main``), with its
@@ -18,6 +18,9 @@ the controller process's CPU time then (s). Printed per run, then as ranges over
   in lockstep the same seed must give the same figures before and after a change of speed.
 
 The machine may be shared: compare figures measured in one invocation (``--repeat``), as ranges.
+``--src DIR`` (repeatable) runs the code of DIR (a checkout: DIR/offboard, DIR/sitl_stub, put first
+on PYTHONPATH) instead of the installed one; ``--src .`` is the installed one. With several, the
+runs alternate between them (before/after a change, measured in one go, in turns).
 A benchmark that prints figures, not a test: it asserts nothing.
 """
 
@@ -28,6 +31,7 @@ import hashlib
 import json
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -92,9 +96,12 @@ def truth_hash(log_dir: Path) -> str:
     return hashlib.sha256((log_dir / "truth.csv").read_bytes()).hexdigest()[:16]
 
 
-def one_run(demo_args: list[str], log_dir: Path) -> dict[str, float]:
-    """One demo in a fresh interpreter: the phase walls (s) and the CPU figures (s)."""
+def one_run(demo_args: list[str], log_dir: Path, src: str = ".") -> dict[str, float]:
+    """One demo in a fresh interpreter (the code of src: "." the installed one): the phase
+    walls (s) and the CPU figures (s)."""
     env = dict(os.environ)
+    if src != ".":
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [src, env.get("PYTHONPATH")]))
     start = time.time()
     env["DEMO_TIMELINE_T0"] = repr(start)
     cmd = [sys.executable, "-c", CHILD, "demo", "--log", str(log_dir), *demo_args]
@@ -136,18 +143,26 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--repeat", type=int, default=3, help="demos to run (default 3)")
     parser.add_argument("--keep", type=Path, help="keep the run folders under DIR")
+    parser.add_argument(
+        "--src",
+        action="append",
+        metavar="DIR",
+        help="run the code of the checkout DIR (repeatable: the runs alternate; . = installed)",
+    )
     parser.add_argument("demo_args", nargs="*", help="flags for offboard demo (after --)")
     args = parser.parse_args(argv)
     load = os.getloadavg()
     print(f"load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; {os.cpu_count()} cores")
-    runs: list[dict[str, float]] = []
+    sources = args.src or ["."]
+    runs: dict[str, list[dict[str, float]]] = {src: [] for src in sources}
     with tempfile.TemporaryDirectory(prefix="demo_timeline") as tmp:
         base = args.keep or Path(tmp)
-        for k in range(args.repeat):
-            runs.append(one_run(args.demo_args, base / f"run{k + 1}"))
-            r = runs[-1]
+        for k in range(args.repeat * len(sources)):
+            src = sources[k % len(sources)]
+            runs[src].append(one_run(args.demo_args, base / f"run{k + 1}", src))
+            r = runs[src][-1]
             print(
-                f"run {k + 1}: "
+                f"run {k + 1} ({src}): "
                 + "  ".join(f"{n} {r[n]:.2f}" for n in ("imports", "build", "connect+arm"))
                 + f"  flight {r['flight']:.2f}  end {r['end']:.2f}  total {r['total']:.2f} s"
                 f" wall; CPU controller {r['cpu_controller']:.2f} (before arming "
@@ -156,11 +171,17 @@ def main(argv: list[str] | None = None) -> int:
             )
             base_k = base / f"run{k + 1}"
             print(f"  commands {commands_hash(base_k)}  truth.csv {truth_hash(base_k)}")
-    if len(runs) > 1:
-        print("ranges over the runs (min-max, s):")
-        for name in runs[0]:
-            values = [r[name] for r in runs]
-            print(f"  {name:18s} {min(values):6.2f} - {max(values):6.2f}")
+    if args.repeat > 1:
+        print(
+            "median (min-max) over the runs, s:" + "".join(f"  {src[-22:]:>22s}" for src in sources)
+        )
+        for name in runs[sources[0]][0]:
+            cells = []
+            for src in sources:
+                values = sorted(r[name] for r in runs[src])
+                mid = statistics.median(values)
+                cells.append(f"{mid:5.2f} ({values[0]:5.2f}-{values[-1]:5.2f})")
+            print(f"  {name:32s}" + "".join(f"  {c:>22s}" for c in cells))
     own = resource.getrusage(resource.RUSAGE_SELF)
     print(f"(this script's own CPU {own.ru_utime + own.ru_stime:.2f} s)")
     return 0

@@ -65,7 +65,11 @@ COMMANDS: dict[str, str] = {
 }
 
 
-def build_parser() -> OneLineParser:
+def build_parser(only: str | None = None) -> OneLineParser:
+    """The whole command line's parser. only: the one subcommand whose module is imported and
+    whose flags are known (the others are listed, with their help line, but take no flags):
+    ``parse`` builds that for a command line that names its command, so ``offboard demo``
+    does not import what simulate, replay, compare, tune and identify need."""
     parser = OneLineParser(
         prog="offboard",
         description="PF-MPC offboard control of quadcopters over MAVLink; "
@@ -75,6 +79,8 @@ def build_parser() -> OneLineParser:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
     for name, help_text in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
+        if only is not None and name != only:
+            continue
         module = importlib.import_module(f"offboard.cli.{name}")
         module.add_arguments(p)
         p.add_argument(
@@ -105,13 +111,20 @@ def subparser(parser: argparse.ArgumentParser, command: str) -> OneLineParser:
 def parse(argv: Sequence[str] | None = None) -> tuple[OneLineParser, argparse.Namespace]:
     """The parser and the parsed flags; a usage error (one line, exit 2) raises SystemExit,
     an unknown flag with the subcommand's closest ones."""
-    parser = build_parser()
-    args, extras = parser.parse_known_args(argv)
-    args.argv = list(sys.argv[1:] if argv is None else argv)
+    words = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(only=named_command(words))
+    args, extras = parser.parse_known_args(words)
+    args.argv = words
     if extras:
         owner = subparser(parser, args.command) if args.command else parser
         owner.unknown_arguments(extras)
     return parser, args
+
+
+def named_command(words: Sequence[str]) -> str | None:
+    """The command a command line names when its first word is one (``offboard demo ...``),
+    else None (no command, a top-level flag first, or a typo: the whole parser answers)."""
+    return words[0] if words and words[0] in COMMANDS else None
 
 
 def dispatch(args: argparse.Namespace) -> int:

@@ -14,7 +14,6 @@ import numpy as np
 from offboard.cli.args import positive_float
 from offboard.cli.fly import add_common_arguments, finish_flight, options_from_args
 from offboard.config import PAPER_TARGET_NED_M
-from offboard.controller import make_controller
 from offboard.demo import (
     EXIT_STUB,
     LOCKSTEP_PATIENCE_S,
@@ -24,8 +23,9 @@ from offboard.demo import (
     stub_command,
     tail,
 )
-from offboard.fly import Output, default_log_dir, fly
-from offboard.plots.output import plot_run_folder
+from offboard.flight import collector
+from offboard.flight.options import default_log_dir
+from offboard.flight.terminal import Output
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -86,9 +86,16 @@ def run(args: argparse.Namespace) -> int:
         out.error(f"cannot start the stub vehicle: {exc.strerror or exc}")
         return EXIT_STUB
     try:
-        controller = make_controller(
-            opts.cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed
-        )
+        # What the flight needs is imported now, while the stub's interpreter starts on the
+        # other core: the controller (numba and its kernels), the live loop, the link; with the
+        # garbage collector paused (offboard.flight.collector).
+        with collector.paused():
+            from offboard.controller import make_controller
+            from offboard.fly import fly
+
+            controller = make_controller(
+                opts.cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed
+            )
         built_for = opts.cfg  # fly may rebuild it for the vehicle's hover thrust (no --profile)
         opts.controller_factory = lambda cfg, target, seed: (
             controller if cfg == built_for else make_controller(cfg, target, seed)
@@ -102,6 +109,8 @@ def run(args: argparse.Namespace) -> int:
     if code not in (0, None, -signal.SIGINT, 130):
         out.warning(f"the stub vehicle ended with {code}: {tail(stub_log)}")
     if args.plot:
+        from offboard.plots.output import plot_run_folder
+
         out.line(plot_run_folder(log_dir))
     out.line(f"vehicle records: {log_dir / 'vehicle.tlog'}, {log_dir / 'truth.csv'}")
     finish_flight(args, result, own_log_dir=False)  # the stub's records stay for a diagnosis

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -25,10 +26,12 @@ from offboard.cli.args import (
 )
 from offboard.cli.runs import command_line, exchanged_data, note_command, remove_run_folder
 from offboard.config import PAPER_TARGET_NED_M, Config, with_overrides
-from offboard.fly import DEFAULT_URL, FlightResult, FlyOptions, fly
+from offboard.flight.options import DEFAULT_URL, FlyOptions
 from offboard.interfaces import CommandSource
 from offboard.link.connection import LinkError, normalize_url, signing_key
-from offboard.plots.output import plot_run_folder
+
+if TYPE_CHECKING:  # offboard.fly (the live loop, the link) is imported when a flight starts
+    from offboard.fly import FlightResult
 
 
 def add_common_arguments(p: argparse.ArgumentParser) -> None:
@@ -165,6 +168,9 @@ def _excitation_factory(cfg: Config, target: np.ndarray, seed: int) -> CommandSo
 
 def run(args: argparse.Namespace) -> int:
     opts = options_from_args(args)
+    from offboard.fly import fly
+    from offboard.plots.output import plot_run_folder
+
     result = fly(opts)
     finish_flight(args, result, own_log_dir=args.log is None)
     if getattr(args, "plot", False) and result.log_dir is not None and result.log_dir.exists():

@@ -14,6 +14,7 @@ from __future__ import annotations
 import ctypes
 import hashlib
 import importlib.util
+import sys
 from functools import cache
 from pathlib import Path
 
@@ -69,3 +70,24 @@ def keyed_cache_dir(user_dir: str | None, package: Path | None = None) -> str:
 def effective_backend(requested: str) -> str:
     """The backend a controller runs: "numba" only where it is bit-identical, else "numpy"."""
     return "numpy" if requested == "numba" and unsupported_reason() is not None else requested
+
+
+SCIPY_BLAS = "scipy.linalg.cython_blas"
+"""What numba imports, to know whether np.dot may call a BLAS, when its array maths loads."""
+
+
+def import_numba_array_maths() -> None:
+    """Import numba's array maths (``numba.np.arraymath``, which numba loads with the first
+    kernel) without the scipy.linalg it imports to look for a BLAS: 0.1-0.3 s of a
+    controller's start, for the ``np.correlate`` and ``np.convolve`` of compiled code only
+    (they then sum in a plain loop), which no kernel here calls; np.dot and np.linalg in
+    compiled code still import scipy when they are compiled. Nothing is skipped when scipy's
+    BLAS or numba's array maths is loaded already."""
+    if "numba.np.arraymath" in sys.modules or SCIPY_BLAS in sys.modules:
+        return
+    sys.modules[SCIPY_BLAS] = None  # type: ignore[assignment]  # import fails: ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        if SCIPY_BLAS in sys.modules and sys.modules[SCIPY_BLAS] is None:
+            del sys.modules[SCIPY_BLAS]
