@@ -66,7 +66,8 @@ class Stamped:
         return False
 sys.stdout = Stamped(sys.stdout)
 from offboard.cli import main
-code = main(sys.argv[1:])
+sys.argv[0] = "offboard"
+code = main()
 me = resource.getrusage(resource.RUSAGE_SELF)
 kids = resource.getrusage(resource.RUSAGE_CHILDREN)
 sys.stdout.raw.write("@@demo_timeline " + json.dumps({
@@ -104,7 +105,8 @@ def one_run(demo_args: list[str], log_dir: Path, src: str = ".") -> dict[str, fl
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [src, env.get("PYTHONPATH")]))
     start = time.time()
     env["DEMO_TIMELINE_T0"] = repr(start)
-    cmd = [sys.executable, "-c", CHILD, "demo", "--log", str(log_dir), *demo_args]
+    # -P: not the current directory first on sys.path (a checkout there would shadow --src)
+    cmd = [sys.executable, "-P", "-c", CHILD, "demo", "--log", str(log_dir), *demo_args]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True, env=env)
     assert proc.stdout is not None
     stamps: dict[str, float] = {}
@@ -131,7 +133,9 @@ def one_run(demo_args: list[str], log_dir: Path, src: str = ".") -> dict[str, fl
         phases[name] = stamps[name] - previous
         previous = stamps[name]
     phases["end"] = total - previous
+    phases["end: after main returned"] = total - report.get("wall_s", float("nan"))
     phases["total"] = total
+    phases["cpu_to_waiting"] = stamps["build_cpu"]
     phases["cpu_before_arming"] = stamps["connect+arm_cpu"]
     phases["cpu_flight"] = stamps["flight_cpu"] - stamps["connect+arm_cpu"]
     phases["cpu_controller"] = both - stub

@@ -38,6 +38,7 @@ from offboard.entry import (  # noqa: E402
     memory_gb,
     one_line,
 )
+from offboard.flight import collector  # noqa: E402
 
 __all__ = [
     "COMMANDS",
@@ -95,7 +96,12 @@ def build_parser(only: str | None = None) -> OneLineParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return guarded("offboard", _main, argv)
+    """The ``offboard`` command; argv None: this process's command line (sys.argv), and the
+    process exits next (its objects are frozen for a quicker exit: flight.collector)."""
+    code = guarded("offboard", _main, argv)
+    if argv is None:
+        collector.before_exit()
+    return code
 
 
 def subparser(parser: argparse.ArgumentParser, command: str) -> OneLineParser:
