@@ -90,6 +90,100 @@ def test_history_means_equal_the_reference_bit_for_bit(seed: int) -> None:
     assert compared == 600 and len(hist._t) < 600  # old commands were cut
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_history_mean_rates_equal_the_means_bit_for_bit(seed: int) -> None:
+    """The per-step path in Python floats (``mean_rates``) gives the rate columns of the
+    vectorized ``means`` bit for bit: irregular stamps, commands replaced for the same sample,
+    old ones cut, windows before every stamp, the default 31 candidates and a coarser grid."""
+    rng = np.random.default_rng(100 + seed)
+    initial = rng.normal(0.0, 1.0, 4)
+    hist = CommandHistory(initial, keep_s=0.35 + 0.3 * seed)
+    grids = [0.01 * np.arange(31), 0.02 * np.arange(8)]
+    t = 0.0
+    for step in range(600):
+        t += float(rng.choice([0.01, 0.004, 0.02, 0.1]))
+        hist.add(t, rng.normal(0.0, 1.0, 4))
+        if step % 7 == 3:
+            hist.add(t, rng.normal(0.0, 1.0, 4))  # a second command for the same sample
+        if step % 11 == 5:
+            hist.add(t + 0.001, np.array([0.5, -0.0, 0.0, 0.0]))  # signed zeros too
+            t += 0.001
+        t0 = t - float(rng.uniform(-0.05, 0.4))
+        t1 = t0 + float(rng.uniform(0.001, 0.05))
+        for delays in grids:
+            want = hist.means(t0, t1, delays)[:, 1:3]
+            got = np.array(hist.mean_rates(t0, t1, delays.tolist()))
+            assert np.array_equal(want.view(np.int64), got.view(np.int64)), step
+
+
+class _ArrayLatencyEstimator(LatencyEstimator):
+    """``observe`` in numpy arrays as it was written before the per-candidate Python floats
+    (the sums an (M,) array, the prediction and its errors (M, 2) arrays, the commanded rates
+    from the vectorized ``CommandHistory.means``): the oracle the float form must equal bit for
+    bit, sums and estimates."""
+
+    def observe(self, t_s, rates_frd_rad_s, history):  # type: ignore[no-untyped-def]
+        from offboard.estimation import latency as lat
+
+        if self.params.mode != "measured" or rates_frd_rad_s is None:
+            return
+        rates = np.asarray(rates_frd_rad_s, dtype=float)
+        prev = self._prev
+        if prev is not None and list(prev[1]) == rates.tolist():
+            return
+        self._prev = (t_s, rates.copy())  # type: ignore[assignment]
+        if prev is None:
+            return
+        dt = t_s - prev[0]
+        if not 0.0 < dt <= lat.MAX_SAMPLE_GAP_S:
+            return
+        thrust = history.at(t_s)[0]
+        if not lat.THRUST_LINEAR[0] <= thrust <= lat.THRUST_LINEAR[1]:
+            return
+        a = math.exp(-dt / self.tau_s)
+        cmd = history.means(prev[0], t_s, self.candidates_s)[:, 1:3]
+        if not self._follows(dt, rates[:2], cmd[0]):
+            self.unresponsive += 1
+            return
+        pred = a * np.asarray(prev[1])[:2] + (1.0 - a) * cmd
+        err = np.sum((rates[:2] - pred) ** 2, axis=1)
+        forget = math.exp(-dt / self.params.window_s)
+        self._sum = np.asarray(self._sum) * forget + err  # type: ignore[assignment]
+        self._seen_s += dt
+        self.samples += 1
+        if self._seen_s < self.params.window_s:
+            return
+        s = np.asarray(self._sum)
+        good = np.flatnonzero(s <= (1.0 + lat.CONTRAST) * s.min())
+        best = int(good[0])
+        if s[best] < (1.0 - lat.HYSTERESIS) * s[self._best] or best < self._best:
+            self._best = best
+
+
+@pytest.mark.parametrize("index", range(4))
+@pytest.mark.parametrize("window_s", [0.5, 2.0])
+def test_the_float_estimator_equals_the_array_one_bit_for_bit(index: int, window_s: float) -> None:
+    name, seq = _recorded_sequences()[index]
+    params = LatencyParams(window_s=window_s)
+    floats = LatencyEstimator(params, 0.01, 0.05)
+    arrays = _ArrayLatencyEstimator(params, 0.01, 0.05)
+    hist = CommandHistory(_u(0.0), keep_s=params.max_s + 0.5)
+    estimates = []
+    for t, rates, cmd in seq:
+        floats.observe(t, rates, hist)
+        arrays.observe(t, rates, hist)
+        want, got = np.asarray(arrays._sum), np.asarray(floats._sum)
+        assert np.array_equal(want.view(np.int64), got.view(np.int64)), (name, t)
+        assert (floats._best, floats.samples, floats.unresponsive) == (
+            arrays._best, arrays.samples, arrays.unresponsive
+        ), (name, t)  # fmt: skip
+        estimates.append(floats._best)
+        hist.add(t, cmd)
+    assert floats.samples > 100, name
+    if name.startswith("synthetic"):  # the estimate moves there: the comparison means something
+        assert len(set(estimates)) > 1, name
+
+
 def test_history_forgets_old_commands_but_keeps_the_one_still_acting() -> None:
     h = CommandHistory(_u(0.0), keep_s=1.0)
     for k in range(1, 101):

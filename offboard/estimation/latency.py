@@ -16,7 +16,9 @@ so a replay of a flight gives the same estimates.
 from __future__ import annotations
 
 import bisect
+import itertools
 import math
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -48,50 +50,45 @@ class CommandHistory:
 
     ``at(t_s)``: the command (4,) with the latest stamp <= t_s (the initial one before all).
     ``keep_s``: how far back commands are kept (older ones are dropped, except the latest of
-    them, which still acts until the next).
+    them, which still acts until the next). Each command's roll and pitch rates are kept as
+    Python floats too, for ``mean_rates`` (the estimator's per-step path).
     """
 
     def __init__(self, initial: np.ndarray, keep_s: float) -> None:
         self.keep_s = keep_s
         self._t: list[float] = []
         self._u: list[np.ndarray] = []
+        self._rp: list[tuple[float, float]] = []  # (roll, pitch) rate of each of _u, rad/s
+        # _area_r[k], _area_p[k]: the roll and pitch rates of _u[k - 1] times the time to the
+        # next stamp, _t[k] - _t[k - 1] (rad); _area_r[0] unused: the terms of mean_rates' sums
+        self._area_r: list[float] = []
+        self._area_p: list[float] = []
         self._initial = np.array(initial, dtype=float)
-        # The same stamps and commands as arrays, _t[i] at _tb[_off + i] (``means`` slices
-        # them), and the command acting before them all (_initial) at _ub[_off - 1].
-        self._tb = np.empty(64)
-        self._ub = np.empty((64, 4))
-        self._ub[0] = self._initial
-        self._off = 1
+        self._initial_rp = _roll_pitch(self._initial)
 
     def add(self, t_s: float, u: np.ndarray) -> None:
         cmd = np.array(u, dtype=float)
-        n = len(self._t)
-        if n and t_s <= self._t[-1]:
+        t, rp = self._t, self._rp
+        if t and t_s <= t[-1]:
             self._u[-1] = cmd  # a second command for the same sample
-            self._ub[self._off + n - 1] = cmd
+            rp[-1] = _roll_pitch(cmd)
             return
-        self._t.append(t_s)
+        if t:
+            h = t_s - t[-1]
+            self._area_r.append(rp[-1][0] * h)
+            self._area_p.append(rp[-1][1] * h)
+        else:
+            self._area_r.append(0.0)
+            self._area_p.append(0.0)
+        t.append(t_s)
         self._u.append(cmd)
-        off = self._off
-        if off + n == self._tb.shape[0]:  # full: move the kept ones down, or grow
-            if 4 * (n + 1) > 3 * self._tb.shape[0]:  # to 4x what is kept: moves stay rare
-                cap = 4 * (n + 1)
-                tb, ub = np.empty(cap), np.empty((cap, 4))
-                tb[1 : n + 1] = self._tb[off : off + n]
-                ub[: n + 1] = self._ub[off - 1 : off + n]
-                self._tb, self._ub = tb, ub
-            else:  # in place (numpy copies overlapping slices as if through a buffer)
-                self._tb[1 : n + 1] = self._tb[off : off + n]
-                self._ub[: n + 1] = self._ub[off - 1 : off + n]
-            self._off = 1
-        self._tb[self._off + n] = t_s
-        self._ub[self._off + n] = cmd
-        cut = bisect.bisect_left(self._t, t_s - self.keep_s) - 1
+        rp.append(_roll_pitch(cmd))
+        cut = bisect.bisect_left(t, t_s - self.keep_s) - 1
         if cut > 0:
             self._initial = self._u[cut - 1]
-            del self._t[:cut]
-            del self._u[:cut]
-            self._off += cut
+            self._initial_rp = rp[cut - 1]
+            for kept in (t, self._u, rp, self._area_r, self._area_p):
+                del kept[:cut]
 
     def at(self, t_s: float) -> np.ndarray:
         i = bisect.bisect_right(self._t, t_s)
@@ -123,19 +120,19 @@ class CommandHistory:
     def means(self, t0_s: float, t1_s: float, delays_s: np.ndarray) -> np.ndarray:
         """The mean command (M, 4) acting over [t0_s, t1_s) under each delay in delays_s (M,):
         the integral of the command stamped before s over s in [t0_s - d, t1_s - d), divided
-        by t1_s - t0_s (> 0), all delays at once (what ``segments`` gives, summed)."""
+        by t1_s - t0_s (> 0), all delays at once (what ``segments`` gives, summed). The
+        vectorized form of ``mean_rates``, which equals its rate columns bit for bit."""
         d = np.asarray(delays_s, dtype=float)
         # Only the commands acting somewhere in [t0_s - max d, t1_s - min d) count.
         lo = max(bisect.bisect_right(self._t, t0_s - float(d.max())) - 1, 0)
         hi = bisect.bisect_right(self._t, t1_s - float(d.min()))
         if hi <= lo:
             return np.broadcast_to(self.at(t0_s - float(d.max())), (d.size, 4)).copy()
-        off = self._off
-        stamps = self._tb[off + lo : off + hi]
+        stamps = np.array(self._t[lo:hi])
         # u_before[j]: the command acting before stamps[j] (j = 0: the one before them all,
         # used only when lo = 0, where it is _initial); area[j]: the integral of the command
         # from stamps[0] to stamps[j - 1] (0 for j = 0, 1).
-        u_before = self._ub[off + lo - 1 : off + hi]
+        u_before = np.array([self._u[lo - 1] if lo > 0 else self._initial, *self._u[lo:hi]])
         area = np.zeros((stamps.size + 1, 4))
         np.cumsum(u_before[1:-1] * (stamps[1:] - stamps[:-1])[:, None], axis=0, out=area[2:])
         ends = np.concatenate((t0_s - d, t1_s - d))
@@ -143,6 +140,51 @@ class CommandHistory:
         since = (ends - stamps[np.maximum(i - 1, 0)])[:, None]
         integral = area[i] + u_before[i] * since
         return (integral[d.size :] - integral[: d.size]) / (t1_s - t0_s)
+
+    def mean_rates(
+        self, t0_s: float, t1_s: float, delays_s: Sequence[float]
+    ) -> list[tuple[float, float]]:
+        """``means(t0_s, t1_s, delays_s)[:, 1:3]`` bit for bit, as (roll, pitch) rad/s per
+        delay, in Python floats: the same products, sums and quotients in the same order
+        (numpy's cumsum and elementwise operations round each as Python does), without the
+        ~20 small-array numpy calls (for 31 delays: 4x quicker here, measured)."""
+        t = self._t
+        d_max, d_min = max(delays_s), min(delays_s)
+        lo = max(bisect.bisect_right(t, t0_s - d_max) - 1, 0)
+        hi = bisect.bisect_right(t, t1_s - d_min)
+        if hi <= lo:
+            u = self.at(t0_s - d_max)
+            return [(float(u[1]), float(u[2]))] * len(delays_s)
+        rp = self._rp
+        # before[j] (j = 0..n): the command acting before t[lo + j] (j = 0: the one before
+        # them all); area[j]: its integral from t[lo] to t[lo + j - 1] (0.0 for j = 0, 1),
+        # accumulated as numpy's cumsum does (the first term alone, then one add each).
+        before = rp[lo - 1 : hi] if lo > 0 else [self._initial_rp, *rp[lo:hi]]
+        area_r = [0.0, 0.0, *itertools.accumulate(self._area_r[lo + 1 : hi])]
+        area_p = [0.0, 0.0, *itertools.accumulate(self._area_p[lo + 1 : hi])]
+        span = t1_s - t0_s
+        first = t[lo]
+        out = []
+        bisect_right = bisect.bisect_right
+        for delay in delays_s:
+            e0, e1 = t0_s - delay, t1_s - delay
+            i0 = bisect_right(t, e0, lo, hi) - lo
+            i1 = bisect_right(t, e1, lo, hi) - lo
+            s0 = e0 - (t[lo + i0 - 1] if i0 else first)
+            s1 = e1 - (t[lo + i1 - 1] if i1 else first)
+            b0, b1 = before[i0], before[i1]
+            out.append(
+                (
+                    ((area_r[i1] + b1[0] * s1) - (area_r[i0] + b0[0] * s0)) / span,
+                    ((area_p[i1] + b1[1] * s1) - (area_p[i0] + b0[1] * s0)) / span,
+                )
+            )
+        return out
+
+
+def _roll_pitch(u: np.ndarray) -> tuple[float, float]:
+    """The roll and pitch rate (rad/s) of a command (4,), as Python floats."""
+    return float(u[1]), float(u[2])
 
 
 class LatencyEstimator:
@@ -159,9 +201,10 @@ class LatencyEstimator:
         self.tau_s = rate_time_constant_s
         n = math.floor(params.max_s / step_s + 1e-9) + 1
         self.candidates_s = step_s * np.arange(n)
-        self._sum = np.zeros(n)
+        self._candidates = self.candidates_s.tolist()
+        self._sum = [0.0] * n  # the forgetting sums of squared errors, one per candidate
         self._seen_s = 0.0
-        self._prev: tuple[float, np.ndarray] | None = None
+        self._prev: tuple[float, list[float]] | None = None  # (t_s, rates rad/s) of the last
         self._best = self._quantized(params.latency_s)
         self.samples = 0  # samples used to measure
         self.unresponsive = 0  # samples not used: the vehicle did not follow the rates commanded
@@ -190,14 +233,19 @@ class LatencyEstimator:
     def observe(
         self, t_s: float, rates_frd_rad_s: np.ndarray | None, history: CommandHistory
     ) -> None:
-        """One sample of vehicle time t_s with its measured body rates (3,) rad/s, or None."""
+        """One sample of vehicle time t_s with its measured body rates (3,) rad/s, or None.
+
+        Per candidate in Python floats (31 of them by default): each product, sum and square
+        as numpy's elementwise operations round it, in the same order, so the sums, and the
+        estimate, are those of the array form (tests/test_core_latency.py compares them)."""
         if self.params.mode != "measured" or rates_frd_rad_s is None:
             return
         rates = np.asarray(rates_frd_rad_s, dtype=float)
+        now = rates.tolist()
         prev = self._prev
-        if prev is not None and prev[1].tolist() == rates.tolist():
+        if prev is not None and prev[1] == now:
             return  # the same ATTITUDE paired again: no new measurement of the rates
-        self._prev = (t_s, rates.copy())
+        self._prev = (t_s, now)
         if prev is None:
             return
         dt = t_s - prev[0]
@@ -210,22 +258,28 @@ class LatencyEstimator:
         # The commanded roll and pitch rates in effect over (t_prev, t] under each candidate L,
         # averaged over the interval as the rate loop sees them (piecewise constant).
         cmd = self.mean_rate_commands(history, prev[0], t_s)
-        if not self._follows(dt, rates[:2], cmd[0]):
+        if not self._follows(dt, rates[:2], np.array(cmd[0], dtype=float)):
             self.unresponsive += 1
             return
-        pred = a * prev[1][:2] + (1.0 - a) * cmd
-        err = np.sum((rates[:2] - pred) ** 2, axis=1)
+        # prediction a * prev + (1 - a) * cmd, its squared error summed over roll and pitch
+        # (numpy's sum of two: the first plus the second), folded into the forgetting sums
+        ap_r, ap_p = a * prev[1][0], a * prev[1][1]
+        b = 1.0 - a
+        m_r, m_p = now[0], now[1]
         forget = math.exp(-dt / self.params.window_s)
-        self._sum = self._sum * forget + err
+        s = self._sum
+        for j, (c_r, c_p) in enumerate(cmd):
+            e_r = m_r - (ap_r + b * c_r)
+            e_p = m_p - (ap_p + b * c_p)
+            s[j] = s[j] * forget + (e_r * e_r + e_p * e_p)
         self._seen_s += dt
         self.samples += 1
         if self._seen_s < self.params.window_s:
             return
         # The shortest latency that explains the rates about as well as the best: where the
         # commands hardly vary (a rate limit held, a hover) the sums are flat and this is 0.
-        s = self._sum
-        good = np.flatnonzero(s <= (1.0 + CONTRAST) * s.min())
-        best = int(good[0])
+        bound = (1.0 + CONTRAST) * min(s)
+        best = next(j for j, v in enumerate(s) if v <= bound)
         if s[best] < (1.0 - HYSTERESIS) * s[self._best] or best < self._best:
             self._best = best
 
@@ -239,7 +293,10 @@ class LatencyEstimator:
             self._responds = self._ms_measured >= RESPONSE_FRACTION**2 * self._ms_commanded
         return self._responds
 
-    def mean_rate_commands(self, history: CommandHistory, t0_s: float, t1_s: float) -> np.ndarray:
+    def mean_rate_commands(
+        self, history: CommandHistory, t0_s: float, t1_s: float
+    ) -> Sequence[Sequence[float]]:
         """The commanded roll and pitch rates (M, 2) rad/s averaged over [t0_s, t1_s) as the
-        rate loop sees them under each candidate latency."""
-        return history.means(t0_s, t1_s, self.candidates_s)[:, 1:3]
+        rate loop sees them under each candidate latency (``CommandHistory.mean_rates``: a
+        list of (roll, pitch); a subclass may return an (M, 2) array)."""
+        return history.mean_rates(t0_s, t1_s, self._candidates)
