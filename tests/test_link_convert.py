@@ -264,3 +264,33 @@ def test_signing_keys(tmp_path):
     with pytest.raises(LinkError, match="not both"):
         signing_key(str(f), "x")
     assert signing_key(None, None) is None
+
+
+_SPECIAL = [0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 1.2, -1.2, 3.5, -3.5, 5.0, 1e-300, math.inf, -math.inf]
+
+
+@given(
+    st.lists(
+        st.one_of(st.sampled_from([*_SPECIAL, math.nan]), st.floats()), min_size=3, max_size=3
+    ),
+    st.one_of(st.sampled_from([*_SPECIAL, math.nan, 0.3, -0.2, 1.5]), st.floats()),
+    st.sampled_from([(1.0, 1.0, 0.5), (3.5, 3.5, 1.2)]),
+)
+def test_finalize_command_is_the_numpy_clamp_bit_for_bit(
+    rates: list[float], thrust: float, lim: tuple[float, float, float]
+) -> None:
+    """finalize_command on Python floats equals what it was in numpy: the non-finite command
+    replaced by the hover, then clamp_command (np.clip), values and signed zeros alike."""
+    from offboard.link.convert import clamp_command, finalize_command
+
+    hover = Command(0.0, 0.45, np.array([0.0, -0.0, 0.0]))
+    cmd = Command(1.0, thrust, np.array(rates))
+    got, bad = finalize_command(cmd, hover, lim, 2.0)
+    want_bad = not cmd.is_finite()
+    chosen = Command(2.0, hover.thrust, hover.rates_frd_rad_s) if want_bad else Command(
+        2.0, float(thrust), np.array(rates)
+    )  # fmt: skip
+    want = clamp_command(chosen, lim)
+    assert bad == want_bad and got.t_s == 2.0
+    assert np.float64(got.thrust).view(np.int64) == np.float64(want.thrust).view(np.int64)
+    assert np.array_equal(got.rates_frd_rad_s.view(np.int64), want.rates_frd_rad_s.view(np.int64))

@@ -9,6 +9,7 @@ HEARTBEAT) and decode the autopilots' mode encodings (PX4 and ArduPilot).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -144,7 +145,7 @@ def observation(lpn: Any, attitude: Any | None, max_attitude_age_s: float = 0.2)
     )
 
 
-def _finite(values: tuple[float, ...]) -> bool:
+def _finite(values: Sequence[float]) -> bool:
     return all(math.isfinite(v) for v in values)
 
 
@@ -166,15 +167,21 @@ def finalize_command(
     The result is clamped and carries t_s (the sample's vehicle time, which becomes the
     time_boot_ms that pairs it with its sample). Returns (command, whether it was non-finite).
     fly and replay both use this, so that a replayed command equals the one that went out.
+    On Python floats: the same values ``clamp_command`` gives (np.clip's rule: a bound that
+    ties wins), without its numpy calls.
     """
     rates = np.asarray(cmd.rates_frd_rad_s, dtype=float)
-    bad = rates.shape != (3,) or not cmd.is_finite()
-    chosen = (
-        Command(t_s, hover.thrust, hover.rates_frd_rad_s)
-        if bad
-        else Command(t_s, float(cmd.thrust), rates)
-    )
-    return clamp_command(chosen, max_rate_rad_s), bad
+    values = rates.tolist() if rates.shape == (3,) else None
+    thrust = cmd.thrust
+    bad = values is None or not (math.isfinite(thrust) and _finite(values))
+    if bad or values is None:
+        thrust, values = hover.thrust, np.asarray(hover.rates_frd_rad_s, dtype=float).tolist()
+    clamped = []
+    for v, lim in zip(values, max_rate_rad_s, strict=True):
+        lo, hi = -float(lim), float(lim)
+        v = v if v > lo else lo  # np.maximum / np.minimum as np.clip applies them
+        clamped.append(v if v < hi else hi)
+    return Command(t_s, float(min(max(float(thrust), 0.0), 1.0)), np.array(clamped)), bad
 
 
 def time_boot_ms(t_s: float) -> int:
