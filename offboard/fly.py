@@ -671,14 +671,16 @@ def _loop(
                 obs = session.receive(msg, mono())
                 if obs is not None:
                     clock.sample(obs.t_s, time.monotonic())
-                    if session.controlling:
-                        rec.sample(flight_t(obs))
-                    if newest is not None and session.controlling:
-                        rec.skipped += 1
                     # Whether a sample is controlled is decided as it arrives (a HEARTBEAT later
                     # in the same pass must not change it), which is the rule replay applies.
-                    newest, newest_t = obs, flight_t(obs)
-                    arrived, newest_in_control = perf(), session.controlling
+                    in_control = session.controlling
+                    t_obs = flight_t(obs)
+                    if in_control:
+                        rec.sample(t_obs)
+                    if newest is not None and in_control:
+                        rec.skipped += 1
+                    newest, newest_t = obs, t_obs
+                    arrived, newest_in_control = perf(), in_control
             now = mono()
             # --- the step timed before OFFBOARD (on a copy), once, on the first sample
             if newest is not None and warmup is None and session.streaming:
