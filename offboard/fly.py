@@ -769,7 +769,10 @@ def _loop(
                 if obs_done.t_s >= next_progress:
                     next_progress = obs_done.t_s + opts.progress_period_s
                     _progress(out, obs_done, opts, rec, answered[1] - t0)
-            if newest is None and not session.finished:
+            # In lockstep a sample's answer has just gone out and the vehicle's next frame
+            # cannot be there yet: wait for it rather than ask the socket once more first.
+            answered_in_lockstep = opts.lockstep and newest is not None and bool(output.messages)
+            if (newest is None or answered_in_lockstep) and not session.finished:
                 if runner.busy:
                     runner.wait(0.002)
                     conn.wait(0.0)
