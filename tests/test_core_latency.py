@@ -122,7 +122,9 @@ class _ArrayLatencyEstimator(LatencyEstimator):
     from the vectorized ``CommandHistory.means``): the oracle the float form must equal bit for
     bit, sums and estimates."""
 
-    def observe(self, t_s, rates_frd_rad_s, history):  # type: ignore[no-untyped-def]
+    def observe(
+        self, t_s: float, rates_frd_rad_s: np.ndarray | None, history: CommandHistory
+    ) -> None:
         from offboard.estimation import latency as lat
 
         if self.params.mode != "measured" or rates_frd_rad_s is None:
@@ -131,7 +133,7 @@ class _ArrayLatencyEstimator(LatencyEstimator):
         prev = self._prev
         if prev is not None and list(prev[1]) == rates.tolist():
             return
-        self._prev = (t_s, rates.copy())  # type: ignore[assignment]
+        self._prev = (t_s, rates.tolist())
         if prev is None:
             return
         dt = t_s - prev[0]
@@ -148,7 +150,7 @@ class _ArrayLatencyEstimator(LatencyEstimator):
         pred = a * np.asarray(prev[1])[:2] + (1.0 - a) * cmd
         err = np.sum((rates[:2] - pred) ** 2, axis=1)
         forget = math.exp(-dt / self.params.window_s)
-        self._sum = np.asarray(self._sum) * forget + err  # type: ignore[assignment]
+        self._sum = (np.asarray(self._sum) * forget + err).tolist()
         self._seen_s += dt
         self.samples += 1
         if self._seen_s < self.params.window_s:

@@ -295,7 +295,7 @@ class LatencyEstimator:
 
     def mean_rate_commands(
         self, history: CommandHistory, t0_s: float, t1_s: float
-    ) -> Sequence[Sequence[float]]:
+    ) -> Sequence[Sequence[float]] | np.ndarray:
         """The commanded roll and pitch rates (M, 2) rad/s averaged over [t0_s, t1_s) as the
         rate loop sees them under each candidate latency (``CommandHistory.mean_rates``: a
         list of (roll, pitch); a subclass may return an (M, 2) array)."""
