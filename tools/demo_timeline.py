@@ -17,7 +17,9 @@ the controller process's CPU time then (s). Printed per run, then as ranges over
   sent (offboard.tlog: time_boot_ms, type_mask, thrust, body rates) and of the stub's truth.csv:
   in lockstep the same seed must give the same figures before and after a change of speed.
 
-The machine may be shared: compare figures measured in one invocation (``--repeat``), as ranges.
+The demo's own lines mark the phases, so it runs without --quiet (20 progress lines more than
+``offboard demo --quiet`` writes). The machine may be shared: compare figures measured in one
+invocation (``--repeat``), as medians and ranges.
 ``--src DIR`` (repeatable) runs the code of DIR (a checkout: DIR/offboard, DIR/sitl_stub, put first
 on PYTHONPATH) instead of the installed one; ``--src .`` is the installed one. With several, the
 runs alternate between them (before/after a change, measured in one go, in turns).
