@@ -29,6 +29,7 @@ kept three of them waiting at the start while the CPU idled.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
 
@@ -41,6 +42,12 @@ SLOW_MODULES = {
     "test_stub_fly_ardupilot",
 }
 WORKERS_PER_CORE = 1.5
+KERNEL_MODULES = (
+    "offboard.model.kernel",
+    "offboard.model.pcg64_kernel",
+    "offboard.estimation.update_kernel",
+    "offboard.control.pf_mpc_kernel",
+)
 SITL_GROUP = "sitl"
 
 
@@ -67,6 +74,26 @@ def _shares_a_module_fixture(item: pytest.Item) -> bool:
         for name, defs in info.name2fixturedefs.items()
         if name in used
     )
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Compile the numba kernels once, here, when their cache is empty (a fresh clone, or a
+    kernel source edited), before xdist starts its workers: else every worker compiles them at
+    once (about 40 s of CPU each), and the lockstep flights that start meanwhile wait past the
+    stub's start patience and fly alone."""
+    if hasattr(config, "workerinput"):  # an xdist worker: the controller process did it
+        return
+    from offboard.model import kernel_support
+
+    if kernel_support.unsupported_reason() is not None:
+        return
+    cache = Path(kernel_support.keyed_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None))
+    if cache.is_dir() and any(cache.rglob("*.nbi")):
+        return
+    import importlib
+
+    for module in KERNEL_MODULES:  # explicit signatures: importing compiles them
+        importlib.import_module(module)
 
 
 @pytest.hookimpl(tryfirst=True)
