@@ -24,6 +24,7 @@ from offboard.protocol import ids, type_mask
 from offboard.protocol.dialect import mavlink as mavlink2
 from sitl_stub import autopilot as ap
 from sitl_stub.ardupilot import ArduCopter, CopterParams
+from sitl_stub.fast_step import CompiledStep, unsupported_reason
 from sitl_stub.flight import PositionController, RatePID, attitude_rates
 from sitl_stub.params import param_name
 from sitl_stub.physics import Plant, _euler, mix_prioritized
@@ -141,6 +142,7 @@ class VehicleOptions:
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
     idle_thrust: float = 0.05  # armed on the ground outside OFFBOARD
+    kernel: bool = True  # the compiled physics step where it is bit-identical (sitl_stub.fast_step)
 
 
 def frame_us(rate_hz: float) -> int:
@@ -195,6 +197,18 @@ class Vehicle:
         self.q_sp: np.ndarray | None = None
         self.sp_type_mask = 0
         self._rotor_cmd = np.zeros(4)
+        # The compiled physics step (same numbers as _control + Plant.step), where it can run.
+        self._fast: CompiledStep | None = None
+        why_not = unsupported_reason() if opts.kernel else "not asked for (--no-kernel)"
+        if why_not is None and self.rate_pid.kd.any():
+            why_not = "the rate loop has a D term, which the kernel does not have"
+        self.physics_backend = "numba" if why_not is None else "numpy"
+        self.physics_backend_note = why_not
+        if why_not is None:
+            self._fast = CompiledStep(self.p, self.rate_pid, self.dt_s, self.att_gain)
+            self.rates_sp = self._fast.rates_sp
+            self._rotor_cmd = self._fast.rotor_cmd
+            self._load_disturbance()
         self._update_autopilot()
         self.autopilot.changed = False
 
@@ -227,8 +241,13 @@ class Vehicle:
         if self.t_us >= self.next_env_us:
             self.env.advance()
             self.next_env_us += self.env_us
-        self._control()
-        self.plant.step(self.dt_s, self._rotor_cmd, self.env.current)
+            if self._fast is not None:
+                self._load_disturbance()
+        if self._fast is not None:
+            self._control_compiled(self._fast)
+        else:
+            self._control()
+            self.plant.step(self.dt_s, self._rotor_cmd, self.env.current)
         self.t_us += self.tick_us
         self._update_autopilot()
         return self._emit(), self._frame_boundary()
@@ -251,6 +270,58 @@ class Vehicle:
         pl = self.plant
         yaw = _euler(*pl.s[6:10].tolist())[2]  # float(pl.euler_rad[2]), without the array
         self.autopilot.update(self.t_us, pl.on_ground, pl.pos_ned_m, yaw, pl.vel_ned_m_s)
+
+    def _load_disturbance(self) -> None:
+        """The environment's current disturbance into the compiled step's inputs."""
+        assert self._fast is not None
+        d = self.env.current
+        self._fast.wind[:] = d.wind_ned_m_s
+        self._fast.accel[:] = d.accel_ned_m_s2
+        self._fast.ang[:] = d.ang_accel_frd_rad_s2
+
+    def _control_compiled(self, fast: CompiledStep) -> None:
+        """_control and Plant.step in one compiled call (sitl_stub.physics_kernel): the demand
+        and the position loop here, the rest there; the same numbers."""
+        from sitl_stub import physics_kernel as kn
+
+        d = self.autopilot.demand()
+        pl = self.plant
+        io = fast.io
+        kind = d.kind
+        self.q_sp = None
+        if kind == "rates":
+            assert d.rates_frd_rad_s is not None
+            thrust = d.thrust
+            io[kn.IO_MODE] = kn.MODE_RATES
+            fast.rates_in[:] = d.rates_frd_rad_s
+        elif kind == "attitude":
+            assert d.q_wxyz is not None
+            thrust = d.thrust
+            self.q_sp = d.q_wxyz
+            io[kn.IO_MODE] = kn.MODE_ATTITUDE
+            fast.q_in[:] = d.q_wxyz
+        elif kind == "off":
+            self.pos_ctrl.reset()
+            thrust = 0.0
+            io[kn.IO_MODE] = kn.MODE_OFF
+        elif kind == "idle":
+            self.pos_ctrl.reset()
+            thrust = self.opts.idle_thrust
+            io[kn.IO_MODE] = kn.MODE_RATES
+            fast.rates_in[:] = 0.0
+        else:  # hold / land
+            assert d.pos_sp_ned_m is not None
+            descend = self.opts.autopilot.land_speed_m_s if d.kind == "land" else None
+            thrust, self.q_sp = self.pos_ctrl.update(
+                d.pos_sp_ned_m, pl.pos_ned_m, pl.vel_ned_m_s, d.yaw_sp_rad, self.dt_s, descend
+            )
+            io[kn.IO_MODE] = kn.MODE_ATTITUDE
+            fast.q_in[:] = self.q_sp
+        io[kn.IO_THRUST] = thrust
+        io[kn.IO_GROUND] = 1.0 if pl.on_ground else 0.0
+        fast.kernel(pl.s, io, fast.k)
+        pl.on_ground = bool(io[kn.IO_GROUND] != 0.0)
+        self.thrust_cmd = float(thrust)
 
     def _control(self) -> None:
         """Inner loops for the autopilot's demand -> rotor speed command."""

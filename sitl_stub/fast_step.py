@@ -1,0 +1,99 @@
+"""Whether the vehicle runs the compiled physics step, and its constants and I/O vector.
+
+``sitl_stub.physics_kernel`` reproduces the readable reference (``physics``, ``flight``) bit for
+bit on this machine's numpy and OpenBLAS; elsewhere (no numba, another BLAS whose small
+products may sum in another order, or a failed self-check) the vehicle runs the reference: the
+same numbers, only slower. ``SITL_STUB_KERNEL=0`` in the environment (or ``sitl-stub
+--no-kernel``) asks for the reference.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+from functools import cache
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+
+from offboard.model.params import VehicleParams
+from sitl_stub.flight import RatePID
+
+DERIVED_BLAS = ("OpenBLAS 0.3.31", "SkylakeX")
+"""The BLAS version (prefix) and core whose gemv and ddot orders the kernel writes out."""
+ENV_SWITCH = "SITL_STUB_KERNEL"
+
+
+@cache
+def unsupported_reason() -> str | None:
+    """None when the compiled step is bit-identical to the reference here, else why not."""
+    if os.environ.get(ENV_SWITCH, "1").strip() in ("0", "no", "off", "false"):
+        return f"{ENV_SWITCH}=0 asks for the reference"
+    if importlib.util.find_spec("numba") is None:
+        return "numba is not installed"
+    from offboard.platform_info import blas_core
+
+    core = blas_core()
+    version, name = DERIVED_BLAS
+    if not (core.startswith(version) and core.endswith(name)):
+        return f"numpy's BLAS is {core}; the kernel writes out {version} {name}'s sum order"
+    try:
+        load()
+    except Exception as exc:  # an unsupported numba or LLVM: the reference runs
+        return f"the kernel does not compile here ({type(exc).__name__}: {exc})"
+    return None
+
+
+@cache
+def load() -> ModuleType:
+    """The kernel module (compiled, or loaded from numba's cache, on first use)."""
+    from sitl_stub import physics_kernel
+
+    return physics_kernel
+
+
+def constants(p: VehicleParams, pid: RatePID, dt_s: float, att_gain: np.ndarray) -> np.ndarray:
+    """The kernel's constant vector k (N_K,) for a vehicle, as the reference computes them."""
+    kn = load()
+    k = np.zeros(kn.N_K)
+    k[kn.K_AINV : kn.K_AINV + 16] = np.asarray(p.allocation_inv, dtype=float).ravel()
+    k[kn.K_A : kn.K_A + 16] = np.asarray(p.allocation, dtype=float).ravel()
+    k[kn.K_INV_M] = 1.0 / p.mass_kg
+    k[kn.K_G] = p.gravity_m_s2
+    k[kn.K_KX : kn.K_KX + 3] = [v / p.mass_kg for v in p.drag_n_s_m]
+    k[kn.K_KE : kn.K_KE + 3] = [float(v) for v in p.rot_drag_n_m_s]
+    k[kn.K_J : kn.K_J + 3] = [float(v) for v in p.inertia_kg_m2]
+    k[kn.K_INV_TAU_M] = 1.0 / p.motor_time_constant_s
+    s2_max = p.max_rotor_speed_rad_s**2
+    k[kn.K_S_MAX] = p.max_rotor_speed_rad_s
+    k[kn.K_S2_MAX] = s2_max
+    k[kn.K_THRUST_HI] = 4.0 * p.thrust_coeff_n_s2 * s2_max
+    k[kn.K_MAX_THRUST] = p.max_thrust_n
+    k[kn.K_KP : kn.K_KP + 3] = pid.kp
+    k[kn.K_KI : kn.K_KI + 3] = pid.ki
+    k[kn.K_I_LIMIT] = pid.i_limit
+    k[kn.K_PID_KE : kn.K_PID_KE + 3] = pid.ke
+    k[kn.K_PID_J : kn.K_PID_J + 3] = pid.j
+    k[kn.K_DT] = dt_s
+    k[kn.K_MAX_RATE : kn.K_MAX_RATE + 3] = np.asarray(p.max_rate_rad_s, dtype=float)
+    k[kn.K_ATT_GAIN : kn.K_ATT_GAIN + 3] = att_gain
+    return k
+
+
+class CompiledStep:
+    """The compiled step of one vehicle: its constants, I/O vector and views into it."""
+
+    def __init__(self, p: VehicleParams, pid: RatePID, dt_s: float, att_gain: np.ndarray):
+        kn = load()
+        self.kernel: Any = kn.physics_step
+        self.k = constants(p, pid, dt_s, att_gain)
+        self.io = np.zeros(kn.N_IO)
+        io = self.io
+        self.rates_in = io[kn.IO_RATES : kn.IO_RATES + 3]
+        self.q_in = io[kn.IO_Q : kn.IO_Q + 4]
+        self.wind = io[kn.IO_WIND : kn.IO_WIND + 3]
+        self.accel = io[kn.IO_ACCEL : kn.IO_ACCEL + 3]
+        self.ang = io[kn.IO_ANG : kn.IO_ANG + 3]
+        self.rates_sp = io[kn.IO_RATES_SP : kn.IO_RATES_SP + 3]
+        self.rotor_cmd = io[kn.IO_ROTOR_CMD : kn.IO_ROTOR_CMD + 4]
