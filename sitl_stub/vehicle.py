@@ -243,14 +243,18 @@ class Vehicle:
             self.next_env_us += self.env_us
             if self._fast is not None:
                 self._load_disturbance()
+        self._physics()
+        self.t_us += self.tick_us
+        self._update_autopilot()
+        return self._emit(), self._frame_boundary()
+
+    def _physics(self) -> None:
+        """The inner loops and the plant over one physics step (compiled where it can run)."""
         if self._fast is not None:
             self._control_compiled(self._fast)
         else:
             self._control()
             self.plant.step(self.dt_s, self._rotor_cmd, self.env.current)
-        self.t_us += self.tick_us
-        self._update_autopilot()
-        return self._emit(), self._frame_boundary()
 
     def next_event_us(self) -> int:
         """Simulated time of the next message or frame (when a real-time pacer must wake)."""
