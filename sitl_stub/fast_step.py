@@ -23,6 +23,9 @@ from sitl_stub.flight import RatePID
 DERIVED_BLAS = ("OpenBLAS 0.3.31", "SkylakeX")
 """The BLAS version (prefix) and core whose gemv and ddot orders the kernel writes out."""
 ENV_SWITCH = "SITL_STUB_KERNEL"
+# The kernel's I/O slots the vehicle sets per step (sitl_stub.physics_kernel, without numba).
+IO_MODE, IO_THRUST, IO_GROUND, IO_YAW = 0, 1, 21, 29
+MODE_OFF, MODE_RATES, MODE_ATTITUDE = 0.0, 1.0, 2.0
 
 
 @cache
@@ -86,6 +89,17 @@ class CompiledStep:
 
     def __init__(self, p: VehicleParams, pid: RatePID, dt_s: float, att_gain: np.ndarray):
         kn = load()
+        assert (kn.IO_MODE, kn.IO_THRUST, kn.IO_GROUND, kn.IO_YAW) == (
+            IO_MODE,
+            IO_THRUST,
+            IO_GROUND,
+            IO_YAW,
+        )
+        assert (kn.MODE_OFF, kn.MODE_RATES, kn.MODE_ATTITUDE) == (
+            MODE_OFF,
+            MODE_RATES,
+            MODE_ATTITUDE,
+        )
         self.kernel: Any = kn.physics_step
         self.k = constants(p, pid, dt_s, att_gain)
         self.io = np.zeros(kn.N_IO)

@@ -24,7 +24,17 @@ from offboard.protocol import ids, type_mask
 from offboard.protocol.dialect import mavlink as mavlink2
 from sitl_stub import autopilot as ap
 from sitl_stub.ardupilot import ArduCopter, CopterParams
-from sitl_stub.fast_step import CompiledStep, unsupported_reason
+from sitl_stub.fast_step import (
+    IO_GROUND,
+    IO_MODE,
+    IO_THRUST,
+    IO_YAW,
+    MODE_ATTITUDE,
+    MODE_OFF,
+    MODE_RATES,
+    CompiledStep,
+    unsupported_reason,
+)
 from sitl_stub.flight import PositionController, RatePID, attitude_rates
 from sitl_stub.params import param_name
 from sitl_stub.physics import Plant, _euler, mix_prioritized
@@ -272,8 +282,12 @@ class Vehicle:
 
     def _update_autopilot(self) -> None:
         pl = self.plant
-        yaw = _euler(*pl.s[6:10].tolist())[2]  # float(pl.euler_rad[2]), without the array
-        self.autopilot.update(self.t_us, pl.on_ground, pl.pos_ned_m, yaw, pl.vel_ned_m_s)
+        if self._fast is not None and self.t_us > 0:  # the kernel's yaw, the same number
+            yaw = float(self._fast.io[IO_YAW])
+        else:
+            yaw = _euler(*pl.s[6:10].tolist())[2]  # float(pl.euler_rad[2]), without the array
+        s = pl.s
+        self.autopilot.update(self.t_us, pl.on_ground, s[0:3].copy(), yaw, s[3:6].copy())
 
     def _load_disturbance(self) -> None:
         """The environment's current disturbance into the compiled step's inputs."""
@@ -286,8 +300,6 @@ class Vehicle:
     def _control_compiled(self, fast: CompiledStep) -> None:
         """_control and Plant.step in one compiled call (sitl_stub.physics_kernel): the demand
         and the position loop here, the rest there; the same numbers."""
-        from sitl_stub import physics_kernel as kn
-
         d = self.autopilot.demand()
         pl = self.plant
         io = fast.io
@@ -296,22 +308,22 @@ class Vehicle:
         if kind == "rates":
             assert d.rates_frd_rad_s is not None
             thrust = d.thrust
-            io[kn.IO_MODE] = kn.MODE_RATES
+            io[IO_MODE] = MODE_RATES
             fast.rates_in[:] = d.rates_frd_rad_s
         elif kind == "attitude":
             assert d.q_wxyz is not None
             thrust = d.thrust
             self.q_sp = d.q_wxyz
-            io[kn.IO_MODE] = kn.MODE_ATTITUDE
+            io[IO_MODE] = MODE_ATTITUDE
             fast.q_in[:] = d.q_wxyz
         elif kind == "off":
             self.pos_ctrl.reset()
             thrust = 0.0
-            io[kn.IO_MODE] = kn.MODE_OFF
+            io[IO_MODE] = MODE_OFF
         elif kind == "idle":
             self.pos_ctrl.reset()
             thrust = self.opts.idle_thrust
-            io[kn.IO_MODE] = kn.MODE_RATES
+            io[IO_MODE] = MODE_RATES
             fast.rates_in[:] = 0.0
         else:  # hold / land
             assert d.pos_sp_ned_m is not None
@@ -319,12 +331,12 @@ class Vehicle:
             thrust, self.q_sp = self.pos_ctrl.update(
                 d.pos_sp_ned_m, pl.pos_ned_m, pl.vel_ned_m_s, d.yaw_sp_rad, self.dt_s, descend
             )
-            io[kn.IO_MODE] = kn.MODE_ATTITUDE
+            io[IO_MODE] = MODE_ATTITUDE
             fast.q_in[:] = self.q_sp
-        io[kn.IO_THRUST] = thrust
-        io[kn.IO_GROUND] = 1.0 if pl.on_ground else 0.0
+        io[IO_THRUST] = thrust
+        io[IO_GROUND] = 1.0 if pl.on_ground else 0.0
         fast.kernel(pl.s, io, fast.k)
-        pl.on_ground = bool(io[kn.IO_GROUND] != 0.0)
+        pl.on_ground = io[IO_GROUND] != 0.0
         self.thrust_cmd = float(thrust)
 
     def _control(self) -> None:
@@ -589,6 +601,9 @@ class Vehicle:
 
     # ---- outgoing -----------------------------------------------------------------------
     def _emit(self) -> list[mavlink2.MAVLink_message]:
+        a = self.autopilot
+        if not (a.changed or a.texts) and self.t_us < self.streams.earliest_us:
+            return []  # nothing to tell, no stream due (most physics steps)
         out = self._news()  # mode/arming changed: tell at once, as well as at 1 Hz
         for mid in self.streams.due(self.t_us):
             built = self.build(mid)
@@ -731,7 +746,7 @@ class Streams:
         self.intervals: dict[int, int | None] = dict(defaults)
         self.min_interval_us = min_interval_us
         self.next_due: dict[int, int] = {m: 0 for m in defaults}
-        self._earliest_us = 0  # no stream is due before this (due() runs every physics step)
+        self.earliest_us = 0  # no stream is due before this (due() runs every physics step)
 
     def set(
         self, mid: int, interval_us: float, now_us: int, defaults: dict[int, int | None]
@@ -752,11 +767,11 @@ class Streams:
         if iv is not None:
             # the next multiple of iv after now (a frame due now has gone out already)
             self.next_due[mid] = (now_us // iv + 1) * iv
-        self._earliest_us = 0
+        self.earliest_us = 0
         return ap.ACCEPTED
 
     def due(self, now_us: int) -> list[int]:
-        if now_us < self._earliest_us:
+        if now_us < self.earliest_us:
             return []
         out = []
         earliest = None
@@ -771,7 +786,7 @@ class Streams:
             if earliest is None or self.next_due[mid] < earliest:
                 earliest = self.next_due[mid]
         # streams outside STREAM_ORDER are never due: only the ordered ones bound the wait
-        self._earliest_us = now_us + 1 if earliest is None else earliest
+        self.earliest_us = now_us + 1 if earliest is None else earliest
         return out
 
 
