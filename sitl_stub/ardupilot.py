@@ -227,6 +227,11 @@ class ArduCopter:
         else:
             self._landed_since_us = None
 
+    def steady_through(self, t_us: int) -> bool:
+        """As ``Autopilot.steady_through``: only disarmed outside RTL here (armed, the climb
+        integrator and the guided timeout run at every step)."""
+        return not self.armed and self.mode != Mode.RTL
+
     def demand(self) -> ap.Demand:
         if not self.armed:
             return ap.Demand("off")

@@ -313,6 +313,15 @@ class Autopilot:
         else:
             self._landed_since_us = None
 
+    def steady_through(self, t_us: int) -> bool:
+        """Would ``update`` at every physics step from now to t_us, the landed state unchanged,
+        change nothing but the inputs it keeps (time, landed, position, yaw), and ``demand``
+        stay what it is? (No timer of the commander runs out by then; its conditions only
+        become true with time, so the last step decides.) Conservative: False when unsure."""
+        if self.failsafe == "hold" or (self.main == Main.AUTO and self.sub == Sub.LAND):
+            return False  # the hold and landing timers run
+        return not (self.main == Main.OFFBOARD and self._stream_lost(t_us))
+
     def demand(self) -> Demand:
         """What to fly now, from the mode, the arming state and the latest setpoint."""
         if not self.armed:

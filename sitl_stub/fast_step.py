@@ -100,7 +100,7 @@ class CompiledStep:
             MODE_RATES,
             MODE_ATTITUDE,
         )
-        self.kernel: Any = kn.physics_step
+        self.kernel: Any = kn.physics_steps
         self.k = constants(p, pid, dt_s, att_gain)
         self.io = np.zeros(kn.N_IO)
         io = self.io

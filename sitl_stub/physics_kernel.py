@@ -1,7 +1,7 @@
 # mypy: disable-error-code="misc, no-untyped-def"
 """The stub's physics step compiled (numba): rate loop, mixer, RK4 and ground contact in one call.
 
-One call of ``physics_step(s, io, k)`` does what ``Vehicle._control`` + ``Plant.step`` do for one
+A call of ``physics_steps(s, io, k, 1)`` does what ``Vehicle._control`` + ``Plant.step`` do for one
 physics step once the autopilot's demand is known (``sitl_stub.fast_step`` fills ``io`` and
 reads it back): the attitude P loop (``flight.attitude_rates``) or the rate clip, the body-rate
 PID (``flight.RatePID.torque``, no D term), the prioritized mixer (``physics.mix_prioritized``),
@@ -294,10 +294,9 @@ _USER_CACHE_DIR = numba.config.CACHE_DIR  # type: ignore[attr-defined]
 numba.config.CACHE_DIR = keyed_cache_dir(_USER_CACHE_DIR, _SOURCES)  # type: ignore[attr-defined]
 
 
-@njit("void(float64[::1], float64[::1], float64[::1])", cache=True, **_OPTS)
-def physics_step(s: np.ndarray, io: np.ndarray, k: np.ndarray) -> None:
-    """One physics step of the state s (17,) in place; io (N_IO,) the demand, disturbance and
-    loop state in, the loop state and the records out; k (N_K,) the vehicle's constants."""
+@njit(inline="always", **_OPTS)
+def _step(s: np.ndarray, io: np.ndarray, k: np.ndarray) -> None:
+    """One physics step of the state s (17,) in place (see physics_steps)."""
     cmd = np.empty(4)
     _rotor_command(s, io, k, cmd)
     s_max = k[K_S_MAX]
@@ -334,6 +333,22 @@ def physics_step(s: np.ndarray, io: np.ndarray, k: np.ndarray) -> None:
             s[i] = x[i]
     _ground_contact(s, io, k, x0[0], x0[1])
     io[IO_YAW] = _yaw(s[6], s[7], s[8], s[9])
+
+
+@njit("int64(float64[::1], float64[::1], float64[::1], int64)", cache=True, **_OPTS)
+def physics_steps(s: np.ndarray, io: np.ndarray, k: np.ndarray, n: int) -> int:
+    """Up to n physics steps of the state s (17,) in place under the same inputs; io (N_IO,)
+    the demand, disturbance and loop state in, the loop state and the records out; k (N_K,)
+    the vehicle's constants. Stops after a step that changed io[IO_GROUND] (the autopilot's
+    demand may follow the landed state). -> the number of steps done (>= 1 when n >= 1)."""
+    done = 0
+    while done < n:
+        ground = io[IO_GROUND]
+        _step(s, io, k)
+        done += 1
+        if io[IO_GROUND] != ground:
+            break
+    return done
 
 
 numba.config.CACHE_DIR = _USER_CACHE_DIR  # type: ignore[attr-defined]

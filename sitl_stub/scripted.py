@@ -205,8 +205,10 @@ def _quat(roll: float, pitch: float, yaw: float) -> list[float]:
     ]
 
 
-def fly(script: Script, vehicle: Vehicle | None = None) -> Flight:
-    """Fly ``script`` to its duration (lockstep: one answer per frame) -> the Flight."""
+def fly(script: Script, vehicle: Vehicle | None = None, quiet: bool = True) -> Flight:
+    """Fly ``script`` to its duration (lockstep: one answer per frame) -> the Flight.
+
+    quiet: merge the physics-only steps as the server does (``Vehicle.quiet_steps``)."""
     v = vehicle if vehicle is not None else make_vehicle(script)
     pilot = Pilot(script)
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
@@ -234,6 +236,12 @@ def fly(script: Script, vehicle: Vehicle | None = None) -> Flight:
             while pending and pending[0][0] <= flight.steps:
                 replies, _ = v.handle(pending.pop(0)[1])
                 out(replies)
+            n = v.quiet_steps(end_us) if quiet else 0
+            if pending:
+                n = min(n, pending[0][0] - flight.steps)
+            if n > 0:
+                flight.steps += v.run_quiet(n)
+                continue
             msgs, boundary = v.step()
             flight.steps += 1
             out(msgs)

@@ -264,8 +264,14 @@ class Server:
                 f"simulated time (t = {v.t_us / 1e6:.2f} s): the controller is gone, the "
                 "clock pauses until a peer sends again"
             )
-        for _ in range(plan.ticks):
+        left = plan.ticks
+        while left > 0:
+            quiet = min(self._quiet_ticks(), left)
+            if quiet > 0:  # ticks with nothing to send or release: one compiled call
+                left -= v.run_quiet(quiet)
+                continue
             boundary = self._tick()
+            left -= 1
             if self._duration_reached():
                 return
             if self.clock.must_wait(boundary):
@@ -273,6 +279,17 @@ class Server:
                 return
         if plan.realtime:
             self.clock.settle(now, v.t_us)
+
+    def _quiet_ticks(self) -> int:
+        """How many ticks from now are physics only (Vehicle.quiet_steps), ending before the
+        --duration and before any held packet is released."""
+        v = self.vehicle
+        limit = round(self.sopts.duration_s * 1e6) if self.sopts.duration_s is not None else None
+        for faults in (self._out, self._in):
+            release = faults.next_release_us()
+            if release is not None:
+                limit = release if limit is None else min(limit, release)
+        return v.quiet_steps(limit if limit is not None else v.t_us + (1 << 40))
 
     def _tick(self) -> bool:
         msgs, boundary = self.vehicle.step()

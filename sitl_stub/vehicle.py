@@ -297,9 +297,60 @@ class Vehicle:
         self._fast.accel[:] = d.accel_ned_m_s2
         self._fast.ang[:] = d.ang_accel_frd_rad_s2
 
+    def quiet_steps(self, limit_us: int) -> int:
+        """How many physics steps from now ``run_quiet`` may take at once: steps known to end
+        before limit_us with nothing to send, no frame boundary, no disturbance drawn after the
+        first, no timer of the autopilot running out and a demand the kernel flies alone
+        (rates, attitude, off, idle). 0 without the compiled step."""
+        a = self.autopilot
+        if self._fast is None or a.changed or a.texts:
+            return 0
+        t0, tick = self.t_us, self.tick_us
+        end_us = min(limit_us, self.next_frame_us, self.streams.earliest_us)
+        n = (end_us - 1 - t0) // tick  # steps k with t0 + k tick < end_us
+        env_us = self.next_env_us
+        if t0 >= env_us:  # the first step draws it
+            env_us += self.env_us
+            if t0 >= env_us:
+                return 0
+        n = min(n, (env_us - 1 - t0) // tick + 1)  # no draw before steps 2..n
+        if n <= 0 or not a.steady_through(t0 + n * tick):
+            return 0
+        return n if a.demand().kind in ("rates", "attitude", "off", "idle") else 0
+
+    def run_quiet(self, n: int) -> int:
+        """Up to n steps that ``quiet_steps`` allowed, in one compiled call: each as ``step``
+        would take it (which would return no message and no frame boundary). Stops early
+        after the landed state changed. -> the steps taken."""
+        fast = self._fast
+        assert fast is not None and n >= 1
+        if self.t_us >= self.next_env_us:
+            self.env.advance()
+            self.next_env_us += self.env_us
+            self._load_disturbance()
+        thrust = self._demand_inputs(fast)
+        pl = self.plant
+        fast.io[IO_GROUND] = 1.0 if pl.on_ground else 0.0
+        done = int(fast.kernel(pl.s, fast.io, fast.k, n))
+        pl.on_ground = fast.io[IO_GROUND] != 0.0
+        self.thrust_cmd = float(thrust)
+        self.t_us += done * self.tick_us
+        self._update_autopilot()
+        return done
+
     def _control_compiled(self, fast: CompiledStep) -> None:
         """_control and Plant.step in one compiled call (sitl_stub.physics_kernel): the demand
         and the position loop here, the rest there; the same numbers."""
+        thrust = self._demand_inputs(fast)
+        pl = self.plant
+        fast.io[IO_GROUND] = 1.0 if pl.on_ground else 0.0
+        fast.kernel(pl.s, fast.io, fast.k, 1)
+        pl.on_ground = fast.io[IO_GROUND] != 0.0
+        self.thrust_cmd = float(thrust)
+
+    def _demand_inputs(self, fast: CompiledStep) -> float:
+        """The autopilot's demand into the kernel's inputs (the position loop run here for
+        hold and land) -> the thrust asked for."""
         d = self.autopilot.demand()
         pl = self.plant
         io = fast.io
@@ -334,10 +385,7 @@ class Vehicle:
             io[IO_MODE] = MODE_ATTITUDE
             fast.q_in[:] = self.q_sp
         io[IO_THRUST] = thrust
-        io[IO_GROUND] = 1.0 if pl.on_ground else 0.0
-        fast.kernel(pl.s, io, fast.k)
-        pl.on_ground = io[IO_GROUND] != 0.0
-        self.thrust_cmd = float(thrust)
+        return thrust
 
     def _control(self) -> None:
         """Inner loops for the autopilot's demand -> rotor speed command."""

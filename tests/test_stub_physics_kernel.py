@@ -136,22 +136,21 @@ def test_one_step_is_bit_identical_to_the_reference(sit: dict) -> None:
 
 @pytest.mark.parametrize("script", scripted.SCRIPTS, ids=[s.name for s in scripted.SCRIPTS])
 def test_scripted_flight_is_bit_identical_to_the_reference(script: scripted.Script) -> None:
-    """Every packet (as on the wire), truth row and counter of a whole flight."""
-    flights = []
-    for kernel in (True, False):
-        v = scripted.make_vehicle(script)
-        if not kernel:
-            v = Vehicle(
-                VehicleOptions(**{**vars(v.opts), "kernel": False}),
-                *_rngs(script.seed),
-            )
-        flights.append(scripted.fly(script, v))
-    fast, ref = flights
-    assert fast.steps == ref.steps > 1000
-    assert len(fast.packets) == len(ref.packets) > 100
-    assert fast.truth == ref.truth
-    assert fast.packets == ref.packets
-    assert fast.counters == ref.counters
+    """Every packet (as on the wire), truth row and counter of a whole flight: the compiled
+    step with the physics-only steps merged (as the server runs it), the compiled step one
+    step at a time, and the reference."""
+    v = scripted.make_vehicle(script)
+    merged = scripted.fly(script, v)
+    single = scripted.fly(script, scripted.make_vehicle(script), quiet=False)
+    ref_vehicle = Vehicle(VehicleOptions(**{**vars(v.opts), "kernel": False}), *_rngs(script.seed))
+    ref = scripted.fly(script, ref_vehicle)
+    assert ref_vehicle.physics_backend == "numpy"
+    for flight in (merged, single):
+        assert flight.steps == ref.steps > 1000
+        assert len(flight.packets) == len(ref.packets) > 100
+        assert flight.truth == ref.truth
+        assert flight.packets == ref.packets
+        assert flight.counters == ref.counters
 
 
 def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
@@ -193,10 +192,10 @@ def test_the_stub_kernel_cache_is_apart_from_offboards() -> None:
     from offboard.model.kernel_support import keyed_cache_dir
 
     kernel = fast_step.load()
-    assert len(kernel.physics_step.signatures) == 1
-    folder = Path(kernel.physics_step._cache._cache_path).parent
+    assert len(kernel.physics_steps.signatures) == 1
+    folder = Path(kernel.physics_steps._cache._cache_path).parent
     assert folder.name.startswith("numba-")
     assert folder.name == Path(keyed_cache_dir(None, Path(kernel.__file__).parent)).name
     assert folder.name != Path(keyed_cache_dir(None)).name
     with pytest.raises(TypeError):
-        kernel.physics_step(np.zeros(17)[::-1], np.zeros(kernel.N_IO), np.zeros(kernel.N_K))
+        kernel.physics_steps(np.zeros(17)[::-1], np.zeros(kernel.N_IO), np.zeros(kernel.N_K), 1)
