@@ -175,6 +175,11 @@ def _switches() -> tuple[tuple[str, str], ...]:
         ("--no-process-noise", "no process noise"),
         ("--no-measurement-noise", "no measurement noise"),
         ("--lockstep", "simulated time advances one telemetry period per answering setpoint"),
+        (
+            "--no-kernel",
+            "run the readable reference physics step instead of the compiled one (the same "
+            "numbers, slower; also SITL_STUB_KERNEL=0)",
+        ),
     )
 
 
@@ -277,6 +282,7 @@ def options_from_args(args: argparse.Namespace) -> tuple[VehicleOptions, ServerO
         home_lat_deg=args.home[0],
         home_lon_deg=args.home[1],
         home_alt_m=args.home[2],
+        kernel=not args.no_kernel,
     )
     _check_params(vopts, args.param)
     connects = args.connect or [DEFAULT_CONNECT]

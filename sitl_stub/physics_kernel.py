@@ -1,4 +1,4 @@
-# mypy: disable-error-code="misc, no-untyped-def"
+# mypy: disable-error-code="call-overload, call-arg, misc, no-untyped-def"
 """The stub's physics step compiled (numba): rate loop, mixer, RK4 and ground contact in one call.
 
 A call of ``physics_steps(s, io, k, 1)`` does what ``Vehicle._control`` + ``Plant.step`` do for one

@@ -195,7 +195,7 @@ def test_the_stub_kernel_cache_is_apart_from_offboards() -> None:
     assert len(kernel.physics_steps.signatures) == 1
     folder = Path(kernel.physics_steps._cache._cache_path).parent
     assert folder.name.startswith("numba-")
-    assert folder.name == Path(keyed_cache_dir(None, Path(kernel.__file__).parent)).name
+    assert folder.name == Path(keyed_cache_dir(None, Path(str(kernel.__file__)).parent)).name
     assert folder.name != Path(keyed_cache_dir(None)).name
     with pytest.raises(TypeError):
         kernel.physics_steps(np.zeros(17)[::-1], np.zeros(kernel.N_IO), np.zeros(kernel.N_K), 1)

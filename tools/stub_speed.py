@@ -1,14 +1,16 @@
 """The stub vehicle's cost, measured: its start, its physics step, its 100 Hz frame, a demo.
 
-    python tools/stub_speed.py [--repeat 3] [--demos 2] [--json PATH]
+    python tools/stub_speed.py [--repeat 3] [--demos 2] [--baseline SRC] [--json PATH]
 
-Prints, for the compiled physics step (``sitl_stub.physics_kernel``) and the readable reference
-(``SITL_STUB_KERNEL=0``) measured alternately in the same run:
+Prints, for the compiled physics step (``sitl_stub.physics_kernel``), the readable reference
+(``SITL_STUB_KERNEL=0``) and, with --baseline SRC, another source tree (the "before" of a
+change), measured alternately in the same run:
 - start: ``python -m sitl_stub --lockstep`` from process start to its first HEARTBEAT on the
   wire (wall s), and the CPU s of that process (start, then SIGINT);
-- in-process (no sockets, ``sitl_stub.scripted``): CPU us per physics step of
-  ``Vehicle.step`` alone, and per 100 Hz frame with the pilot's setpoint handled and every
-  message packed as on the wire;
+- in-process (no sockets, ``sitl_stub.scripted``, the pilot flying rates): CPU us per physics
+  step inside the vehicle (``Vehicle.step`` and ``run_quiet``, its frame's messages built),
+  and per 100 Hz frame of the whole flight (the pilot's setpoint handled, every message packed
+  as on the wire, the pilot's own work included);
 - demos (``--demos N``): ``offboard demo --quiet`` (20 s lockstep): wall s and the stub
   process's CPU s (RUSAGE_CHILDREN), and that CPU less the start's, per frame.
 Medians over --repeat runs. Figures, not a test: the machine and whatever else runs on it set
@@ -31,9 +33,14 @@ from pathlib import Path
 from typing import Any
 
 BACKENDS = {"numba": "1", "numpy": "0"}  # SITL_STUB_KERNEL for each
+BASE = "base"  # --baseline SRC: the stub (and offboard) of another source tree
+_baseline: Path | None = None
 
 
 def _env(backend: str) -> dict[str, str]:
+    if backend == BASE:
+        assert _baseline is not None
+        return {**os.environ, "PYTHONPATH": str(_baseline)}
     return {**os.environ, "SITL_STUB_KERNEL": BACKENDS[backend]}
 
 
@@ -55,7 +62,8 @@ def stub_start(backend: str) -> tuple[float, float]:
 
 
 def in_process(backend: str, duration_s: float) -> tuple[float, float]:
-    """(CPU us per physics step of Vehicle.step, CPU us per frame of the scripted flight)."""
+    """(CPU us per physics step of the vehicle: Vehicle.step and run_quiet, CPU us per frame
+    of the whole scripted flight: the pilot's setpoint handled, every message packed)."""
     from sitl_stub import fast_step, scripted
     from sitl_stub.vehicle import Vehicle, VehicleOptions
 
@@ -63,24 +71,31 @@ def in_process(backend: str, duration_s: float) -> tuple[float, float]:
     kernel = backend == "numba"
     if kernel and fast_step.unsupported_reason() is not None:
         raise SystemExit(f"stub_speed: no compiled step here: {fast_step.unsupported_reason()}")
+    made = scripted.make_vehicle(script)
+    v = Vehicle(
+        VehicleOptions(**{**vars(made.opts), "kernel": kernel}), made.env.rng, made.sensors.rng
+    )
+    in_vehicle = [0.0]
+    step, run_quiet = v.step, v.run_quiet
 
-    def vehicle() -> Vehicle:
-        v = scripted.make_vehicle(script)
-        opts = VehicleOptions(**{**vars(v.opts), "kernel": kernel})
-        return Vehicle(opts, v.env.rng, v.sensors.rng)
+    def timed_step() -> Any:
+        t0 = time.process_time()
+        out = step()
+        in_vehicle[0] += time.process_time() - t0
+        return out
 
+    def timed_quiet(n: int) -> int:
+        t0 = time.process_time()
+        out = run_quiet(n)
+        in_vehicle[0] += time.process_time() - t0
+        return out
+
+    v.step = timed_step  # type: ignore[method-assign]
+    v.run_quiet = timed_quiet  # type: ignore[method-assign]
     t0 = time.process_time()
-    flight = scripted.fly(script, vehicle())
+    flight = scripted.fly(script, v)
     per_frame = (time.process_time() - t0) / flight.frames * 1e6
-    # Vehicle.step alone: the flight's vehicle state replayed without the pilot's work
-    v = vehicle()
-    scripted.fly(scripted.Script("bench", duration_s=1.0), v)  # armed, flying
-    n = round(duration_s * 1e6 / v.tick_us)
-    t0 = time.process_time()
-    for _ in range(n):
-        v.step()
-    per_step = (time.process_time() - t0) / n * 1e6
-    return per_step, per_frame
+    return in_vehicle[0] / flight.steps * 1e6, per_frame
 
 
 def demo(backend: str) -> tuple[float, float, int]:
@@ -111,47 +126,64 @@ def demo(backend: str) -> tuple[float, float, int]:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global _baseline
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="runs per figure (median)")
     ap.add_argument("--demos", type=int, default=0, help="offboard demo runs per backend")
     ap.add_argument("--duration", type=float, default=5.0, help="in-process flight, vehicle s")
+    ap.add_argument(
+        "--baseline",
+        type=Path,
+        metavar="SRC",
+        help="also measure the start and the demos of the source tree SRC (e.g. "
+        "`git archive COMMIT | tar -x -C SRC`), on PYTHONPATH: the 'base' column",
+    )
     ap.add_argument("--json", type=Path, help="also write the figures here")
     args = ap.parse_args(argv)
-    rows: dict[str, dict[str, list[float]]] = {b: {} for b in BACKENDS}
+    _baseline = args.baseline
+    backends = [*BACKENDS, *([BASE] if args.baseline is not None else [])]
+    rows: dict[str, dict[str, list[float]]] = {b: {} for b in backends}
 
     def add(backend: str, name: str, value: float) -> None:
         rows[backend].setdefault(name, []).append(value)
 
     for _ in range(args.repeat):
-        for b in BACKENDS:
-            wall, cpu = stub_start(b)
-            add(b, "start_wall_s", wall)
-            add(b, "start_cpu_s", cpu)
-            step_us, frame_us = in_process(b, args.duration)
-            add(b, "step_us", step_us)
-            add(b, "frame_us", frame_us)
+        for backend in backends:
+            wall, cpu = stub_start(backend)
+            add(backend, "start_wall_s", wall)
+            add(backend, "start_cpu_s", cpu)
+            if backend != BASE:
+                step_us, frame_us = in_process(backend, args.duration)
+                add(backend, "step_us", step_us)
+                add(backend, "frame_us", frame_us)
     for _ in range(args.demos):
-        for b in BACKENDS:
-            wall, cpu, frames = demo(b)
-            add(b, "demo_wall_s", wall)
-            add(b, "demo_stub_cpu_s", cpu)
-            add(b, "demo_frames", frames)
+        for backend in backends:
+            wall, cpu, frames = demo(backend)
+            add(backend, "demo_wall_s", wall)
+            add(backend, "demo_stub_cpu_s", cpu)
+            add(backend, "demo_frames", frames)
     med: dict[str, dict[str, float]] = {
         b: {k: statistics.median(v) for k, v in r.items()} for b, r in rows.items()
     }
-    for b in BACKENDS:
-        m = med[b]
+    for m in med.values():
         if "demo_stub_cpu_s" in m:
-            m["demo_stub_flight_cpu_ms_per_frame"] = (
-                (m["demo_stub_cpu_s"] - m["start_cpu_s"]) / m["demo_frames"] * 1e3
-            )
+            flight_cpu_s = m["demo_stub_cpu_s"] - m["start_cpu_s"]
+            m["demo_stub_flight_cpu_ms_per_frame"] = flight_cpu_s / m["demo_frames"] * 1e3
     load = os.getloadavg()
-    print(f"stub speed, medians of {args.repeat} (demos: {args.demos}); load {load[0]:.2f}")
-    names = list(med["numba"])
-    print(f"{'figure':36s} {'numba':>10s} {'numpy':>10s} {'numpy/numba':>12s}")
-    for name in names:
-        a, b = med["numba"][name], med["numpy"].get(name, float("nan"))
-        print(f"{name:36s} {a:10.3f} {b:10.3f} {b / a if a else float('nan'):12.2f}")
+    print(
+        f"stub speed, medians of {args.repeat} (demos: {args.demos}); "
+        f"load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}"
+    )
+    header = f"{'figure':36s}" + "".join(f"{b:>10s}" for b in backends)
+    print(header + "".join(f"{b + '/numba':>13s}" for b in backends[1:]))
+    for name in med["numba"]:
+        vals = [med[b].get(name, float("nan")) for b in backends]
+        ratios = [v / vals[0] if vals[0] else float("nan") for v in vals[1:]]
+        print(
+            f"{name:36s}"
+            + "".join(f"{v:10.3f}" for v in vals)
+            + "".join(f"{r:13.2f}" for r in ratios)
+        )
     if args.json is not None:
         doc: dict[str, Any] = {"medians": med, "runs": rows, "load": load}
         args.json.write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
