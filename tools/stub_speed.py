@@ -37,6 +37,15 @@ BASE = "base"  # --baseline SRC: the stub (and offboard) of another source tree
 _baseline: Path | None = None
 
 
+def _cwd(backend: str) -> Path:
+    """Where a child runs: its source tree first on sys.path (python -m / -c put the working
+    directory there, ahead of PYTHONPATH)."""
+    if backend == BASE:
+        assert _baseline is not None
+        return _baseline
+    return Path(__file__).resolve().parent.parent
+
+
 def _env(backend: str) -> dict[str, str]:
     if backend == BASE:
         assert _baseline is not None
@@ -52,7 +61,9 @@ def stub_start(backend: str) -> tuple[float, float]:
         port = sock.getsockname()[1]
         cmd = [sys.executable, "-m", "sitl_stub", "--connect", f"udpout:127.0.0.1:{port}"]
         t0 = time.perf_counter()
-        proc = subprocess.Popen([*cmd, "--lockstep"], env=_env(backend), stderr=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [*cmd, "--lockstep"], env=_env(backend), cwd=_cwd(backend), stderr=subprocess.DEVNULL
+        )
         sock.recv(65536)
         wall = time.perf_counter() - t0
         proc.send_signal(signal.SIGINT)
@@ -115,6 +126,7 @@ def demo(backend: str) -> tuple[float, float, int]:
         out = subprocess.run(
             [sys.executable, "-c", code],
             env=_env(backend),
+            cwd=_cwd(backend),
             capture_output=True,
             text=True,
             check=True,
