@@ -2,21 +2,32 @@
 
 ``sitl_stub.physics_kernel`` reproduces the readable reference (``physics``, ``flight``) bit for
 bit on this machine's numpy and OpenBLAS; elsewhere (no numba, another BLAS whose small
-products may sum in another order, or a failed self-check) the vehicle runs the reference: the
-same numbers, only slower. ``SITL_STUB_KERNEL=0`` in the environment (or ``sitl-stub
---no-kernel``) asks for the reference.
+products may sum in another order, a kernel that does not compile) the vehicle runs the
+reference: the same numbers, only slower. ``SITL_STUB_KERNEL=0`` in the environment (or
+``sitl-stub --no-kernel``) asks for the reference.
+
+The kernel is loaded from numba's cache when the vehicle is built (about 0.4 s, before the
+first HEARTBEAT). Compiling it takes 10-20 s, once per version of its source: a stub that
+finds no compiled kernel in the cache does not wait for that (a controller's connect timeout
+would run out) but flies the reference and has a detached process compile the cache for the
+next start (``compile_in_background``).
 """
 
 from __future__ import annotations
 
 import importlib.util
 import os
+import subprocess
+import sys
+import time
 from functools import cache
+from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import numpy as np
 
+from offboard.model.kernel_support import keyed_cache_dir
 from offboard.model.params import VehicleParams
 from sitl_stub.flight import RatePID
 
@@ -26,11 +37,54 @@ ENV_SWITCH = "SITL_STUB_KERNEL"
 # The kernel's I/O slots the vehicle sets per step (sitl_stub.physics_kernel, without numba).
 IO_MODE, IO_THRUST, IO_GROUND, IO_YAW = 0, 1, 21, 29
 MODE_OFF, MODE_RATES, MODE_ATTITUDE = 0.0, 1.0, 2.0
+PACKAGE = Path(__file__).resolve().parent
+COMPILE_LOCK_S = 300.0  # a background compile younger than this is still running
+
+
+def cache_folder() -> Path:
+    """numba's cache folder of the stub's kernel: keyed on sitl_stub/**/*kernel*.py, under
+    $NUMBA_CACHE_DIR or sitl_stub/__pycache__ (apart from offboard's, keyed on its own)."""
+    return Path(keyed_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None, PACKAGE))
+
+
+def cache_warm() -> bool:
+    """Does numba's cache hold a compiled physics_steps for these sources?"""
+    return any(cache_folder().glob("*/physics_kernel.physics_steps-*.nbi"))
+
+
+def compile_in_background() -> bool:
+    """Start a detached process that compiles the kernel into the cache (unless one started
+    less than COMPILE_LOCK_S ago). -> whether one was started."""
+    folder = cache_folder()
+    lock = folder / "compiling.lock"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if lock.exists() and time.time() - lock.stat().st_mtime < COMPILE_LOCK_S:
+            return False
+        lock.write_text(f"{os.getpid()}\n", encoding="utf-8")
+        code = (
+            "import pathlib\n"
+            "try:\n"
+            "    import sitl_stub.physics_kernel\n"
+            "finally:\n"
+            f"    pathlib.Path({str(lock)!r}).unlink(missing_ok=True)\n"
+        )
+        subprocess.Popen(
+            [sys.executable, "-c", code],
+            cwd=PACKAGE.parent,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+        )
+    except OSError:
+        return False
+    return True
 
 
 @cache
 def unsupported_reason() -> str | None:
-    """None when the compiled step is bit-identical to the reference here, else why not."""
+    """None when the compiled step runs here (bit-identical to the reference), else why not."""
     if os.environ.get(ENV_SWITCH, "1").strip() in ("0", "no", "off", "false"):
         return f"{ENV_SWITCH}=0 asks for the reference"
     if importlib.util.find_spec("numba") is None:
@@ -41,6 +95,11 @@ def unsupported_reason() -> str | None:
     version, name = DERIVED_BLAS
     if not (core.startswith(version) and core.endswith(name)):
         return f"numpy's BLAS is {core}; the kernel writes out {version} {name}'s sum order"
+    if load.cache_info().currsize == 0 and not cache_warm():
+        started = compile_in_background()
+        return "the kernel is not compiled yet" + (
+            " (compiling it in the background for the next start)" if started else ""
+        )
     try:
         load()
     except Exception as exc:  # an unsupported numba or LLVM: the reference runs

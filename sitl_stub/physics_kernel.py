@@ -27,7 +27,6 @@ keyed on the stub's kernel sources, apart from offboard's.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numba
 import numpy as np
@@ -36,7 +35,7 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
-from offboard.model.kernel_support import keyed_cache_dir
+from sitl_stub.fast_step import cache_folder
 
 # Layout of io (per-step inputs and outputs, float64).
 IO_MODE = 0  # MODE_OFF, MODE_RATES (io[IO_RATES] clipped), MODE_ATTITUDE (io[IO_Q] tracked)
@@ -71,7 +70,6 @@ K_DT = 61
 K_MAX_RATE, K_ATT_GAIN = 62, 65  # (3,) each
 N_K = 68
 
-_SOURCES = Path(__file__).resolve().parent
 _OPTS = {"fastmath": False, "nogil": True, "error_model": "numpy"}
 
 
@@ -289,9 +287,10 @@ def _ground_contact(s: np.ndarray, io: np.ndarray, k: np.ndarray, n0: float, e0:
 
 
 # The cache folder is chosen when a cached function is decorated: this module's own (keyed on
-# sitl_stub/**/*kernel*.py), then numba's setting as it was (offboard's kernels key theirs).
+# sitl_stub/**/*kernel*.py, from $NUMBA_CACHE_DIR whatever offboard's kernels set since), then
+# numba's setting as it was (offboard's kernels key theirs).
 _USER_CACHE_DIR = numba.config.CACHE_DIR  # type: ignore[attr-defined]
-numba.config.CACHE_DIR = keyed_cache_dir(_USER_CACHE_DIR, _SOURCES)  # type: ignore[attr-defined]
+numba.config.CACHE_DIR = str(cache_folder())  # type: ignore[attr-defined]
 
 
 @njit(inline="always", **_OPTS)

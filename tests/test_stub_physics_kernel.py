@@ -18,9 +18,21 @@ from sitl_stub import fast_step, scripted
 from sitl_stub.physics import Disturbance
 from sitl_stub.vehicle import Vehicle, VehicleOptions
 
+
+def _compiled_here() -> str | None:
+    """Why the compiled step cannot run here (None: it runs), compiling it now (once per
+    version of its source) where only numba's cache was missing."""
+    why = fast_step.unsupported_reason()
+    if why is not None and why.startswith("the kernel is not compiled yet"):
+        fast_step.load()
+        fast_step.unsupported_reason.cache_clear()
+        why = fast_step.unsupported_reason()
+    return why
+
+
+WHY_NOT = _compiled_here()
 pytestmark = pytest.mark.skipif(
-    fast_step.unsupported_reason() is not None,
-    reason=f"the compiled step does not run here: {fast_step.unsupported_reason()}",
+    WHY_NOT is not None, reason=f"the compiled step does not run here: {WHY_NOT}"
 )
 
 KINDS = ("off", "idle", "rates", "attitude", "hold", "land")
@@ -185,6 +197,27 @@ def test_reference_when_switched_off(monkeypatch: pytest.MonkeyPatch) -> None:
     assert scripted.make_vehicle(scripted.SCRIPTS[0]).physics_backend == "numba"
 
 
+@pytest.mark.slow
+def test_a_cold_cache_is_compiled_in_the_background(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """No compiled kernel in the cache: the vehicle flies the reference at once and one
+    detached process fills the cache; then the next vehicle runs the compiled step."""
+    import time
+
+    monkeypatch.setenv("NUMBA_CACHE_DIR", str(tmp_path))
+    assert not fast_step.cache_warm()
+    assert fast_step.compile_in_background()
+    lock = fast_step.cache_folder() / "compiling.lock"
+    assert lock.exists()
+    assert not fast_step.compile_in_background()  # one compile at a time
+    end = time.monotonic() + 180
+    while lock.exists() and time.monotonic() < end:
+        time.sleep(0.5)
+    assert not lock.exists(), "the background compile did not finish in 180 s"
+    assert fast_step.cache_warm()
+
+
 def test_the_stub_kernel_cache_is_apart_from_offboards() -> None:
     """numba's cache folder of the stub's kernel is keyed on the stub's kernel sources, not on
     offboard's (editing one never loads stale code of the other); one signature, compiled at
@@ -194,8 +227,10 @@ def test_the_stub_kernel_cache_is_apart_from_offboards() -> None:
     kernel = fast_step.load()
     assert len(kernel.physics_steps.signatures) == 1
     folder = Path(kernel.physics_steps._cache._cache_path).parent
+    assert folder == fast_step.cache_folder()
     assert folder.name.startswith("numba-")
     assert folder.name == Path(keyed_cache_dir(None, Path(str(kernel.__file__)).parent)).name
     assert folder.name != Path(keyed_cache_dir(None)).name
+    assert fast_step.cache_warm()
     with pytest.raises(TypeError):
         kernel.physics_steps(np.zeros(17)[::-1], np.zeros(kernel.N_IO), np.zeros(kernel.N_K), 1)

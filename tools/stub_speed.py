@@ -153,6 +153,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", type=Path, help="also write the figures here")
     args = ap.parse_args(argv)
     _baseline = args.baseline
+    from sitl_stub import fast_step
+
+    fast_step.load()  # numba's cache filled before the first start is measured
     backends = [*BACKENDS, *([BASE] if args.baseline is not None else [])]
     rows: dict[str, dict[str, list[float]]] = {b: {} for b in backends}
 
