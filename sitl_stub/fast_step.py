@@ -19,6 +19,7 @@ import importlib.util
 import os
 import subprocess
 import sys
+import threading
 import time
 from functools import cache
 from pathlib import Path
@@ -105,6 +106,29 @@ def unsupported_reason() -> str | None:
     except Exception as exc:  # an unsupported numba or LLVM: the reference runs
         return f"the kernel does not compile here ({type(exc).__name__}: {exc})"
     return None
+
+
+_loader: threading.Thread | None = None
+_loader_lock = threading.Lock()
+
+
+def prepare() -> None:
+    """Decide (and load the kernel) on a thread of its own, while the caller goes on: the
+    stub's server sends its first HEARTBEAT and waits for a peer meanwhile. ``ready`` joins."""
+    global _loader
+    with _loader_lock:
+        if _loader is None:
+            _loader = threading.Thread(target=unsupported_reason, name="stub-kernel", daemon=True)
+            _loader.start()
+
+
+def ready() -> str | None:
+    """unsupported_reason(), after the thread of ``prepare`` (if any) has finished."""
+    with _loader_lock:
+        loader = _loader
+    if loader is not None:
+        loader.join()
+    return unsupported_reason()
 
 
 @cache

@@ -118,7 +118,7 @@ class Server:
         self.local_address: Address = self.endpoint.local_address
         seeds = np.random.SeedSequence(sopts.seed).spawn(5)
         rngs = [np.random.default_rng(s) for s in seeds]
-        self.vehicle = Vehicle(vopts, rngs[0], rngs[1])
+        self.vehicle = Vehicle(vopts, rngs[0], rngs[1], defer_kernel=True)
         s = sopts
         self._out: LinkFaults[Outgoing] = LinkFaults(s.drop, s.duplicate, s.latency_ms, rngs[2])
         self._in: LinkFaults[Incoming] = LinkFaults(s.drop, s.duplicate, s.latency_ms, rngs[3])
@@ -201,6 +201,7 @@ class Server:
             return
         self._send_batch()
         self._finished = True
+        self.vehicle.take_kernel()  # no loader thread left running at the exit
         if self._tlog is not None:
             self._tlog.close()
         if self._truth is not None:

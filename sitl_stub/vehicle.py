@@ -23,6 +23,7 @@ from offboard.config import Config
 from offboard.protocol import ids, type_mask
 from offboard.protocol.dialect import mavlink as mavlink2
 from sitl_stub import autopilot as ap
+from sitl_stub import fast_step
 from sitl_stub.ardupilot import ArduCopter, CopterParams
 from sitl_stub.fast_step import (
     IO_GROUND,
@@ -163,8 +164,14 @@ class Vehicle:
     """One quadcopter on the simulated clock ``t_us`` (starts at 0, on the ground, disarmed)."""
 
     def __init__(
-        self, opts: VehicleOptions, env_rng: np.random.Generator, sensor_rng: np.random.Generator
+        self,
+        opts: VehicleOptions,
+        env_rng: np.random.Generator,
+        sensor_rng: np.random.Generator,
+        defer_kernel: bool = False,
     ) -> None:
+        """defer_kernel: load the compiled step on a thread (fast_step.prepare) and take it up
+        at the first physics step (the server: its first HEARTBEAT need not wait for it)."""
         self.opts = opts
         cfg = opts.config
         self.p = cfg.vehicle
@@ -209,18 +216,39 @@ class Vehicle:
         self._rotor_cmd = np.zeros(4)
         # The compiled physics step (same numbers as _control + Plant.step), where it can run.
         self._fast: CompiledStep | None = None
-        why_not = unsupported_reason() if opts.kernel else "not asked for (--no-kernel)"
+        self.physics_backend = "numpy"
+        self.physics_backend_note: str | None = "not asked for (--no-kernel)"
+        self._kernel_pending = opts.kernel and defer_kernel
+        if self._kernel_pending:
+            fast_step.prepare()
+        elif opts.kernel:
+            self._take_kernel(unsupported_reason())
+        self._update_autopilot()
+        self.autopilot.changed = False
+
+    def _take_kernel(self, why_not: str | None) -> None:
+        """Run the compiled step from now on (before the first physics step), or say why not."""
+        self._kernel_pending = False
         if why_not is None and self.rate_pid.kd.any():
             why_not = "the rate loop has a D term, which the kernel does not have"
         self.physics_backend = "numba" if why_not is None else "numpy"
         self.physics_backend_note = why_not
         if why_not is None:
+            assert self.t_us == 0, "the compiled step is taken up before the first step"
             self._fast = CompiledStep(self.p, self.rate_pid, self.dt_s, self.att_gain)
+            self._fast.rates_sp[:] = self.rates_sp
+            self._fast.rotor_cmd[:] = self._rotor_cmd
             self.rates_sp = self._fast.rates_sp
             self._rotor_cmd = self._fast.rotor_cmd
+            kn = fast_step.load()
+            self._fast.io[kn.IO_INTEGRAL : kn.IO_INTEGRAL + 3] = self.rate_pid.integral
             self._load_disturbance()
-        self._update_autopilot()
-        self.autopilot.changed = False
+
+    def take_kernel(self) -> None:
+        """A deferred compiled step (defer_kernel): wait for it to be loaded and take it up;
+        called by the first physics step, or by whoever wants to know the backend sooner."""
+        if self._kernel_pending:
+            self._take_kernel(fast_step.ready())
 
     def default_intervals(self) -> dict[int, int | None]:
         f = self.frame_us
@@ -248,6 +276,8 @@ class Vehicle:
 
     def step(self) -> tuple[list[mavlink2.MAVLink_message], bool]:
         """Advance one physics step -> (messages due at the new time, frame boundary reached)."""
+        if self._kernel_pending:
+            self.take_kernel()
         if self.t_us >= self.next_env_us:
             self.env.advance()
             self.next_env_us += self.env_us
@@ -303,6 +333,8 @@ class Vehicle:
         first, no timer of the autopilot running out and a demand the kernel flies alone
         (rates, attitude, off, idle). 0 without the compiled step."""
         a = self.autopilot
+        if self._kernel_pending:
+            self.take_kernel()
         if self._fast is None or a.changed or a.texts:
             return 0
         t0, tick = self.t_us, self.tick_us
