@@ -118,7 +118,9 @@ class Server:
         self.local_address: Address = self.endpoint.local_address
         seeds = np.random.SeedSequence(sopts.seed).spawn(5)
         rngs = [np.random.default_rng(s) for s in seeds]
-        self.vehicle = Vehicle(vopts, rngs[0], rngs[1], defer_kernel=True)
+        # lockstep: the clock waits for a peer, meanwhile the kernel loads on a thread; real
+        # time runs from the start line on, so the kernel is loaded before it
+        self.vehicle = Vehicle(vopts, rngs[0], rngs[1], defer_kernel=sopts.lockstep)
         s = sopts
         self._out: LinkFaults[Outgoing] = LinkFaults(s.drop, s.duplicate, s.latency_ms, rngs[2])
         self._in: LinkFaults[Incoming] = LinkFaults(s.drop, s.duplicate, s.latency_ms, rngs[3])
