@@ -15,7 +15,7 @@ Python floats, numpy elementwise operations and small products:
 - numpy's (4, 4) @ (4,) of the mixer is OpenBLAS's gemv, which sums (a0 w0 + a2 w2) +
   (a1 w1 + a3 w3) without fused multiply-adds, and its (4, 2) @ (2,) on a strided view is
   fma(a1, w1, a2 w2); a (4,) dot itself is a fused chain from 0 (OpenBLAS 0.3.31 SkylakeX,
-  found by search on this machine; ``supported()`` demands that BLAS and a self-check).
+  found by search on this machine; ``fast_step.unsupported_reason`` demands that BLAS).
 - np.clip keeps NaN and its max(a, b) is (a > b ? a : b); Python's max/min as written.
 - sqrt is IEEE's; sin, cos, atan2, asin are libm's in both.
 - the finiteness check sums the state in numpy's pairwise order (an overflow stays an overflow).
