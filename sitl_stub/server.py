@@ -118,7 +118,9 @@ class Server:
         self.local_address: Address = self.endpoint.local_address
         seeds = np.random.SeedSequence(sopts.seed).spawn(5)
         rngs = [np.random.default_rng(s) for s in seeds]
-        self.vehicle = Vehicle(vopts, rngs[0], rngs[1])
+        # lockstep: the clock waits for a peer, meanwhile the kernel loads on a thread; real
+        # time runs from the start line on, so the kernel is loaded before it
+        self.vehicle = Vehicle(vopts, rngs[0], rngs[1], defer_kernel=sopts.lockstep)
         s = sopts
         self._out: LinkFaults[Outgoing] = LinkFaults(s.drop, s.duplicate, s.latency_ms, rngs[2])
         self._in: LinkFaults[Incoming] = LinkFaults(s.drop, s.duplicate, s.latency_ms, rngs[3])
@@ -201,6 +203,7 @@ class Server:
             return
         self._send_batch()
         self._finished = True
+        self.vehicle.take_kernel()  # no loader thread left running at the exit
         if self._tlog is not None:
             self._tlog.close()
         if self._truth is not None:
@@ -264,8 +267,14 @@ class Server:
                 f"simulated time (t = {v.t_us / 1e6:.2f} s): the controller is gone, the "
                 "clock pauses until a peer sends again"
             )
-        for _ in range(plan.ticks):
+        left = plan.ticks
+        while left > 0:
+            quiet = min(self._quiet_ticks(), left)
+            if quiet > 0:  # ticks with nothing to send or release: one compiled call
+                left -= v.run_quiet(quiet)
+                continue
             boundary = self._tick()
+            left -= 1
             if self._duration_reached():
                 return
             if self.clock.must_wait(boundary):
@@ -273,6 +282,17 @@ class Server:
                 return
         if plan.realtime:
             self.clock.settle(now, v.t_us)
+
+    def _quiet_ticks(self) -> int:
+        """How many ticks from now are physics only (Vehicle.quiet_steps), ending before the
+        --duration and before any held packet is released."""
+        v = self.vehicle
+        limit = round(self.sopts.duration_s * 1e6) if self.sopts.duration_s is not None else None
+        for faults in (self._out, self._in):
+            release = faults.next_release_us()
+            if release is not None:
+                limit = release if limit is None else min(limit, release)
+        return v.quiet_steps(limit if limit is not None else v.t_us + (1 << 40))
 
     def _tick(self) -> bool:
         msgs, boundary = self.vehicle.step()

@@ -23,7 +23,19 @@ from offboard.config import Config
 from offboard.protocol import ids, type_mask
 from offboard.protocol.dialect import mavlink as mavlink2
 from sitl_stub import autopilot as ap
+from sitl_stub import fast_step
 from sitl_stub.ardupilot import ArduCopter, CopterParams
+from sitl_stub.fast_step import (
+    IO_GROUND,
+    IO_MODE,
+    IO_THRUST,
+    IO_YAW,
+    MODE_ATTITUDE,
+    MODE_OFF,
+    MODE_RATES,
+    CompiledStep,
+    unsupported_reason,
+)
 from sitl_stub.flight import PositionController, RatePID, attitude_rates
 from sitl_stub.params import param_name
 from sitl_stub.physics import Plant, _euler, mix_prioritized
@@ -141,6 +153,7 @@ class VehicleOptions:
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
     idle_thrust: float = 0.05  # armed on the ground outside OFFBOARD
+    kernel: bool = True  # the compiled physics step where it is bit-identical (sitl_stub.fast_step)
 
 
 def frame_us(rate_hz: float) -> int:
@@ -151,8 +164,14 @@ class Vehicle:
     """One quadcopter on the simulated clock ``t_us`` (starts at 0, on the ground, disarmed)."""
 
     def __init__(
-        self, opts: VehicleOptions, env_rng: np.random.Generator, sensor_rng: np.random.Generator
+        self,
+        opts: VehicleOptions,
+        env_rng: np.random.Generator,
+        sensor_rng: np.random.Generator,
+        defer_kernel: bool = False,
     ) -> None:
+        """defer_kernel: load the compiled step on a thread (fast_step.prepare) and take it up
+        at the first physics step (the server: its first HEARTBEAT need not wait for it)."""
         self.opts = opts
         cfg = opts.config
         self.p = cfg.vehicle
@@ -195,8 +214,41 @@ class Vehicle:
         self.q_sp: np.ndarray | None = None
         self.sp_type_mask = 0
         self._rotor_cmd = np.zeros(4)
+        # The compiled physics step (same numbers as _control + Plant.step), where it can run.
+        self._fast: CompiledStep | None = None
+        self.physics_backend = "numpy"
+        self.physics_backend_note: str | None = "not asked for (--no-kernel)"
+        self._kernel_pending = opts.kernel and defer_kernel
+        if self._kernel_pending:
+            fast_step.prepare()
+        elif opts.kernel:
+            self._take_kernel(unsupported_reason())
         self._update_autopilot()
         self.autopilot.changed = False
+
+    def _take_kernel(self, why_not: str | None) -> None:
+        """Run the compiled step from now on (before the first physics step), or say why not."""
+        self._kernel_pending = False
+        if why_not is None and self.rate_pid.kd.any():
+            why_not = "the rate loop has a D term, which the kernel does not have"
+        self.physics_backend = "numba" if why_not is None else "numpy"
+        self.physics_backend_note = why_not
+        if why_not is None:
+            assert self.t_us == 0, "the compiled step is taken up before the first step"
+            self._fast = CompiledStep(self.p, self.rate_pid, self.dt_s, self.att_gain)
+            self._fast.rates_sp[:] = self.rates_sp
+            self._fast.rotor_cmd[:] = self._rotor_cmd
+            self.rates_sp = self._fast.rates_sp
+            self._rotor_cmd = self._fast.rotor_cmd
+            kn = fast_step.load()
+            self._fast.io[kn.IO_INTEGRAL : kn.IO_INTEGRAL + 3] = self.rate_pid.integral
+            self._load_disturbance()
+
+    def take_kernel(self) -> None:
+        """A deferred compiled step (defer_kernel): wait for it to be loaded and take it up;
+        called by the first physics step, or by whoever wants to know the backend sooner."""
+        if self._kernel_pending:
+            self._take_kernel(fast_step.ready())
 
     def default_intervals(self) -> dict[int, int | None]:
         f = self.frame_us
@@ -224,14 +276,25 @@ class Vehicle:
 
     def step(self) -> tuple[list[mavlink2.MAVLink_message], bool]:
         """Advance one physics step -> (messages due at the new time, frame boundary reached)."""
+        if self._kernel_pending:
+            self.take_kernel()
         if self.t_us >= self.next_env_us:
             self.env.advance()
             self.next_env_us += self.env_us
-        self._control()
-        self.plant.step(self.dt_s, self._rotor_cmd, self.env.current)
+            if self._fast is not None:
+                self._load_disturbance()
+        self._physics()
         self.t_us += self.tick_us
         self._update_autopilot()
         return self._emit(), self._frame_boundary()
+
+    def _physics(self) -> None:
+        """The inner loops and the plant over one physics step (compiled where it can run)."""
+        if self._fast is not None:
+            self._control_compiled(self._fast)
+        else:
+            self._control()
+            self.plant.step(self.dt_s, self._rotor_cmd, self.env.current)
 
     def next_event_us(self) -> int:
         """Simulated time of the next message or frame (when a real-time pacer must wake)."""
@@ -249,8 +312,112 @@ class Vehicle:
 
     def _update_autopilot(self) -> None:
         pl = self.plant
-        yaw = _euler(*pl.s[6:10].tolist())[2]  # float(pl.euler_rad[2]), without the array
-        self.autopilot.update(self.t_us, pl.on_ground, pl.pos_ned_m, yaw, pl.vel_ned_m_s)
+        if self._fast is not None and self.t_us > 0:  # the kernel's yaw, the same number
+            yaw = float(self._fast.io[IO_YAW])
+        else:
+            yaw = _euler(*pl.s[6:10].tolist())[2]  # float(pl.euler_rad[2]), without the array
+        s = pl.s
+        self.autopilot.update(self.t_us, pl.on_ground, s[0:3].copy(), yaw, s[3:6].copy())
+
+    def _load_disturbance(self) -> None:
+        """The environment's current disturbance into the compiled step's inputs."""
+        assert self._fast is not None
+        d = self.env.current
+        self._fast.wind[:] = d.wind_ned_m_s
+        self._fast.accel[:] = d.accel_ned_m_s2
+        self._fast.ang[:] = d.ang_accel_frd_rad_s2
+
+    def quiet_steps(self, limit_us: int) -> int:
+        """How many physics steps from now ``run_quiet`` may take at once: steps known to end
+        before limit_us with nothing to send, no frame boundary, no disturbance drawn after the
+        first, no timer of the autopilot running out and a demand the kernel flies alone
+        (rates, attitude, off, idle). 0 without the compiled step."""
+        a = self.autopilot
+        if self._kernel_pending:
+            self.take_kernel()
+        if self._fast is None or a.changed or a.texts:
+            return 0
+        t0, tick = self.t_us, self.tick_us
+        end_us = min(limit_us, self.next_frame_us, self.streams.earliest_us)
+        n = (end_us - 1 - t0) // tick  # steps k with t0 + k tick < end_us
+        env_us = self.next_env_us
+        if t0 >= env_us:  # the first step draws it
+            env_us += self.env_us
+            if t0 >= env_us:
+                return 0
+        n = min(n, (env_us - 1 - t0) // tick + 1)  # no draw before steps 2..n
+        if n <= 0 or not a.steady_through(t0 + n * tick):
+            return 0
+        return n if a.demand().kind in ("rates", "attitude", "off", "idle") else 0
+
+    def run_quiet(self, n: int) -> int:
+        """Up to n steps that ``quiet_steps`` allowed, in one compiled call: each as ``step``
+        would take it (which would return no message and no frame boundary). Stops early
+        after the landed state changed. -> the steps taken."""
+        fast = self._fast
+        assert fast is not None and n >= 1
+        if self.t_us >= self.next_env_us:
+            self.env.advance()
+            self.next_env_us += self.env_us
+            self._load_disturbance()
+        thrust = self._demand_inputs(fast)
+        pl = self.plant
+        fast.io[IO_GROUND] = 1.0 if pl.on_ground else 0.0
+        done = int(fast.kernel(pl.s, fast.io, fast.k, n))
+        pl.on_ground = fast.io[IO_GROUND] != 0.0
+        self.thrust_cmd = float(thrust)
+        self.t_us += done * self.tick_us
+        self._update_autopilot()
+        return done
+
+    def _control_compiled(self, fast: CompiledStep) -> None:
+        """_control and Plant.step in one compiled call (sitl_stub.physics_kernel): the demand
+        and the position loop here, the rest there; the same numbers."""
+        thrust = self._demand_inputs(fast)
+        pl = self.plant
+        fast.io[IO_GROUND] = 1.0 if pl.on_ground else 0.0
+        fast.kernel(pl.s, fast.io, fast.k, 1)
+        pl.on_ground = fast.io[IO_GROUND] != 0.0
+        self.thrust_cmd = float(thrust)
+
+    def _demand_inputs(self, fast: CompiledStep) -> float:
+        """The autopilot's demand into the kernel's inputs (the position loop run here for
+        hold and land) -> the thrust asked for."""
+        d = self.autopilot.demand()
+        pl = self.plant
+        io = fast.io
+        kind = d.kind
+        self.q_sp = None
+        if kind == "rates":
+            assert d.rates_frd_rad_s is not None
+            thrust = d.thrust
+            io[IO_MODE] = MODE_RATES
+            fast.rates_in[:] = d.rates_frd_rad_s
+        elif kind == "attitude":
+            assert d.q_wxyz is not None
+            thrust = d.thrust
+            self.q_sp = d.q_wxyz
+            io[IO_MODE] = MODE_ATTITUDE
+            fast.q_in[:] = d.q_wxyz
+        elif kind == "off":
+            self.pos_ctrl.reset()
+            thrust = 0.0
+            io[IO_MODE] = MODE_OFF
+        elif kind == "idle":
+            self.pos_ctrl.reset()
+            thrust = self.opts.idle_thrust
+            io[IO_MODE] = MODE_RATES
+            fast.rates_in[:] = 0.0
+        else:  # hold / land
+            assert d.pos_sp_ned_m is not None
+            descend = self.opts.autopilot.land_speed_m_s if d.kind == "land" else None
+            thrust, self.q_sp = self.pos_ctrl.update(
+                d.pos_sp_ned_m, pl.pos_ned_m, pl.vel_ned_m_s, d.yaw_sp_rad, self.dt_s, descend
+            )
+            io[IO_MODE] = MODE_ATTITUDE
+            fast.q_in[:] = self.q_sp
+        io[IO_THRUST] = thrust
+        return thrust
 
     def _control(self) -> None:
         """Inner loops for the autopilot's demand -> rotor speed command."""
@@ -514,6 +681,9 @@ class Vehicle:
 
     # ---- outgoing -----------------------------------------------------------------------
     def _emit(self) -> list[mavlink2.MAVLink_message]:
+        a = self.autopilot
+        if not (a.changed or a.texts) and self.t_us < self.streams.earliest_us:
+            return []  # nothing to tell, no stream due (most physics steps)
         out = self._news()  # mode/arming changed: tell at once, as well as at 1 Hz
         for mid in self.streams.due(self.t_us):
             built = self.build(mid)
@@ -656,7 +826,7 @@ class Streams:
         self.intervals: dict[int, int | None] = dict(defaults)
         self.min_interval_us = min_interval_us
         self.next_due: dict[int, int] = {m: 0 for m in defaults}
-        self._earliest_us = 0  # no stream is due before this (due() runs every physics step)
+        self.earliest_us = 0  # no stream is due before this (due() runs every physics step)
 
     def set(
         self, mid: int, interval_us: float, now_us: int, defaults: dict[int, int | None]
@@ -677,11 +847,11 @@ class Streams:
         if iv is not None:
             # the next multiple of iv after now (a frame due now has gone out already)
             self.next_due[mid] = (now_us // iv + 1) * iv
-        self._earliest_us = 0
+        self.earliest_us = 0
         return ap.ACCEPTED
 
     def due(self, now_us: int) -> list[int]:
-        if now_us < self._earliest_us:
+        if now_us < self.earliest_us:
             return []
         out = []
         earliest = None
@@ -696,7 +866,7 @@ class Streams:
             if earliest is None or self.next_due[mid] < earliest:
                 earliest = self.next_due[mid]
         # streams outside STREAM_ORDER are never due: only the ordered ones bound the wait
-        self._earliest_us = now_us + 1 if earliest is None else earliest
+        self.earliest_us = now_us + 1 if earliest is None else earliest
         return out
 
 
