@@ -21,6 +21,7 @@ from offboard.cli.args import (
 )
 from offboard.config import Config, ConfigError, load_config
 from offboard.entry import guarded, memory_gb, one_line
+from offboard.flight import collector
 from sitl_stub import ardupilot, autopilot
 from sitl_stub.ardupilot import CopterParams
 from sitl_stub.autopilot import AutopilotParams
@@ -323,8 +324,12 @@ def _check_params(vopts: VehicleOptions, sets: list[tuple[str, float]]) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """The entry point: exit 0 done, 1 socket or run-time problem, 2 bad input, 70 a bug
-    (one line, ``offboard.entry.internal_error``), 130 interrupted."""
-    return guarded(PROG, _main, argv)
+    (one line, ``offboard.entry.internal_error``), 130 interrupted; argv None: this process's
+    command line, and the process exits next (its objects frozen: offboard.flight.collector)."""
+    code = guarded(PROG, _main, argv)
+    if argv is None:
+        collector.before_exit()
+    return code
 
 
 def _main(argv: Sequence[str] | None) -> int:
