@@ -83,9 +83,9 @@ def compile_in_background() -> bool:
     return True
 
 
-@cache
-def unsupported_reason() -> str | None:
-    """None when the compiled step runs here (bit-identical to the reference), else why not."""
+def platform_reason() -> str | None:
+    """None when this machine and environment allow the compiled step, else why not (no side
+    effect: the cache is not looked at)."""
     if os.environ.get(ENV_SWITCH, "1").strip() in ("0", "no", "off", "false"):
         return f"{ENV_SWITCH}=0 asks for the reference"
     if importlib.util.find_spec("numba") is None:
@@ -96,6 +96,16 @@ def unsupported_reason() -> str | None:
     version, name = DERIVED_BLAS
     if not (core.startswith(version) and core.endswith(name)):
         return f"numpy's BLAS is {core}; the kernel writes out {version} {name}'s sum order"
+    return None
+
+
+@cache
+def unsupported_reason() -> str | None:
+    """None when the compiled step runs here (bit-identical to the reference), else why not;
+    a cold cache starts the background compile."""
+    reason = platform_reason()
+    if reason is not None:
+        return reason
     if load.cache_info().currsize == 0 and not cache_warm():
         started = compile_in_background()
         return "the kernel is not compiled yet" + (

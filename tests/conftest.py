@@ -78,22 +78,24 @@ def _shares_a_module_fixture(item: pytest.Item) -> bool:
 
 def pytest_configure(config: pytest.Config) -> None:
     """Compile the numba kernels once, here, when their cache is empty (a fresh clone, or a
-    kernel source edited), before xdist starts its workers: else every worker compiles them at
-    once (about 40 s of CPU each), and the lockstep flights that start meanwhile wait past the
-    stub's start patience and fly alone."""
+    kernel source edited), before xdist starts its workers: else every worker compiles
+    offboard's at once (about 40 s of CPU each), the lockstep flights that start meanwhile wait
+    past the stub's start patience and fly alone, and stubs started by the tests each spawn
+    the background compile of theirs (sitl_stub.fast_step)."""
     if hasattr(config, "workerinput"):  # an xdist worker: the controller process did it
-        return
-    from offboard.model import kernel_support
-
-    if kernel_support.unsupported_reason() is not None:
-        return
-    cache = Path(kernel_support.keyed_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None))
-    if cache.is_dir() and any(cache.rglob("*.nbi")):
         return
     import importlib
 
-    for module in KERNEL_MODULES:  # explicit signatures: importing compiles them
-        importlib.import_module(module)
+    from offboard.model import kernel_support
+    from sitl_stub import fast_step
+
+    if kernel_support.unsupported_reason() is None:
+        cache = Path(kernel_support.keyed_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None))
+        if not (cache.is_dir() and any(cache.rglob("*.nbi"))):
+            for module in KERNEL_MODULES:  # explicit signatures: importing compiles them
+                importlib.import_module(module)
+    if fast_step.platform_reason() is None and not fast_step.cache_warm():
+        importlib.import_module("sitl_stub.physics_kernel")
 
 
 @pytest.hookimpl(tryfirst=True)
