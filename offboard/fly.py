@@ -343,7 +343,10 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
             return FlightResult(EXIT_IO, {}, None)
 
         settings = SessionSettings(
-            control_rate_hz=rate_hz, connect_timeout_s=opts.connect_timeout_s, land=opts.land
+            control_rate_hz=rate_hz,
+            connect_timeout_s=opts.connect_timeout_s,
+            land=opts.land,
+            lockstep=opts.lockstep,
         )
         session = Session(
             hover_thrust,

@@ -46,3 +46,13 @@ def test_the_demo_flies_the_recorded_flight(seed: int, tmp_path: Path, capsys) -
     assert count > 300  # the handshake's setpoints and 3 s of 100 Hz control
     assert (setpoints, truth) == RECORDED[seed]
     assert capsys.readouterr().out == ""  # --quiet: nothing but errors, and there were none
+
+
+def test_the_lockstep_demo_lands_with_land(tmp_path: Path, capsys) -> None:
+    """--land in lockstep: our samples are answered while the vehicle lands by itself, so its
+    clock keeps going (it stood still before, and the flight ended 'vehicle went silent')."""
+    log = tmp_path / "run"
+    argv = ["demo", "--seed", "5", "--duration", "5", "--land", "--log", str(log)]
+    assert main(argv) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "landed and disarmed" in out and "went silent" not in out

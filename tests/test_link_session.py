@@ -419,6 +419,24 @@ def test_land_then_disarm():
     assert exit_code(s.outcome) == EXIT_OK
 
 
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_a_lockstep_vehicle_has_its_samples_answered_while_it_lands(lockstep: bool):
+    s, v, clock, _ = flying(SessionSettings(land=True, lockstep=lockstep))
+    s.stop(clock.now)
+    drive(s, v, clock, 1.0)
+    assert s.phase == Phase.LANDING
+    sent = drive(s, v, clock, 0.5)  # 50 samples, no keep-alive stream any more
+    setpoints = [m for m in sent if m.get_type() == "SET_ATTITUDE_TARGET"]
+    if not lockstep:
+        assert setpoints == []
+        return
+    assert [m.time_boot_ms for m in setpoints] == list(range(v.t_ms - 490, v.t_ms + 1, 10))
+    assert all(m.thrust == pytest.approx(0.5) for m in setpoints)  # a level hover, ignored in LAND
+    s.receive(v.landed(mavlink.MAV_LANDED_STATE_ON_GROUND), clock.now)
+    drive(s, v, clock, 1.0)
+    assert exit_code(s.outcome) == EXIT_OK
+
+
 def test_ardupilot_guided_nogps_with_thrust_warning():
     s, _v, clock, sent = flying(autopilot=mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA)
     assert s.phase == Phase.ACTIVE

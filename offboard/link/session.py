@@ -117,6 +117,10 @@ class SessionSettings:
     # commands at once while its telemetry queues) may deliver an older one after a newer one.
     contradiction_confirm_s: float = 0.2
     land: bool = False  # end (and fail safe) by landing and disarming instead of holding
+    # A lockstep vehicle (the stub's --lockstep) advances a frame only on a setpoint answering
+    # it: its samples are answered while it lands by itself too (outside offboard an autopilot
+    # ignores the setpoint), else its clock would stand still until our silence timeout.
+    lockstep: bool = False
     read_hover_param: bool = True  # ask for MPC_THR_HOVER / MOT_THST_HOVER (a prior)
     # ArduPilot: wait (streaming hover setpoints) for the SYS_STATUS pre-arm bit and the first
     # LOCAL_POSITION_NED (its EKF origin) before the mode switch; say so every prearm_report_s.
@@ -347,10 +351,11 @@ class Session:
 
         Returns whether one was queued (it leaves with the next ``poll``).
         """
-        if not self.streaming or self.controlling:
+        landing_in_lockstep = self.s.lockstep and self._phase == Phase.LANDING
+        if not (self.streaming or landing_in_lockstep) or self.controlling:
             return False
         v = self.vehicle
-        if self._phase == Phase.LEAVING or self._phase == Phase.ACTIVE:
+        if self._phase in (Phase.LEAVING, Phase.ACTIVE, Phase.LANDING):
             yaw = float(obs.euler_rad[2]) if obs.euler_rad is not None else 0.0
             msg = convert.level_attitude_target(
                 obs.t_s, yaw, self.hover_thrust, v.system_id, v.component_id
