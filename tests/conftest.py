@@ -13,17 +13,20 @@ work goes first (SITL modules, then the other ``slow`` tests, each unit kept who
 the next unit to whichever worker runs low, so long units started last would leave one worker
 finishing alone.
 
-Workers: ``-n auto`` starts WORKERS_PER_CORE per core (``pytest_xdist_auto_num_workers``), 1.5:
-about half of the suite's wall time is real-time flights waiting on the clock, which a third
-worker fills. Measured on this 2-core machine, quiet (load 0.4-2.6), without ../shared/sitl, one
-run each: 2 workers 3 min 24 s, 3 workers 2 min 41 s, 4 workers 2 min 24 s, all passing. Earlier,
-two per core failed five real-time flights at load 9-11 from other sessions (the stub's
-offboard-loss failsafe, the lockstep clock's stall patience), hence 1.5 and not 2.
+Workers: ``-n auto`` starts WORKERS_PER_CORE per core (``pytest_xdist_auto_num_workers``), 2:
+about half of the suite's wall time is real-time flights waiting on the clock, which the extra
+workers fill. Measured on this 2-core machine, quiet, without ../shared/sitl (994 tests): 3
+workers 2 min 59 s (twice), 4 workers 2 min 34 s, all passing; with 948 tests earlier, 2
+workers 3 min 24 s, 3 workers 2 min 41 s, 4 workers 2 min 24 s. Two per core once failed five
+real-time flights at load 9-11 from other sessions on the same machine (the stub's
+offboard-loss failsafe, the lockstep clock's stall patience): on a machine loaded by others,
+pass a smaller ``-n``.
 
 SITL: the real autopilot tests (``sitl``) are one unit on one worker of their own, one more than
-the above when a SITL is here (``sitl_available``). They are about 165 s of flights, boots and
+the above when a SITL is here (``sitl_available``). They are about 130 s of flights, boots and
 pre-arm waits on the wall clock, using about a fifth of one core: spread over the workers, they
-kept three of them waiting at the start while the CPU idled.
+kept three of them waiting at the start while the CPU idled. With them (1005 tests): 4 workers
+3 min 16 s, 5 workers 3 min 00 s.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ SLOW_MODULES = {
     "test_stub_flight",
     "test_stub_fly_ardupilot",
 }
-WORKERS_PER_CORE = 1.5
+WORKERS_PER_CORE = 2.0
 KERNEL_MODULES = (
     "offboard.model.kernel",
     "offboard.model.pcg64_kernel",
