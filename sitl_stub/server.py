@@ -238,6 +238,10 @@ class Server:
         return d is not None and self.vehicle.t_us >= round(d * 1e6)
 
     def _start_clock(self) -> None:
+        # The compiled step, loading on a thread since the start, is taken up before frame 0:
+        # while the clock waits (on the wall clock) for frame 0's answer the loader would take
+        # the GIL, and a loaded machine would see the lockstep timeout run out.
+        self.vehicle.take_kernel()
         self.clock.begin(has_peer=self.peer is not None)
         self._send_all(self.vehicle.start())
         self._send_batch()
