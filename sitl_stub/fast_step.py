@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from offboard.model.kernel_support import keyed_cache_dir
+from offboard.model.kernel_support import FMA_SOURCE, keyed_cache_dir
 from offboard.model.params import VehicleParams
 from sitl_stub.flight import RatePID
 
@@ -44,8 +44,10 @@ COMPILE_LOCK_S = 300.0  # a background compile younger than this is still runnin
 
 def cache_folder() -> Path:
     """numba's cache folder of the stub's kernel: keyed on sitl_stub/**/*kernel*.py, under
-    $NUMBA_CACHE_DIR or sitl_stub/__pycache__ (apart from offboard's, keyed on its own)."""
-    return Path(keyed_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None, PACKAGE))
+    $NUMBA_CACHE_DIR or sitl_stub/__pycache__ (apart from offboard's, keyed on its own), and on
+    offboard's fma_kernel.py, which it inlines."""
+    user_dir = os.environ.get("NUMBA_CACHE_DIR") or None
+    return Path(keyed_cache_dir(user_dir, PACKAGE, extra=(FMA_SOURCE,)))
 
 
 def cache_warm() -> bool:

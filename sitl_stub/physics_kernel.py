@@ -30,11 +30,9 @@ import math
 
 import numba
 import numpy as np
-from llvmlite import ir as _ir
-from numba import njit, types
-from numba.core import cgutils
-from numba.extending import intrinsic
+from numba import njit
 
+from offboard.model.fma_kernel import fma as _fma
 from sitl_stub.fast_step import cache_folder
 
 # Layout of io (per-step inputs and outputs, float64).
@@ -71,21 +69,6 @@ K_MAX_RATE, K_ATT_GAIN = 62, 65  # (3,) each
 N_K = 68
 
 _OPTS = {"fastmath": False, "nogil": True, "error_model": "numpy"}
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """a * b + c rounded once (OpenBLAS's FMA instructions)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        d = _ir.DoubleType()
-        fn = cgutils.get_or_insert_function(
-            builder.module, _ir.FunctionType(d, [d, d, d]), "llvm.fma.f64"
-        )
-        return builder.call(fn, args)
-
-    return sig, codegen
 
 
 @njit(inline="always", **_OPTS)

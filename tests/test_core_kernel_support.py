@@ -76,3 +76,15 @@ def test_the_loaded_kernel_caches_in_the_keyed_folder() -> None:
     want = kernel_support.keyed_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None)
     assert numba.config.CACHE_DIR == want  # type: ignore[attr-defined]
     assert any(Path(want).rglob("kernel.*.nbi"))  # the kernel's index files are there
+
+
+def test_the_cache_key_covers_the_extra_files(tmp_path: Path) -> None:
+    """A kernel that inlines another package's module (the stub's, offboard's fma) names it as
+    an extra: editing it changes the folder too."""
+    (tmp_path / "a_kernel.py").write_text("x = 1\n")
+    shared = tmp_path / "shared.py"
+    shared.write_text("y = 1\n")
+    first = kernel_support.keyed_cache_dir(None, tmp_path, extra=(shared,))
+    assert first != kernel_support.keyed_cache_dir(None, tmp_path)
+    shared.write_text("y = 2\n")
+    assert kernel_support.keyed_cache_dir(None, tmp_path, extra=(shared,)) != first

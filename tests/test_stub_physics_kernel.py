@@ -222,14 +222,16 @@ def test_the_stub_kernel_cache_is_apart_from_offboards() -> None:
     """numba's cache folder of the stub's kernel is keyed on the stub's kernel sources, not on
     offboard's (editing one never loads stale code of the other); one signature, compiled at
     import (a call with another layout is a TypeError, never a compile)."""
-    from offboard.model.kernel_support import keyed_cache_dir
+    from offboard.model.kernel_support import FMA_SOURCE, keyed_cache_dir
 
     kernel = fast_step.load()
     assert len(kernel.physics_steps.signatures) == 1
     folder = Path(kernel.physics_steps._cache._cache_path).parent
     assert folder == fast_step.cache_folder()
     assert folder.name.startswith("numba-")
-    assert folder.name == Path(keyed_cache_dir(None, Path(str(kernel.__file__)).parent)).name
+    here = Path(str(kernel.__file__)).parent
+    assert folder.name == Path(keyed_cache_dir(None, here, extra=(FMA_SOURCE,))).name
+    assert folder.name != Path(keyed_cache_dir(None, here)).name  # the shared fma is in the key
     assert folder.name != Path(keyed_cache_dir(None)).name
     assert fast_step.cache_warm()
     with pytest.raises(TypeError):

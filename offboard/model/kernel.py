@@ -50,6 +50,7 @@ from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from offboard.model.fma_kernel import fma as _fma
 from offboard.model.kernel_support import keyed_cache_dir
 from offboard.model.rotations import (
     PITCH_LIMIT_RAD,
@@ -107,21 +108,6 @@ TRIG_POLY = 1.0  # rotations.sincos: plain arithmetic, in a vectorized pass
 # Layout of the reference vector (eq. 27 frozen at one measurement).
 _RY, _RR, _RNEG_INV_TS, _RHAS_DIR, _RFRAME, _RYDIFF = 0, 3, 6, 7, 8, 12
 N_REF = 13
-
-
-@intrinsic
-def _fma(typingctx, a, b, c):
-    """a * b + c rounded once (what OpenBLAS's FMA instructions compute)."""
-    sig = types.float64(types.float64, types.float64, types.float64)
-
-    def codegen(context, builder, signature, args):
-        d = _ir.DoubleType()
-        fn = cgutils.get_or_insert_function(
-            builder.module, _ir.FunctionType(d, [d, d, d]), "llvm.fma.f64"
-        )
-        return builder.call(fn, args)
-
-    return sig, codegen
 
 
 def _svml8(symbol: str):

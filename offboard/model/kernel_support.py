@@ -15,6 +15,7 @@ import ctypes
 import hashlib
 import importlib.util
 import sys
+from collections.abc import Sequence
 from functools import cache
 from pathlib import Path
 
@@ -49,11 +50,16 @@ def unsupported_reason() -> str | None:
 
 KERNEL_SOURCES_GLOB = "**/*kernel*.py"
 """The modules whose compiled functions call one another (offboard/**/)."""
+FMA_SOURCE = Path(__file__).resolve().parent / "fma_kernel.py"
+"""offboard.model.fma_kernel, which sitl_stub's kernel inlines too (its cache key's extra)."""
 
 
-def keyed_cache_dir(user_dir: str | None, package: Path | None = None) -> str:
+def keyed_cache_dir(
+    user_dir: str | None, package: Path | None = None, extra: Sequence[Path] = ()
+) -> str:
     """numba's cache directory for the kernels: a folder named after a hash of every kernel
-    module's source, under user_dir (NUMBA_CACHE_DIR) or the package's ``__pycache__``.
+    module's source (and of the extra files, modules of another package they inline), under
+    user_dir (NUMBA_CACHE_DIR) or the package's ``__pycache__``.
 
     numba keys a cached function on its own file only, so a function in update_kernel.py that
     inlines kernel.step_into would otherwise load its old machine code after kernel.py changed.
@@ -62,6 +68,9 @@ def keyed_cache_dir(user_dir: str | None, package: Path | None = None) -> str:
     digest = hashlib.sha256()
     for path in sorted(package.glob(KERNEL_SOURCES_GLOB)):
         digest.update(path.relative_to(package).as_posix().encode())
+        digest.update(path.read_bytes())
+    for path in extra:
+        digest.update(path.name.encode())
         digest.update(path.read_bytes())
     base = Path(user_dir) if user_dir else package / "__pycache__"
     return str(base / f"numba-{digest.hexdigest()[:16]}")
