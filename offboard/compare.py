@@ -40,6 +40,16 @@ FIGURES = (
     "input_total_variation",
     "controller_step_ms",
 )
+FIGURE_LABELS = {
+    "time_to_target_s": "time to target s",
+    "rms_path_error_m": "RMS path error m",
+    "final_distance_m": "final distance m",
+    "max_thrust": "max thrust",
+    "saturated_fraction": "saturated fraction",
+    "input_total_variation": "input TV /s",
+    "controller_step_ms": "step ms",
+}
+"""The FIGURES as a table's column heads (docs/benchmarks.md, docs/realization.md)."""
 PAIRED_FIGURES = ("time_to_target_s", "rms_path_error_m")
 """The figures compared between controllers seed by seed (Wilcoxon signed-rank)."""
 PATH_STRIDE = 5  # keep every 5th truth sample of the paths that are plotted

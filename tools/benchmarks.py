@@ -28,7 +28,14 @@ import numpy as np
 
 from offboard import plotting, stats
 from offboard.bench import time_controller_step
-from offboard.compare import FIGURES, PAIRED_FIGURES, Executor, plot_paths, run_comparison
+from offboard.compare import (
+    FIGURE_LABELS,
+    FIGURES,
+    PAIRED_FIGURES,
+    Executor,
+    plot_paths,
+    run_comparison,
+)
 from offboard.config import CONTROLLERS, Config, with_overrides
 from offboard.sim.scenarios import SCENARIOS
 from offboard.simulate import simulate
@@ -50,15 +57,7 @@ ABLATION_FIGURES = (
     "input_total_variation",
 )
 BENCH_PARTICLES = (20, 100, 1000)
-LABELS = {
-    "time_to_target_s": "time to target s",
-    "rms_path_error_m": "RMS path error m",
-    "final_distance_m": "final distance m",
-    "max_thrust": "max thrust",
-    "saturated_fraction": "saturated fraction",
-    "input_total_variation": "input TV /s",
-    "controller_step_ms": "step ms",
-}
+LABELS = FIGURE_LABELS
 
 
 def fig4(cfg: Config, controller: str, path: Path, seed: int = 0) -> None:

@@ -41,22 +41,13 @@ from typing import Any
 import numpy as np
 
 from offboard import stats
-from offboard.compare import FIGURES, Executor, Flight, run_flights
+from offboard.compare import FIGURE_LABELS, FIGURES, Executor, Flight, run_flights
 from offboard.config import Config, config_to_dict, load_config, with_overrides
 from offboard.sim.scenarios import SCENARIOS
 
 JUDGED = tuple(f for f in FIGURES if f != "controller_step_ms")
 """The figures a verdict is given for (controller_step_ms is wall clock: shown only)."""
-LABELS = {
-    "reached": "reached",
-    "time_to_target_s": "time to target s",
-    "rms_path_error_m": "RMS path error m",
-    "final_distance_m": "final distance m",
-    "max_thrust": "max thrust",
-    "saturated_fraction": "saturated fraction",
-    "input_total_variation": "input TV /s",
-    "controller_step_ms": "step ms",
-}
+LABELS = {"reached": "reached", **FIGURE_LABELS}
 DEFAULT_BASE = {"improved.rollout_trig": "libm"}
 CONTROLLER = "improved"
 
