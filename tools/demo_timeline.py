@@ -105,6 +105,9 @@ def one_run(demo_args: list[str], log_dir: Path, src: str = ".") -> dict[str, fl
     env = dict(os.environ)
     if src != ".":
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [src, env.get("PYTHONPATH")]))
+        # and for the stub the demo starts (python -m sitl_stub puts the current directory,
+        # a checkout perhaps, first on sys.path): -P for every child
+        env["PYTHONSAFEPATH"] = "1"
     start = time.time()
     env["DEMO_TIMELINE_T0"] = repr(start)
     # -P: not the current directory first on sys.path (a checkout there would shadow --src)
