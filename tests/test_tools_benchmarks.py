@@ -2,20 +2,15 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
 from types import ModuleType
+
+from tool_modules import load_tool
 
 from offboard.compare import FIGURES
 
 
 def _load() -> ModuleType:
-    path = Path(__file__).resolve().parents[1] / "tools" / "benchmarks.py"
-    spec = importlib.util.spec_from_file_location("benchmarks_tool", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("benchmarks")
 
 
 def _result(reached: float, **means: float) -> dict:

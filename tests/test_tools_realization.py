@@ -2,23 +2,17 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
 from types import ModuleType
 from typing import Any
 
 import pytest
+from tool_modules import load_tool
 
 from offboard.compare import FIGURES
 
 
 def _load() -> ModuleType:
-    path = Path(__file__).resolve().parents[1] / "tools" / "realization.py"
-    spec = importlib.util.spec_from_file_location("realization_tool", path)
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_tool("realization")
 
 
 tool = _load()
