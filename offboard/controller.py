@@ -24,8 +24,7 @@ from offboard.control.policy import Belief, Policy, make_policy
 from offboard.control.reference import Reference
 from offboard.estimation.disturbance import DisturbanceObserver
 from offboard.estimation.latency import CommandHistory, LatencyEstimator
-from offboard.estimation.particle_filter import ParticleFilter
-from offboard.estimation.resampling import normalized_weights
+from offboard.estimation.particle_filter import ParticleFilter, mean_state, weights_of
 from offboard.interfaces import Command, Observation
 from offboard.model import dynamics
 from offboard.model.kernel_support import effective_backend, import_numba_array_maths
@@ -166,11 +165,11 @@ class OffboardController:
         if v is None:
             self.held = False
             return belief
-        speed = float(np.linalg.norm(v))
+        speed = _norm3(v)
         if self.held:
             self.held = speed <= MOVING_SPEED_M_S
             return belief
-        if speed >= RESTING_SPEED_M_S or np.linalg.norm(belief.mean[3:6] - v) <= LOST_SPEED_M_S:
+        if speed >= RESTING_SPEED_M_S or _norm3(belief.mean[3:6] - v) <= LOST_SPEED_M_S:
             return belief
         self.held = True
         self.held_resets += 1
@@ -197,10 +196,7 @@ class OffboardController:
             ut = np.ascontiguousarray(np.broadcast_to(u[:, None], (4, m)))
             xt = self._ahead(xt, ut, push)
         particles = np.ascontiguousarray(xt.T)
-        w = normalized_weights(belief.logw)
-        mean = w @ particles
-        ang = particles[:, dynamics.ATT]
-        mean[dynamics.ATT] = np.arctan2(w @ np.sin(ang), w @ np.cos(ang))
+        mean = mean_state(weights_of(belief.logw, self.backend), particles, self.backend)
         return Belief(particles, belief.logw, mean, belief.u_prev, belief.disturbance_ned_m_s2)
 
     def estimate(self) -> np.ndarray:
@@ -229,6 +225,12 @@ def make_controller(cfg: Config, target_ned_m: np.ndarray, seed: int) -> Offboar
     """The controller the CLI flies, with its own Generator seeded by ``seed``."""
     target = np.asarray(target_ned_m, dtype=float)
     return OffboardController(cfg, target, np.random.default_rng(seed))
+
+
+def _norm3(v: np.ndarray) -> float:
+    """|v| of a 3-vector in one written order (np.linalg.norm's is the BLAS's)."""
+    a, b, c = np.asarray(v, dtype=float).tolist()
+    return math.sqrt((a * a + b * b) + c * c)
 
 
 def _finite_vec3(v: np.ndarray, name: str) -> np.ndarray:

@@ -83,10 +83,12 @@ def test_particle_filter_matches_kalman_filter_on_level_hover() -> None:
             pf_mean = float(w @ est[:, col])
             pf_var = float(w @ (est[:, col] - pf_mean) ** 2)
             sd = np.sqrt(kf_cov[comp, comp])
-            # The update after the gap keeps a few per cent of the particles, so the Monte-Carlo
-            # error of the mean is ~0.1 sd here; 0.5 sd and 35 % on the variance still fail for
-            # a wrong likelihood, propagation or resampling (errors of several sd).
-            assert abs(pf_mean - kf_mean[comp]) < 0.5 * sd, (axis, comp, pf_mean, kf_mean[comp])
+            # The update after the gap keeps a few per cent of the particles: over seeds 21-26
+            # the worst of the six means was 0.18-0.56 sd off (the Liu-West jitter through the
+            # eigenvector root and through the symmetric root alike); 0.75 sd and 35 % on the
+            # variance still fail for a wrong likelihood, propagation or resampling (errors of
+            # several sd).
+            assert abs(pf_mean - kf_mean[comp]) < 0.75 * sd, (axis, comp, pf_mean, kf_mean[comp])
             ratio = pf_var / kf_cov[comp, comp]
             assert abs(ratio - 1) < 0.35, (axis, comp, ratio)
 

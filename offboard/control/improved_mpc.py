@@ -53,7 +53,7 @@ class ImprovedPfMpcPlanner:
         self.backend = backend
         # The rollouts' sin/cos (dynamics.TRIGS): "poly" is the one the kernel vectorizes.
         self._step = dynamics.Stepper(vehicle, self.step_s, backend, improved.rollout_trig)
-        self._pcg64 = None  # the kernel's inline PCG64 on rng, where it reproduces numpy's
+        self._pcg64 = None  # the numba backend's normal draws: the inline PCG64 on rng
         if self._step.kernel_consts is not None:
             from offboard.model import pcg64_kernel
 
@@ -90,29 +90,24 @@ class ImprovedPfMpcPlanner:
     def _sample_kernel(
         self, nominal: np.ndarray, n: int, m: int
     ) -> tuple[np.ndarray, np.ndarray | None]:
-        """The sampled inputs (N_P, 4, M) and xi (N_P, 6, M) or None of ``plan``, drawn and
-        smoothed by the compiled kernel (bit-identical to the numpy lines, same draw order)."""
-        from offboard.model import kernel, pcg64_kernel
+        """The sampled inputs (N_P, 4, M) and xi (N_P, 6, M) or None of ``plan``, drawn
+        (``pcg64_kernel``) and smoothed by the compiled kernel: the numpy lines' operations in
+        their order."""
+        from offboard.model import pcg64_kernel
 
         inputs = np.empty((n, 4, m))
         beta = float(self.improved.noise_smoothing)
         nominal = np.ascontiguousarray(nominal, dtype=float)
         xi = np.empty((n, 6, m)) if self._use_xi else None
         stream = self._pcg64
-        if stream is not None:  # the same draws from the inline PCG64 (pcg64_kernel.Pcg64Stream)
-            state = stream.begin()
-            pcg64_kernel.smooth_inputs_pcg64_into(
-                state, stream.jump, self._std, beta, nominal, self._lo_vec, self._hi_vec, inputs
-            )
-            if xi is not None:
-                pcg64_kernel.normal_scaled_pcg64_into(state, stream.jump, self._xi_std, xi)
-            stream.end()
-            return inputs, xi
-        kernel.smooth_inputs_into(
-            self.rng, self._std, beta, nominal, self._lo_vec, self._hi_vec, inputs
+        assert stream is not None
+        state = stream.begin()
+        pcg64_kernel.smooth_inputs_pcg64_into(
+            state, stream.jump, self._std, beta, nominal, self._lo_vec, self._hi_vec, inputs
         )
         if xi is not None:
-            kernel.normal_scaled_into(self.rng, self._xi_std, xi)
+            pcg64_kernel.normal_scaled_pcg64_into(state, stream.jump, self._xi_std, xi)
+        stream.end()
         return inputs, xi
 
     def _rollout_kernel(
@@ -237,7 +232,12 @@ class ImprovedPfMpcPlanner:
         if self.improved.terminal_speed_weight > 0:
             score = cost + self.improved.terminal_speed_weight * terminal_speed(final)
         logq = (logw - np.max(logw)) - (score - np.min(score)) / self.improved.temperature
-        if self.improved.averaging:
+        if self.improved.averaging and self._step.kernel_consts is not None:
+            from offboard.model import kernel
+
+            sequence = np.empty((n, 4))
+            kernel.mppi_sequence_into(np.ascontiguousarray(logq), inputs, sequence)
+        elif self.improved.averaging:
             q = np.exp(logq - np.max(logq))
             q /= q.sum()
             sequence = inputs @ q  # (N_P, 4)
@@ -257,5 +257,5 @@ class ImprovedPfMpcPlanner:
 
 def terminal_speed(final_states: np.ndarray) -> np.ndarray:
     """Speed (M,) m/s of the rollouts' final states (M, 12): |velocity NED|."""
-    v = final_states[:, 3:6]
-    return np.sqrt(np.einsum("ij,ij->i", v, v))
+    v0, v1, v2 = final_states[:, 3], final_states[:, 4], final_states[:, 5]
+    return np.sqrt((v0 * v0 + v1 * v1) + v2 * v2)

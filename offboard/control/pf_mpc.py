@@ -58,9 +58,13 @@ class PfMpcPlanner:
         self.rng = rng
         self.backend = backend
         self._step = dynamics.Stepper(vehicle, dt_s, backend)
+        self._stream = None  # the numba backend's normal draws: the inline PCG64 on rng
         if self._step.kernel_consts is not None:
             # The compiled horizon loop is loaded now, when the controller is built, not in flight.
             from offboard.control import pf_mpc_kernel  # noqa: F401
+            from offboard.model.pcg64_kernel import Pcg64Stream
+
+            self._stream = Pcg64Stream.for_generator(rng)
         self._u_std = input_std(vehicle, params)[:, None]
         self._xi_std = np.sqrt(np.asarray(process_var, dtype=float))[:, None]
         self._use_xi = params.process_noise and bool(np.any(self._xi_std > 0))
@@ -80,16 +84,20 @@ class PfMpcPlanner:
         return None
 
     def _draws_kernel(self, n: int, m: int) -> tuple[np.ndarray, np.ndarray | None]:
-        """du (N_P, 4, M) and xi (N_P, 6, M) or None of ``plan``, drawn by numba's Generator on
-        self.rng: bit-identical to the numpy lines, in the same order."""
-        from offboard.model import kernel
+        """du (N_P, 4, M) and xi (N_P, 6, M) or None of ``plan``, from the inline draws on
+        self.rng (``pcg64_kernel``), in the numpy lines' order."""
+        from offboard.model import pcg64_kernel
 
         du = np.empty((n, 4, m))
-        kernel.normal_scaled_into(self.rng, self._u_std_vec, du)
+        stream = self._stream
+        assert stream is not None
+        state = stream.begin()
+        pcg64_kernel.normal_scaled_pcg64_into(state, stream.jump, self._u_std_vec, du)
         xi = None
         if self._use_xi:
             xi = np.empty((n, 6, m))
-            kernel.normal_scaled_into(self.rng, self._xi_std_vec, xi)
+            pcg64_kernel.normal_scaled_pcg64_into(state, stream.jump, self._xi_std_vec, xi)
+        stream.end()
         return du, xi
 
     def _plan_kernel(

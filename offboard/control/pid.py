@@ -12,6 +12,8 @@ rates p, q, r rad/s. Loops, in PX4's order (PositionControl.cpp, AttitudeControl
 4. attitude P on the rotation error between the current and the desired attitude (thrust
    along f, heading yaw_rad), giving body rates, clipped to the vehicle's rate limits.
 Time is the observation's; the integrator and the derivative filter advance by the elapsed time.
+The arithmetic is Python's floats in written orders (no BLAS), sin/cos/tan from
+``offboard.model.scalar_kernel``: the same commands on every CPU.
 """
 
 from __future__ import annotations
@@ -26,8 +28,8 @@ from offboard.config import PidParams
 from offboard.control.policy import Belief, Decision
 from offboard.control.reference import Reference
 from offboard.model import dynamics
+from offboard.model import scalar_kernel as sk
 from offboard.model.params import VehicleParams
-from offboard.model.rotations import rotation_matrix
 
 if TYPE_CHECKING:
     from offboard.estimation.disturbance import DisturbanceObserver
@@ -43,9 +45,8 @@ class CascadedPid:
     """The baseline's loops with their state (integrator, derivative filter, last time); a
     ``Policy`` on the belief's mean state."""
 
-    backend = "numpy"  # no rollouts: its filter runs the numpy step and numba is never loaded
-
-    def __init__(self, vehicle: VehicleParams, params: PidParams) -> None:
+    def __init__(self, vehicle: VehicleParams, params: PidParams, backend: str = "numpy") -> None:
+        self.backend = backend  # no rollouts: the backend of the filter it acts on
         self.vehicle = vehicle
         self.params = params
         self._lo, self._hi = vehicle.input_limits
@@ -55,6 +56,8 @@ class CascadedPid:
         self._kd = _ned_gains(params.vel_d)
         self._katt = np.asarray(params.att_gain, dtype=float)
         self._drag_over_m = np.asarray(vehicle.drag_n_s_m, dtype=float) / vehicle.mass_kg
+        self._tan_tilt = sk.tan(params.tilt_max_rad)
+        self._heading = (sk.cos(params.yaw_rad), sk.sin(params.yaw_rad), 0.0)
         self.integral_m_s2 = np.zeros(3)
         self._accel_lp_m_s2 = np.zeros(3)
         self._vel_prev: np.ndarray | None = None
@@ -97,9 +100,10 @@ class CascadedPid:
                     g = 0.0
                 grown.append(scalar.clip(i + g, -lim, lim))
             self.integral_m_s2 = np.array(grown)
-        R = rotation_matrix(state[None, dynamics.ATT])[0]
-        up_body = -R[:, 2]
-        thrust = scalar.clip(float(thrust_vec @ up_body), pr.thrust_min, pr.thrust_max)
+        R = _rotation_columns(state[dynamics.ATT].tolist())
+        f = thrust_vec.tolist()
+        up_along = -_dot3(f, R[2])  # f projected on the body up axis, -(R's third column)
+        thrust = scalar.clip(up_along, pr.thrust_min, pr.thrust_max)
         rates = self._attitude_rates(R, thrust_vec)
         u = np.array([thrust, *rates])
         return np.minimum(np.maximum(u, self._lo), self._hi)
@@ -107,7 +111,7 @@ class CascadedPid:
     def _velocity_setpoint(self, pos_err: np.ndarray) -> np.ndarray:
         pr = self.params
         v = self._kp * pos_err
-        horiz = math.hypot(v[0], v[1])
+        horiz = sk.hypot(float(v[0]), float(v[1]))
         if horiz > pr.vel_max_m_s:
             v[:2] *= pr.vel_max_m_s / horiz
         v[2] = min(max(v[2], -pr.vel_up_max_m_s), pr.vel_down_max_m_s)
@@ -125,8 +129,8 @@ class CascadedPid:
             up, limited = pr.thrust_min, True
         if up > pr.thrust_max:
             up, limited = pr.thrust_max, True
-        horiz = math.hypot(f[0], f[1])
-        horiz_max = min(up * math.tan(pr.tilt_max_rad), math.sqrt(pr.thrust_max**2 - up * up))
+        horiz = sk.hypot(float(f[0]), float(f[1]))
+        horiz_max = min(up * self._tan_tilt, math.sqrt(pr.thrust_max**2 - up * up))
         if horiz > horiz_max:
             scale = horiz_max / horiz
             f[0] *= scale
@@ -135,16 +139,36 @@ class CascadedPid:
         f[2] = -up
         return f, limited
 
-    def _attitude_rates(self, R: np.ndarray, thrust_vec: np.ndarray) -> np.ndarray:
+    def _attitude_rates(self, R: list[list[float]], thrust_vec: np.ndarray) -> np.ndarray:
         """Body rates (3,) rad/s from the rotation error to the attitude with body up along
-        thrust_vec and heading yaw_rad (the geometric error of Lee et al., PX4's P law)."""
-        z_des = -thrust_vec / math.sqrt(thrust_vec.dot(thrust_vec))  # body down axis, NED
-        psi = self.params.yaw_rad
-        x_c = (math.cos(psi), math.sin(psi), 0.0)
-        y_des = np.array(scalar.cross(z_des.tolist(), x_c))
-        y_des /= math.sqrt(y_des.dot(y_des))
-        x_des = np.array(scalar.cross(y_des.tolist(), z_des.tolist()))
-        R_des = np.array([x_des, y_des, z_des]).T.copy()  # np.column_stack's C-ordered (3, 3)
-        e = 0.5 * (R_des.T @ R - R.T @ R_des)
-        e_vee = np.array([e[2, 1], e[0, 2], e[1, 0]])
-        return -self._katt * e_vee
+        thrust_vec and heading yaw_rad (the geometric error of Lee et al., PX4's P law); R: the
+        current rotation's columns (``_rotation_columns``)."""
+        f = thrust_vec.tolist()
+        norm = math.sqrt(_dot3(f, f))
+        z_des = [-f[0] / norm, -f[1] / norm, -f[2] / norm]  # body down axis, NED
+        y_des = scalar.cross(z_des, self._heading)
+        norm = math.sqrt(_dot3(y_des, y_des))
+        y_des = [y_des[0] / norm, y_des[1] / norm, y_des[2] / norm]
+        x_des = scalar.cross(y_des, z_des)
+        # e = (R_des^T R - R^T R_des) / 2, its vee; R_des's columns are x_des, y_des, z_des.
+        e21 = 0.5 * (_dot3(z_des, R[1]) - _dot3(R[2], y_des))
+        e02 = 0.5 * (_dot3(x_des, R[2]) - _dot3(R[0], z_des))
+        e10 = 0.5 * (_dot3(y_des, R[0]) - _dot3(R[1], x_des))
+        return -self._katt * np.array([e21, e02, e10])
+
+
+def _dot3(a: list[float], b: list[float] | tuple[float, ...]) -> float:
+    """a . b of two 3-vectors, (a0 b0 + a1 b1) + a2 b2."""
+    return (a[0] * b[0] + a[1] * b[1]) + a[2] * b[2]
+
+
+def _rotation_columns(euler_rad: list[float]) -> list[list[float]]:
+    """The columns of R (eq. 1, body FRD -> local NED) of (roll, pitch, yaw) rad, each a list
+    of its three NED components (rotations.rotation_matrix's products)."""
+    sr, sp, sy = (sk.sin(a) for a in euler_rad)
+    cr, cp, cy = (sk.cos(a) for a in euler_rad)
+    return [
+        [cy * cp, sy * cp, -sp],
+        [cy * sp * sr - sy * cr, sy * sp * sr + cy * cr, cp * sr],
+        [cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr],
+    ]

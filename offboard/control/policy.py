@@ -102,7 +102,7 @@ def _improved(cfg: Config, rng: np.random.Generator) -> Policy:
 def _pid(cfg: Config, rng: np.random.Generator) -> Policy:
     from offboard.control.pid import CascadedPid
 
-    return CascadedPid(cfg.vehicle, cfg.pid)
+    return CascadedPid(cfg.vehicle, cfg.pid, effective_backend(cfg.backend))
 
 
 POLICIES: Mapping[str, PolicyFactory] = {"paper": _paper, "improved": _improved, "pid": _pid}

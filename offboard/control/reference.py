@@ -9,6 +9,7 @@ distance behind the start. In the paper's plane (east = 0) d is exactly eq. 28's
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -54,7 +55,7 @@ class Reference:
         start = np.asarray(start_ned_m, dtype=float)
         target = np.asarray(target_ned_m, dtype=float)
         horiz = target[:2] - start[:2]
-        dist = float(np.hypot(horiz[0], horiz[1]))
+        dist = math.sqrt(float(horiz[0] * horiz[0] + horiz[1] * horiz[1]))
         direction = horiz / dist if dist > max(min_horizontal_m, 1e-6) else np.zeros(2)
         ts = min(ts_m, ts_max_fraction * dist) if np.isfinite(ts_max_fraction) else ts_m
         return cls(start, target, max(ts, 1e-6), direction)

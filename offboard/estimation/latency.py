@@ -23,6 +23,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from offboard.config import LatencyParams
+from offboard.model import scalar_kernel as sk
 
 MAX_SAMPLE_GAP_S = 0.2
 """A longer gap between two samples is not used to measure (the rate loop has settled)."""
@@ -254,7 +255,7 @@ class LatencyEstimator:
         thrust = history.at(t_s)[0]
         if not THRUST_LINEAR[0] <= thrust <= THRUST_LINEAR[1]:
             return  # near a thrust limit the rotors saturate and the rates lag for that reason
-        a = math.exp(-dt / self.tau_s)
+        a = sk.exp(-dt / self.tau_s)
         # The commanded roll and pitch rates in effect over (t_prev, t] under each candidate L,
         # averaged over the interval as the rate loop sees them (piecewise constant).
         cmd = self.mean_rate_commands(history, prev[0], t_s)
@@ -266,7 +267,7 @@ class LatencyEstimator:
         ap_r, ap_p = a * prev[1][0], a * prev[1][1]
         b = 1.0 - a
         m_r, m_p = now[0], now[1]
-        forget = math.exp(-dt / self.params.window_s)
+        forget = sk.exp(-dt / self.params.window_s)
         s = self._sum
         for j, (c_r, c_p) in enumerate(cmd):
             e_r = m_r - (ap_r + b * c_r)
@@ -286,9 +287,9 @@ class LatencyEstimator:
     def _follows(self, dt_s: float, measured: np.ndarray, commanded: np.ndarray) -> bool:
         """Whether the vehicle's rates follow the commanded ones (RMS ratio over
         RESPONSE_WINDOW_S; unchanged while the commands excite nothing)."""
-        keep = math.exp(-dt_s / RESPONSE_WINDOW_S)
-        self._ms_measured = keep * self._ms_measured + (1.0 - keep) * float(measured @ measured)
-        self._ms_commanded = keep * self._ms_commanded + (1.0 - keep) * float(commanded @ commanded)
+        keep = sk.exp(-dt_s / RESPONSE_WINDOW_S)
+        self._ms_measured = keep * self._ms_measured + (1.0 - keep) * _sum_sq(measured)
+        self._ms_commanded = keep * self._ms_commanded + (1.0 - keep) * _sum_sq(commanded)
         if self._ms_commanded >= EXCITED_RAD_S**2:
             self._responds = self._ms_measured >= RESPONSE_FRACTION**2 * self._ms_commanded
         return self._responds
@@ -300,3 +301,11 @@ class LatencyEstimator:
         rate loop sees them under each candidate latency (``CommandHistory.mean_rates``: a
         list of (roll, pitch); a subclass may return an (M, 2) array)."""
         return history.mean_rates(t0_s, t1_s, self._candidates)
+
+
+def _sum_sq(v: np.ndarray) -> float:
+    """v . v of a short vector, summed in index order (a BLAS ddot's order is the CPU's)."""
+    total = 0.0
+    for x in v.tolist():
+        total += x * x
+    return total

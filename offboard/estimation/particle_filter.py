@@ -19,13 +19,6 @@ from offboard.model import dynamics
 from offboard.model.params import VehicleParams
 from offboard.model.rotations import wrap_angle
 
-DRAWN_BY_NUMPY_MAX = 1200
-"""On the numba backend a step's normal draws (the predict's process noise, the resampling's
-draws and normals) are numpy's (``rng``'s own methods) up to this many numbers, numba's beyond:
-a compiled call taking the Generator costs about 9 us more (numba types and unboxes it), and
-numba draws about 7 ns faster per number than numpy's 10 ns, so they break even near 1300.
-Either gives the same numbers in the same order."""
-
 
 class ParticleFilter:
     """Bootstrap particle filter over the paper's model.
@@ -54,10 +47,14 @@ class ParticleFilter:
         self._ones = np.ones(dynamics.NX)
         self._resample = resampler(params.resampling)
         self._dt_consts: np.ndarray | None = None  # (1, N_CONSTS): one model step of dt_s
+        self._stream = None  # the numba backend's normal draws (pcg64_kernel) on rng
         if backend == "numba":
             # Compiled (or loaded from numba's cache) now, when the controller is built, never
             # at the first update in flight.
             from offboard.estimation import update_kernel  # noqa: F401
+            from offboard.model.pcg64_kernel import Pcg64Stream
+
+            self._stream = Pcg64Stream.for_generator(rng)
 
             consts = self._stepper(self.dt_s).kernel_consts
             assert consts is not None
@@ -91,13 +88,13 @@ class ParticleFilter:
         p = self.params
         m = self.m
         x = np.zeros((m, dynamics.NX))
-        x[:, dynamics.POS] = obs.pos_ned_m + self.rng.normal(0.0, p.init_pos_std_m, (m, 3))
+        x[:, dynamics.POS] = obs.pos_ned_m + self._normal(p.init_pos_std_m, (m, 3))
         v0 = np.zeros(3) if vel_ned_m_s is None else vel_ned_m_s
-        x[:, dynamics.VEL] = v0 + self.rng.normal(0.0, p.init_vel_std_m_s, (m, 3))
+        x[:, dynamics.VEL] = v0 + self._normal(p.init_vel_std_m_s, (m, 3))
         att = np.zeros(3) if obs.euler_rad is None else obs.euler_rad
-        x[:, dynamics.ATT] = att + self.rng.normal(0.0, p.init_att_std_rad, (m, 3))
+        x[:, dynamics.ATT] = att + self._normal(p.init_att_std_rad, (m, 3))
         rates = np.zeros(3) if obs.rates_frd_rad_s is None else obs.rates_frd_rad_s
-        x[:, dynamics.RATE] = rates + self.rng.normal(0.0, p.init_rate_std_rad_s, (m, 3))
+        x[:, dynamics.RATE] = rates + self._normal(p.init_rate_std_rad_s, (m, 3))
         self.particles = x
         self.logw = np.full(m, -math.log(m))
         self.ess = float(m)
@@ -143,16 +140,18 @@ class ParticleFilter:
 
     def _standard_normal(self, shape: tuple[int, ...], std: np.ndarray | None = None) -> np.ndarray:
         """rng.standard_normal(shape) (* std) for shape (M, K), std (K,); on the numba backend
-        drawn by numba's Generator on self.rng (the same numbers, in the same order)."""
-        if self.backend != "numba":
-            z = self.rng.standard_normal(shape)
-            return z if std is None else z * std
-        from offboard.model import kernel
+        the inline draws on self.rng (``pcg64_kernel``: numpy's numbers but in the
+        ziggurat's rare paths, the same on every CPU)."""
+        if self._stream is not None:
+            return self._stream.normals(shape, std)
+        z = self.rng.standard_normal(shape)
+        return z if std is None else z * std
 
-        out = np.empty(shape)
-        scale = self._ones[: shape[1]] if std is None else std
-        kernel.normal_scaled_into(self.rng, scale, out.reshape(shape[0], shape[1], 1))
-        return out
+    def _normal(self, std: float, shape: tuple[int, ...]) -> np.ndarray:
+        """rng.normal(0.0, std, shape), on the numba backend from the inline draws."""
+        if self._stream is not None:
+            return 0.0 + std * self._stream.normals(shape)
+        return self.rng.normal(0.0, std, shape)
 
     def log_likelihood(self, obs: Observation) -> np.ndarray:
         """log h(y | x^(m)) (M,) up to a constant: Gaussian in position, attitude, rates, and
@@ -287,16 +286,12 @@ class ParticleFilter:
         w = np.empty(m)
         w_prior = np.empty(m)
         w_post = np.empty(m)
-        draws = consts.shape[0] * m * 6 if noisy else 0
-        args = (xt, consts, inputs, self._process_std, accel,
-                np.ascontiguousarray(self.logw, dtype=float), y, self._inv_var[vel is not None],
-                flags, float(self.params.reinit_sigma**2), out, new_logw, w, w_prior,
-                w_post)  # fmt: skip
-        if draws <= DRAWN_BY_NUMPY_MAX:  # the same numbers, whichever draws them
-            z = self.rng.standard_normal((consts.shape[0] if noisy else 0, m, 6))
-            n_eff = update_kernel.predict_weigh_drawn_into(z, *args)
-        else:
-            n_eff = update_kernel.predict_weigh_into(self.rng, *args)
+        z = self._standard_normal((consts.shape[0] if noisy else 0, m, 6))
+        n_eff = update_kernel.predict_weigh_drawn_into(
+            z, xt, consts, inputs, self._process_std, accel,
+            np.ascontiguousarray(self.logw, dtype=float), y, self._inv_var[vel is not None],
+            flags, float(self.params.reinit_sigma**2), out, new_logw, w, w_prior, w_post,
+        )  # fmt: skip
         if moved:
             self.particles = out.T
         if n_eff < 0.0:  # lost: ``update``'s re-initialization
@@ -305,13 +300,13 @@ class ParticleFilter:
             self.initialize(obs, v if np.all(np.isfinite(v)) else None)
             return None, self.estimate()
         x = self.particles
-        v_prior = (w_prior @ x)[dynamics.VEL] if want_prior else None
+        v_prior = self._mean(w_prior, x)[dynamics.VEL] if want_prior else None
         self.logw, self.ess = new_logw, float(n_eff)
         self.t_s = obs.t_s
         if self.ess < self.params.resample_threshold * m:
             self._resample_regularized(w)
             return v_prior, self.estimate()
-        return v_prior, _mean_state(w_post, x)
+        return v_prior, self._mean(w_post, x)
 
     def _model_steps(
         self, segments: Sequence[tuple[np.ndarray, float]]
@@ -395,33 +390,27 @@ class ParticleFilter:
         return None if n_eff < 0.0 else (logw, w, float(n_eff))
 
     def _ancestors(self, w: np.ndarray) -> np.ndarray:
-        """Resampling indices (M,) of normalized weights w by the configured scheme."""
-        if self.backend != "numba":
-            return self._resample(w, self.rng)
-        from offboard.estimation import update_kernel
-
-        idx = np.empty(w.shape[0], dtype=np.int64)
-        scheme = update_kernel.SCHEME_CODES[self.params.resampling]
-        update_kernel.resample_into(self.rng, scheme, np.ascontiguousarray(w), idx)
-        return idx
+        """Resampling indices (M,) of normalized weights w by the configured scheme (numpy)."""
+        return self._resample(w, self.rng)
 
     def _resample_regularized(self, w: np.ndarray) -> None:
         """Resample, then move copies apart with the Liu-West kernel: shrink towards the weighted
-        mean by a and add N(0, (1 - a^2) V), which keeps the weighted mean and covariance V while
-        giving duplicated particles distinct states (against sample impoverishment)."""
-        x = self.particles
-        mean = w @ x
-        d = x - mean
-        cov = (d * w[:, None]).T @ d
+        mean by a and add N(0, (1 - a^2) V) through V's symmetric square root, which keeps the
+        weighted mean and covariance V while giving duplicated particles distinct states
+        (against sample impoverishment)."""
         h2 = self.params.regularization**2
         if self.backend == "numba":
-            x = self._resampled_kernel(w, x, mean, cov, h2)
+            x = self._resampled_kernel(w, h2)
         else:
+            x = self.particles
+            mean = w @ x
+            d = x - mean
+            cov = (d * w[:, None]).T @ d
             idx = self._ancestors(w)
             x = x[idx]
             if h2 > 0.0:
                 vals, vecs = np.linalg.eigh(cov)
-                root = vecs * np.sqrt(np.maximum(vals, 0.0))
+                root = (vecs * np.sqrt(np.maximum(vals, 0.0))) @ vecs.T
                 a = math.sqrt(1.0 - h2)
                 x = a * x + (1.0 - a) * mean
                 x += math.sqrt(h2) * (self._standard_normal(x.shape) @ root.T)
@@ -429,52 +418,65 @@ class ParticleFilter:
         self.logw = np.full(self.m, -math.log(self.m))
         self.resample_count += 1
 
-    def _resampled_kernel(
-        self, w: np.ndarray, x: np.ndarray, mean: np.ndarray, cov: np.ndarray, h2: float
-    ) -> np.ndarray:
-        """The numpy branch of ``_resample_regularized`` with its draws, gather and shrink in
-        one compiled call (``update_kernel.resample_shrink_into``); the products stay numpy's."""
+    def _resampled_kernel(self, w: np.ndarray, h2: float) -> np.ndarray:
+        """``_resample_regularized``'s particles on the numba backend: the moments and the
+        covariance's square root (``update_kernel.liu_west_into``), the uniforms of the scheme,
+        the gather and shrink, then the normals and the jitter, all compiled."""
         from offboard.estimation import update_kernel
 
-        root = None
-        if h2 > 0.0:
-            try:
-                vals, vecs = np.linalg.eigh(cov)
-            except np.linalg.LinAlgError:
-                self._ancestors(w)  # the uniforms the numpy branch draws before eigh raises
-                raise
-            root = vecs * np.sqrt(np.maximum(vals, 0.0))
         m = self.m
-        scheme = self.params.resampling
-        code = update_kernel.SCHEME_CODES[scheme]
-        a = math.sqrt(1.0 - h2)
-        out = np.empty((m, dynamics.NX))
-        xt = np.ascontiguousarray(x.T)
-        mean = np.ascontiguousarray(mean, dtype=float)
+        xt = np.ascontiguousarray(self.particles.T)
         w = np.ascontiguousarray(w, dtype=float)
-        if m * dynamics.NX <= DRAWN_BY_NUMPY_MAX:  # the same numbers, whichever draws them
-            rng = self.rng
-            draws = scheme_draws(scheme, rng, m)
-            update_kernel.resample_shrink_drawn_into(
-                code, draws, w, xt, mean, a, root is not None, out
-            )
-            z = rng.standard_normal((m, dynamics.NX)) if root is not None else out
-        else:
-            z = np.empty((m, dynamics.NX)) if root is not None else out
-            update_kernel.resample_shrink_into(
-                self.rng, code, w, xt, mean, a, root is not None, out, z
-            )
-        if root is not None:
-            out += math.sqrt(h2) * (z @ root.T)
+        mean = np.zeros(dynamics.NX)
+        root = np.zeros((dynamics.NX, dynamics.NX))
+        regularized = h2 > 0.0 and update_kernel.liu_west_into(w, xt, mean, root)
+        scheme = self.params.resampling
+        draws = scheme_draws(scheme, self.rng, m)
+        out = np.empty((m, dynamics.NX))
+        a = math.sqrt(1.0 - h2)
+        code = update_kernel.SCHEME_CODES[scheme]
+        update_kernel.resample_shrink_drawn_into(code, draws, w, xt, mean, a, regularized, out)
+        if h2 > 0.0:  # the normals are drawn whether or not the covariance was finite
+            z = self._standard_normal((m, dynamics.NX))
+            if regularized:
+                update_kernel.jitter_into(out, z, root, math.sqrt(h2))
         return out
 
     def weights(self) -> np.ndarray:
         """Normalized weights (M,)."""
-        return normalized_weights(self.logw)
+        return weights_of(self.logw, self.backend)
 
     def estimate(self) -> np.ndarray:
         """Weighted mean state (12,); angles averaged on the circle."""
-        return _mean_state(self.weights(), self.particles)
+        return self._mean(self.weights(), self.particles)
+
+    def _mean(self, w: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return mean_state(w, x, self.backend)
+
+
+def weights_of(logw: np.ndarray, backend: str) -> np.ndarray:
+    """Normalized weights (M,) of log-weights (M,) on the backend (compiled on "numba")."""
+    if backend != "numba":
+        return normalized_weights(logw)
+    from offboard.estimation import update_kernel
+
+    w = np.empty(logw.shape[0])
+    update_kernel.normalized_weights_into(np.ascontiguousarray(logw, dtype=float), w)
+    return w
+
+
+def mean_state(w: np.ndarray, x: np.ndarray, backend: str) -> np.ndarray:
+    """The mean state (12,) of particles x (M, 12) under normalized weights w (M,), angles on
+    the circle, on the backend (compiled on "numba": ``update_kernel.mean_state_into``)."""
+    if backend != "numba":
+        return _mean_state(w, x)
+    from offboard.estimation import update_kernel
+
+    out = np.empty(dynamics.NX)
+    update_kernel.mean_state_into(
+        np.ascontiguousarray(w, dtype=float), np.ascontiguousarray(x.T, dtype=float), out
+    )
+    return out
 
 
 def _mean_state(w: np.ndarray, x: np.ndarray) -> np.ndarray:

@@ -54,14 +54,12 @@ def multinomial(w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def scheme_draws(name: str, rng: np.random.Generator, m: int) -> np.ndarray:
-    """The draws the scheme called ``name`` takes from rng for M particles, in its order: one
-    uniform (systematic), M uniforms (stratified) or M + 1 exponentials (multinomial), for a
-    compiled scheme that is handed them (``update_kernel.resample_shrink_drawn_into``)."""
+    """The uniforms the compiled scheme called ``name`` takes from rng for M particles
+    (``update_kernel.resample_shrink_drawn_into``): one (systematic), M (stratified) or M + 1
+    (multinomial, which the kernel turns into exponentials by inversion)."""
     if name == "systematic":
         return np.array([rng.random()])
-    if name == "stratified":
-        return rng.random(m)
-    return rng.exponential(size=m + 1)
+    return rng.random(m if name == "stratified" else m + 1)
 
 
 SCHEMES: dict[str, Resampler] = {

@@ -1,21 +1,23 @@
 # mypy: disable-error-code="call-overload, call-arg, var-annotated, misc, no-untyped-def"
-"""The particle filter's update (eq. 18-20) and the resampling schemes, compiled (numba),
-bit-identical to ``ParticleFilter.update`` and ``offboard.estimation.resampling`` on numpy.
+"""The particle filter's update (eq. 18-20), its estimates, its regularized resampling and the
+resampling schemes, compiled (numba): the numba backend's numbers, the same on every CPU.
 
 Same rules as ``offboard.model.kernel`` (explicit signatures on C-contiguous float64 arrays,
-compiled or loaded from numba's cache at import, fastmath off), and the same numpy-order
-building blocks from it: the three-column products of the likelihood are numpy's (M, 3) @ (3,)
-(OpenBLAS's dgemv_t tail, ``kernel.dot3``), exp and log numpy's SVML, the sum numpy's pairwise
-sum and N_eff's dot OpenBLAS's ddot. Uniform and exponential draws are numba's Generator on
-the filter's own numpy Generator: the same numbers, in the same order, as numpy's.
+compiled or loaded from numba's cache at import, fastmath off, exp/log/sin/cos/atan2 from
+``offboard.model.fma_kernel``, every sum in a written order, no BLAS, no LAPACK: the
+covariance's square root is this module's Jacobi iteration). ``ParticleFilter`` on numpy is the
+readable reference, equal within tests/test_core_kernel.py's tolerance. Uniform draws are the
+filter's own numpy Generator's (exact); the multinomial scheme turns M + 1 of them into
+exponentials by inversion (-log1p(-u)), where numpy's reference draws numpy's ziggurat
+exponentials; normals come from ``offboard.model.pcg64_kernel``, drawn by the caller.
 
 The cache follows every kernel module's source (``kernel_support.keyed_cache_dir``): editing
 ``offboard/model/kernel.py`` rebuilds these functions too.
 
-``predict_weigh_into`` is the whole filter step of ``ParticleFilter.advance`` in one call (the
-predict's model steps and process noise, the weighing, the normalized weights the estimates
-use); ``resample_shrink_into`` the resampling's draws, gather and shrink. Their
-``*_drawn_into`` twins take the draws made by the caller with numpy instead of the Generator.
+``predict_weigh_drawn_into`` is the whole filter step of ``ParticleFilter.advance`` in one call
+(the predict's model steps and process noise, the weighing, the normalized weights the
+estimates use); ``resample_shrink_drawn_into`` the resampling's gather and shrink,
+``liu_west_into`` and ``jitter_into`` its regularization.
 
 Observation vector ``obs`` (12,): position NED m, Euler angles rad, body rates rad/s, reported
 velocity NED m/s; ``inv_var`` (12,): 1 / the matching variances; ``has`` (3,) int64: whether the
@@ -29,8 +31,19 @@ import math
 import numpy as np
 from numba import njit, types
 
+from offboard.model import fma_kernel as _fk
 from offboard.model import kernel
-from offboard.model.kernel import _OPTS, GEMV_CHAIN, GEMV_N, GEMV_T, GENERATOR, _np_max, dot3
+from offboard.model.fma_kernel import fma as _fma
+from offboard.model.kernel import (
+    _OPTS,
+    GEMV_CHAIN,
+    GEMV_N,
+    GEMV_T,
+    GENERATOR,
+    _np_max,
+    _wsum,
+    dot3,
+)
 
 SYSTEMATIC, STRATIFIED, MULTINOMIAL = 0, 1, 2
 SCHEME_CODES = {"systematic": SYSTEMATIC, "stratified": STRATIFIED, "multinomial": MULTINOMIAL}
@@ -174,12 +187,12 @@ def _searchsorted_right(cdf: np.ndarray, u: np.ndarray, out: np.ndarray) -> None
 
 @njit(inline="always", **{k: v for k, v in _OPTS.items() if k != "cache"})
 def _scheme_draws(gen, scheme: int, m: int) -> np.ndarray:
-    """The numbers resampling.SCHEMES[scheme] draws for M particles, in its order: one uniform
-    (systematic), M uniforms (stratified), M + 1 standard exponentials (multinomial)."""
+    """The uniforms the scheme takes for M particles: one (systematic), M (stratified),
+    M + 1 (multinomial, turned into exponentials by ``_ancestors_from``)."""
     n = 1 if scheme == SYSTEMATIC else m if scheme == STRATIFIED else m + 1
     d = np.empty(n)
     for i in range(n):
-        d[i] = gen.random() if scheme != MULTINOMIAL else gen.standard_exponential()
+        d[i] = gen.random()
     return d
 
 
@@ -196,11 +209,14 @@ def _ancestors_from(scheme: int, w: np.ndarray, draws: np.ndarray, out: np.ndarr
     elif scheme == STRATIFIED:
         for i in range(m):
             u[i] = (draws[i] + float(i)) / m
-    else:
-        total = kernel.np_sum(draws)
+    else:  # exponential spacings, each -log(1 - uniform) (inversion: no libm, no ziggurat)
+        e = np.empty(draws.shape[0])
+        for i in range(draws.shape[0]):
+            e[i] = -_fk.log1p(-draws[i])
+        total = kernel.np_sum(e)
         acc = 0.0
         for i in range(m):
-            acc = draws[i] if i == 0 else acc + draws[i]
+            acc = e[i] if i == 0 else acc + e[i]
             u[i] = acc / total
     cdf = np.empty(m)
     acc = 0.0
@@ -454,3 +470,136 @@ def resample_shrink_drawn_into(
     idx = np.empty(w.shape[0], dtype=np.int64)
     _ancestors_from(scheme, w, draws, idx)
     _gather_shrink(idx, xt, mean, a, regularized, out)
+
+
+_INL = {k: v for k, v in _OPTS.items() if k != "cache"}
+
+
+@njit("void(float64[::1], float64[:, ::1], float64[::1])", **_OPTS)
+def mean_state_into(w: np.ndarray, xt: np.ndarray, out: np.ndarray) -> None:
+    """out (12,) = the mean state of particles xt (12, M) under normalized weights w (M,), the
+    angles (rows 6-8) on the circle: atan2(sum w sin, sum w cos) (``particle_filter.
+    _mean_state`` on numpy)."""
+    m = xt.shape[1]
+    s = np.empty(m)
+    c = np.empty(m)
+    for r in range(12):
+        if 6 <= r < 9:
+            for j in range(m):
+                s[j], c[j] = _fk.sincos(xt[r, j])
+            out[r] = _fk.atan2(_wsum(w, s), _wsum(w, c))
+        else:
+            out[r] = _wsum(w, xt[r])
+
+
+@njit("void(float64[::1], float64[::1])", **_OPTS)
+def normalized_weights_into(logw: np.ndarray, w: np.ndarray) -> None:
+    """w (M,) = resampling.normalized_weights(logw): exp(logw - max) / its sum."""
+    _normalized_into(logw, w)
+
+
+_JACOBI_SWEEPS = 60
+
+
+@njit(inline="always", **_INL)
+def _jacobi_eigen(a: np.ndarray, v: np.ndarray) -> None:
+    """Cyclic Jacobi on the symmetric a (n, n), in place: a ends diagonal (the eigenvalues),
+    v (n, n) holds the eigenvectors as columns. Rotations in the order p < q, row by row,
+    until the off-diagonal mass is below 1e-30 of the diagonal's (or _JACOBI_SWEEPS)."""
+    n = a.shape[0]
+    for i in range(n):
+        for k in range(n):
+            v[i, k] = 1.0 if i == k else 0.0
+    for _ in range(_JACOBI_SWEEPS):
+        off = 0.0
+        diag = 0.0
+        for p in range(n):
+            diag += a[p, p] * a[p, p]
+            for q in range(p + 1, n):
+                off += a[p, q] * a[p, q]
+        if not off > 1e-30 * diag:  # also when off is NaN
+            return
+        for p in range(n - 1):
+            for q in range(p + 1, n):
+                apq = a[p, q]
+                if apq == 0.0:
+                    continue
+                theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+                if abs(theta) > 1e150:
+                    t = 0.5 / theta
+                else:
+                    t = 1.0 / (abs(theta) + math.sqrt(theta * theta + 1.0))
+                    if theta < 0.0:
+                        t = -t
+                c = 1.0 / math.sqrt(t * t + 1.0)
+                s = t * c
+                for k in range(n):
+                    akp = a[k, p]
+                    akq = a[k, q]
+                    a[k, p] = c * akp - s * akq
+                    a[k, q] = s * akp + c * akq
+                for k in range(n):
+                    apk = a[p, k]
+                    aqk = a[q, k]
+                    a[p, k] = c * apk - s * aqk
+                    a[q, k] = s * apk + c * aqk
+                for k in range(n):
+                    vkp = v[k, p]
+                    vkq = v[k, q]
+                    v[k, p] = c * vkp - s * vkq
+                    v[k, q] = s * vkp + c * vkq
+
+
+@njit("boolean(float64[::1], float64[:, ::1], float64[::1], float64[:, ::1])", **_OPTS)
+def liu_west_into(w: np.ndarray, xt: np.ndarray, mean: np.ndarray, root: np.ndarray) -> bool:
+    """The moments of ``ParticleFilter._resample_regularized`` for particles xt (12, M) under
+    normalized weights w (M,): mean (12,) = w @ x (angles too, linearly, as numpy), and root
+    (12, 12) the symmetric square root V sqrt(max(L, 0)) V^T of the weighted covariance
+    (d * w).T @ d, d = x - mean (Jacobi's eigenvectors V, eigenvalues L). False, root zeroed,
+    when the covariance is not finite."""
+    m = xt.shape[1]
+    for r in range(12):
+        mean[r] = _wsum(w, xt[r])
+    d = np.empty((12, m))
+    e = np.empty((12, m))
+    for r in range(12):
+        mr = mean[r]
+        for j in range(m):
+            d[r, j] = xt[r, j] - mr
+            e[r, j] = d[r, j] * w[j]
+    cov = np.empty((12, 12))
+    finite = True
+    for a in range(12):
+        for b in range(a, 12):
+            acc = _wsum(e[a], d[b])
+            cov[a, b] = acc
+            cov[b, a] = acc
+            finite = finite and math.isfinite(acc)
+    if not finite:
+        root[:, :] = 0.0
+        return False
+    vecs = np.empty((12, 12))
+    _jacobi_eigen(cov, vecs)
+    sq = np.empty(12)
+    for k in range(12):
+        sq[k] = math.sqrt(_np_max(cov[k, k], 0.0))
+    for a in range(12):
+        for b in range(12):
+            acc = 0.0
+            for k in range(12):
+                acc = _fma(vecs[a, k] * sq[k], vecs[b, k], acc)
+            root[a, b] = acc
+    return True
+
+
+@njit("void(float64[:, ::1], float64[:, ::1], float64[:, ::1], float64)", **_OPTS)
+def jitter_into(out: np.ndarray, z: np.ndarray, root: np.ndarray, scale: float) -> None:
+    """out (M, 12) += scale * (z @ root.T) for z (M, 12), root (12, 12): each product a
+    written fma chain over k ascending."""
+    m = out.shape[0]
+    for i in range(m):
+        for c in range(12):
+            acc = 0.0
+            for k in range(12):
+                acc = _fma(z[i, k], root[c, k], acc)
+            out[i, c] = out[i, c] + scale * acc

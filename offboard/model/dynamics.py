@@ -123,11 +123,6 @@ class Stepper:
         self._sc = _step_consts(self._c, self.dt_s)
         self.kernel_consts: np.ndarray | None = None
         if backend == "numba":
-            from offboard.model import kernel_support
-
-            why = kernel_support.unsupported_reason()
-            if why is not None:
-                raise ValueError(f"the numba backend is not bit-exact here ({why}): use numpy")
             from offboard.model import kernel
 
             self.kernel_consts = kernel.pack_consts(self._c, self._sc, self.dt_s, trig)

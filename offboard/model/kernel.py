@@ -1,6 +1,7 @@
 # mypy: disable-error-code="call-overload, call-arg, var-annotated, misc, no-untyped-def"
 """The compiled particle step (numba): the model step of ``offboard.model.dynamics``, the
-distance of eq. 28 and the improved planner's rollout, bit-identical to the numpy reference.
+distance of eq. 28 and the improved planner's rollout. This kernel defines the numbers of a
+flight on the numba backend, the same bits on every CPU numba compiles for.
 
 Import cost and compile time are paid once, when a PF-MPC policy is built (before any arming):
 every function has an explicit signature on C-contiguous float64 arrays, so it is compiled
@@ -8,82 +9,49 @@ every function has an explicit signature on C-contiguous float64 arrays, so it i
 compiled again mid-flight; an array of another layout is a TypeError, never a compile. The
 callers make every array C-contiguous (``np.ascontiguousarray``) first.
 
-Bit-identity with numpy is by construction, and checked by ``tests/test_core_kernel.py``:
-- exp is numpy's own: numpy's float64 exp on AVX-512 is Intel SVML's ``__svml_exp8_ha``, which
-  numpy's extension module exports; the kernel calls that symbol on the same 8-lane blocks.
-- sqrt is IEEE's in both. sin and cos are either libm's in both (numpy reverts float64 sin/cos
-  to libm) or, for the planner's rollouts (``Stepper(trig="poly")``), the polynomial of
-  ``offboard.model.rotations.sincos`` written as the same IEEE operations in both.
-- the small matrix products numpy hands to OpenBLAS are written out in the order and with the
-  fused multiply-adds that OpenBLAS's kernel uses (found by exhaustive search on this machine's
-  OpenBLAS 0.3.31): a (K, K) @ (K, M) product with M >= 2 is a fused chain over k ascending,
-  with M = 1 numpy calls gemv instead, whose order depends on K (``_dot4_m1``, ``_dot2_m1``).
-  Another BLAS or CPU may order them differently: ``offboard.flight.provenance`` records the
-  BLAS core and SIMD features in run.json, and ``self_check`` compares kernel and reference.
+Why the bits do not depend on the CPU (tests/test_kernel_targets.py compiles it for other
+targets and compares hashes with the committed ones):
+- exp, log, sin, cos and atan2 are ``offboard.model.fma_kernel``'s, written from IEEE
+  operations and fused multiply-adds: no libm, no SVML, no fastmath (no contraction either:
+  every fma is written).
+- every sum and small product has one written order here (``np_dot``, ``dot3``, ``_dot4``,
+  ``np_sum``): no BLAS.
 - np.maximum / np.minimum keep NaN and return the second operand on ties, as here.
-Randomness: the normal draws are made here by numba's Generator on the caller's own numpy
-Generator (the same bit generator state, advanced in place), in the same order as the numpy
-backend's ``rng.standard_normal`` calls: numba's port of numpy's ziggurat gives the same numbers
-bit for bit, about three times faster (``tests/test_core_kernel.py`` checks both the values and
-the state afterwards). Uniform draws (resampling) stay numpy's.
+- vectorized loops compute, lane by lane, the scalar loop's operations: the vector width
+  changes no bit.
+The numpy code of ``offboard.model.dynamics`` is the readable reference: the same equations,
+with numpy's exp/sin/cos and BLAS, equal to this kernel within the tolerance that
+tests/test_core_kernel.py states, not bit for bit.
+
+Randomness: normal draws come from ``offboard.model.pcg64_kernel`` (numpy's PCG64 and its
+ziggurat, inline, with this package's exp and log1p in the ziggurat's rare paths), on the
+caller's own numpy Generator state; uniform draws (resampling) are numpy's, which are exact.
 
 Constants are packed in one float64 vector (``pack_consts``); component-major arrays: states
 (12, M), inputs (4, M), noise (6, M) or one column (6, 1) broadcast to all particles.
 
 Speed: the step and the eq. 28 distance run on tiles of ``_TW`` particles copied into one
 local array (``_tile_kernels``), where LLVM can prove the loads and stores disjoint and
-vectorizes the arithmetic with 8 lanes (zmm, ``_prefer_512``); each lane does the scalar
-operations in the scalar order, so vectorizing changes no bit.
+vectorizes the arithmetic; each lane does the scalar operations in the scalar order.
 """
 
 from __future__ import annotations
 
-import ctypes
 import math
 
-import llvmlite.binding as _llb
 import numba
 import numpy as np
-import numpy._core._multiarray_umath as _npy_umath
-from llvmlite import ir as _ir
 from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
 
+from offboard.model import fma_kernel as _fk
 from offboard.model.fma_kernel import fma as _fma
 from offboard.model.kernel_support import keyed_cache_dir
-from offboard.model.rotations import (
-    PITCH_LIMIT_RAD,
-    SINCOS_C,
-    SINCOS_PIO2_1,
-    SINCOS_PIO2_2,
-    SINCOS_PIO2_2T,
-    SINCOS_S,
-    SINCOS_SHIFT,
-    SINCOS_TWO_OVER_PI,
-)
+from offboard.model.rotations import PITCH_LIMIT_RAD
 
 # Before the first @njit: every kernel module's cache is keyed on all their sources.
 numba.config.CACHE_DIR = keyed_cache_dir(numba.config.CACHE_DIR)  # type: ignore[attr-defined]
-
-_SVML_SYMBOLS = ("__svml_exp8_ha", "__svml_log8_ha")
-
-
-def _register_svml() -> None:
-    """Make numpy's SVML exp/log callable from the compiled code by their addresses only.
-
-    Not ``load_library_permanently``: that re-opens numpy's extension RTLD_GLOBAL, and its
-    ILP64 OpenBLAS then answers scipy's 32-bit LAPACK workspace queries (scipy.optimize's
-    least_squares failed with "Too large work array required") in any process that imported
-    this module before scipy.linalg.
-    """
-    lib = ctypes.CDLL(_npy_umath.__file__)  # the already loaded extension, RTLD_LOCAL
-    for symbol in _SVML_SYMBOLS:
-        if hasattr(lib, symbol):  # else kernel_support.unsupported_reason says why
-            _llb.add_symbol(symbol, ctypes.cast(getattr(lib, symbol), ctypes.c_void_p).value)
-
-
-_register_svml()
 
 GENERATOR = numba.typeof(np.random.default_rng(0))
 """numba's type of a numpy Generator (any bit generator), for the explicit signatures."""
@@ -102,36 +70,12 @@ _AINV, _A = 30, 46
 _TRIG = 62  # TRIG_LIBM or TRIG_POLY: which sin/cos the step uses
 N_CONSTS = 63
 
-TRIG_LIBM = 0.0  # libm's sin and cos (numpy's np.sin, np.cos), one particle at a time
-TRIG_POLY = 1.0  # rotations.sincos: plain arithmetic, in a vectorized pass
+TRIG_LIBM = 0.0  # the numpy reference's np.sin, np.cos (the kernel: fma_kernel.sincos)
+TRIG_POLY = 1.0  # the numpy reference's rotations.sincos (the kernel: fma_kernel.sincos)
 
 # Layout of the reference vector (eq. 27 frozen at one measurement).
 _RY, _RR, _RNEG_INV_TS, _RHAS_DIR, _RFRAME, _RYDIFF = 0, 3, 6, 7, 8, 12
 N_REF = 13
-
-
-def _svml8(symbol: str):
-    """An intrinsic applying numpy's SVML ``symbol`` (8 float64 lanes) in place to buf[0:8]."""
-
-    @intrinsic
-    def svml8(typingctx, buf):
-        sig = types.void(buf)
-
-        def codegen(context, builder, signature, args):
-            ary = context.make_array(signature.args[0])(context, builder, args[0])
-            vt = _ir.VectorType(_ir.DoubleType(), 8)
-            fn = cgutils.get_or_insert_function(builder.module, _ir.FunctionType(vt, [vt]), symbol)
-            ptr = builder.bitcast(ary.data, vt.as_pointer())
-            builder.store(builder.call(fn, [builder.load(ptr, align=8)]), ptr, align=8)
-            return context.get_dummy_value()
-
-        return sig, codegen
-
-    return svml8
-
-
-_svml_exp8 = _svml8("__svml_exp8_ha")  # numpy's float64 exp on AVX-512
-_svml_log8 = _svml8("__svml_log8_ha")  # numpy's float64 log on AVX-512
 
 
 _OPTS = {"fastmath": False, "cache": True, "nogil": True, "error_model": "numpy"}
@@ -140,30 +84,16 @@ _INLINE_OPTS = {k: v for k, v in _OPTS.items() if k != "cache"}
 
 @njit("void(float64[::1], float64[::1])", **_OPTS)
 def exp_into(x: np.ndarray, out: np.ndarray) -> None:
-    """out = np.exp(x), bit for bit, for x, out (n,)."""
-    buf = np.zeros(8)
-    n = x.size
-    for s in range(0, n, 8):
-        k = min(8, n - s)
-        for i in range(8):
-            buf[i] = x[s + i] if i < k else 0.0
-        _svml_exp8(buf)
-        for i in range(k):
-            out[s + i] = buf[i]
+    """out = exp(x) (fma_kernel.exp) for x, out (n,) (x and out may be the same array)."""
+    for i in range(x.size):
+        out[i] = _fk.exp(x[i])
 
 
 @njit("void(float64[::1], float64[::1])", **_OPTS)
 def log_into(x: np.ndarray, out: np.ndarray) -> None:
-    """out = np.log(x), bit for bit, for x, out (n,) (x and out may be the same array)."""
-    buf = np.ones(8)
-    n = x.size
-    for s in range(0, n, 8):
-        k = min(8, n - s)
-        for i in range(8):
-            buf[i] = x[s + i] if i < k else 1.0
-        _svml_log8(buf)
-        for i in range(k):
-            out[s + i] = buf[i]
+    """out = log(x) (fma_kernel.log) for x, out (n,) (x and out may be the same array)."""
+    for i in range(x.size):
+        out[i] = _fk.log(x[i])
 
 
 @njit(inline="always", **_INLINE_OPTS)
@@ -267,6 +197,44 @@ def np_dot(x: np.ndarray, y: np.ndarray) -> float:
     return 0.0 + dot
 
 
+@njit(inline="always", **_INLINE_OPTS)
+def _wsum(w: np.ndarray, row: np.ndarray) -> float:
+    """sum_j w[j] row[j] for w, row (M,) in one written order: four fma chains over j mod 4
+    (the last M mod 4 terms on the first), then (0 + 1) + (2 + 3)."""
+    m = w.shape[0]
+    m4 = m & -4
+    a0 = a1 = a2 = a3 = 0.0
+    for j in range(0, m4, 4):
+        a0 = _fma(w[j], row[j], a0)
+        a1 = _fma(w[j + 1], row[j + 1], a1)
+        a2 = _fma(w[j + 2], row[j + 2], a2)
+        a3 = _fma(w[j + 3], row[j + 3], a3)
+    for j in range(m4, m):
+        a0 = _fma(w[j], row[j], a0)
+    return (a0 + a1) + (a2 + a3)
+
+
+@njit("void(float64[::1], float64[:, :, ::1], float64[:, ::1])", **_OPTS)
+def mppi_sequence_into(logq: np.ndarray, inputs: np.ndarray, out: np.ndarray) -> None:
+    """out (N_P, 4) = inputs (N_P, 4, M) @ q with q = exp(logq - max logq) / its sum, for logq
+    (M,): the improved planner's importance-weighted average (max propagates NaN)."""
+    m = logq.shape[0]
+    top = logq[0]
+    for j in range(1, m):
+        v = logq[j]
+        if top == top and (v > top or v != v):
+            top = v
+    q = np.empty(m)
+    for j in range(m):
+        q[j] = _fk.exp(logq[j] - top)
+    total = np_sum(q)
+    for j in range(m):
+        q[j] = q[j] / total
+    for k in range(inputs.shape[0]):
+        for i in range(inputs.shape[1]):
+            out[k, i] = _wsum(q, inputs[k, i])
+
+
 GEMV_T, GEMV_N, GEMV_CHAIN = 0, 1, 2
 """How numpy's (M, 3) @ (3,) sums one row, by the matrix's layout: C order is OpenBLAS's
 dgemv_t tail; F order is dgemv_n, whose 4-row blocks differ from its last M % 4 rows; M = 1
@@ -296,36 +264,6 @@ def _np_min(a: float, b: float) -> float:
     return a if (a < b or a != a) else b
 
 
-_S1, _S2, _S3, _S4, _S5, _S6 = SINCOS_S
-_C1, _C2, _C3, _C4, _C5, _C6 = SINCOS_C
-
-
-@njit(inline="always", **_INLINE_OPTS)
-def _sincos(x: float) -> tuple[float, float]:
-    """(sin x, cos x) as ``offboard.model.rotations.sincos`` computes them, line for line:
-    plain IEEE operations, no libm call, so the particle loop can be vectorized."""
-    k = (x * SINCOS_TWO_OVER_PI + SINCOS_SHIFT) - SINCOS_SHIFT
-    t = x - k * SINCOS_PIO2_1
-    w = k * SINCOS_PIO2_2
-    r0 = t - w
-    w = k * SINCOS_PIO2_2T - ((t - r0) - w)
-    r = r0 - w
-    y = (r0 - r) - w
-    z = r * r
-    v = z * r
-    ps = _S2 + z * (_S3 + z * (_S4 + z * (_S5 + z * _S6)))
-    sin_r = r - ((z * (0.5 * y - v * ps) - y) - v * _S1)
-    pc = z * (_C1 + z * (_C2 + z * (_C3 + z * (_C4 + z * (_C5 + z * _C6)))))
-    hz = 0.5 * z
-    w = 1.0 - hz
-    cos_r = w + (((1.0 - w) - hz) + (z * pc - r * y))
-    q = k - 4.0 * math.floor(k * 0.25)
-    odd = (q == 1.0) | (q == 3.0)
-    s = (cos_r if odd else sin_r) * (-1.0 if q >= 2.0 else 1.0)
-    c = (sin_r if odd else cos_r) * (-1.0 if (q == 1.0) | (q == 2.0) else 1.0)
-    return s, c
-
-
 # The step on tiles. With the rows of the caller's arrays the particle loop has some 31 row
 # pointers whose distances are known only at run time: LLVM would need a runtime overlap check
 # per pair ("too many memory checks") and keeps the loop scalar. Here each pass copies W
@@ -342,30 +280,6 @@ _TC = 25  # 3 rows: its cos
 _TO = 28  # 12 rows: the next state
 _TD = 40  # 2 rows: the eq. 28 distance of the positions in rows _TO.._TO + 2, its exp argument
 _T_ROWS = 42
-
-
-def _svml8_at(symbol: str):
-    """An intrinsic applying numpy's SVML ``symbol`` (8 float64 lanes) in place to
-    buf[o:o + 8] (the caller keeps o + 8 <= buf.size)."""
-
-    @intrinsic
-    def svml8_at(typingctx, buf, o):
-        sig = types.void(buf, o)
-
-        def codegen(context, builder, signature, args):
-            ary = context.make_array(signature.args[0])(context, builder, args[0])
-            vt = _ir.VectorType(_ir.DoubleType(), 8)
-            fn = cgutils.get_or_insert_function(builder.module, _ir.FunctionType(vt, [vt]), symbol)
-            ptr = builder.bitcast(builder.gep(ary.data, [args[1]]), vt.as_pointer())
-            builder.store(builder.call(fn, [builder.load(ptr, align=8)]), ptr, align=8)
-            return context.get_dummy_value()
-
-        return sig, codegen
-
-    return svml8_at
-
-
-_svml_exp8_at = _svml8_at("__svml_exp8_ha")
 
 
 @intrinsic
@@ -401,17 +315,11 @@ def _tile_kernels(W: int, m1: bool):
     """The tile functions for W lanes; m1: the single-particle sum orders (numpy's gemv)."""
 
     @njit(inline="always", **_INLINE_OPTS)
-    def sincos_row(T: np.ndarray, src: int, ds: int, dc: int, poly: bool) -> None:
-        if poly:
-            for j in range(W):
-                s, c = _sincos(T[src + j])
-                T[ds + j] = s
-                T[dc + j] = c
-        else:
-            for j in range(W):
-                x = T[src + j]
-                T[ds + j] = math.sin(x)
-                T[dc + j] = math.cos(x)
+    def sincos_row(T: np.ndarray, src: int, ds: int, dc: int) -> None:
+        for j in range(W):
+            s, c = _fk.sincos(T[src + j])
+            T[ds + j] = s
+            T[dc + j] = c
 
     def make_step(noisy: bool):
         @njit(**_INLINE_OPTS)
@@ -419,10 +327,9 @@ def _tile_kernels(W: int, m1: bool):
             """One model step (dynamics._step_t) of the W particles in rows _TX.. under rows
             _TU.. (and the noise rows _TN.. when noisy) into rows _TO..; sin, cos in _TS, _TC."""
             _prefer_512()
-            poly = K[_TRIG] == TRIG_POLY
-            sincos_row(T, (_TX + 6) * W, _TS * W, _TC * W, poly)
-            sincos_row(T, (_TX + 7) * W, (_TS + 1) * W, (_TC + 1) * W, poly)
-            sincos_row(T, (_TX + 8) * W, (_TS + 2) * W, (_TC + 2) * W, poly)
+            sincos_row(T, (_TX + 6) * W, _TS * W, _TC * W)
+            sincos_row(T, (_TX + 7) * W, (_TS + 1) * W, (_TC + 1) * W)
+            sincos_row(T, (_TX + 8) * W, (_TS + 2) * W, (_TC + 2) * W)
             dt, hd2, hdt, pl = K[_DT], K[_HALF_DT2], K[_HALF_DT], K[_PL]
             fmax, neg_inv_m, grav, s2max, oml = (
                 K[_FMAX], K[_NEG_INV_M], K[_G], K[_S2MAX], K[_OML]
@@ -528,16 +435,8 @@ def _tile_kernels(W: int, m1: bool):
                 al0 = _fma(f01, e1, f00 * e0)
             T[oe + j] = _np_max(al0, 0.0) * nits
             T[od + j] = al0
-        if W >= 8:
-            for b in range(0, W, 8):
-                _svml_exp8_at(T, oe + b)
-        else:
-            buf = np.zeros(8)
-            for j in range(W):
-                buf[j] = T[oe + j]
-            _svml_exp8(buf)
-            for j in range(W):
-                T[oe + j] = buf[j]
+        for j in range(W):
+            T[oe + j] = _fk.exp(T[oe + j])
         for j in range(W):
             al0 = T[od + j]
             e0 = T[px + j] - ry0

@@ -1,17 +1,15 @@
-"""Whether the compiled kernel is bit-identical to the numpy reference on this machine.
+"""Whether the compiled kernels run here, and where numba caches them.
 
-The kernels (``offboard.model.kernel``, ``offboard.estimation.update_kernel``) reproduce
-numpy's results by calling numpy's own AVX-512 exp and log (Intel SVML's ``__svml_exp8_ha``,
-``__svml_log8_ha``) and by writing out the summation order of OpenBLAS 0.3.31's SkylakeX
-kernels (gemm, gemv, ddot) and of numpy's pairwise sum. On another CPU or BLAS it would
-either not run (no AVX-512: the exp would be an illegal instruction) or not match, so "numba"
-falls back to the numpy reference there: the same numbers, only slower. This module decides,
-without importing numba or the kernel.
+The kernels (``offboard.model.kernel``, ``offboard.estimation.update_kernel``,
+``offboard.control.pf_mpc_kernel``, ``offboard.model.pcg64_kernel``) define the numbers of the
+numba backend on every CPU numba compiles for (``offboard.model.fma_kernel`` says why), so
+the one reason left not to run them is that numba is not installed: then "numba" falls back
+to the numpy reference (the same equations, numbers within the tolerance of
+tests/test_core_kernel.py, slower). This module decides without importing numba.
 """
 
 from __future__ import annotations
 
-import ctypes
 import hashlib
 import importlib.util
 import sys
@@ -19,32 +17,14 @@ from collections.abc import Sequence
 from functools import cache
 from pathlib import Path
 
-from offboard.platform_info import blas_core, simd_features
-
-DERIVED_BLAS = ("OpenBLAS 0.3.31", "SkylakeX")
-"""The BLAS version (prefix) and core whose summation order the kernel writes out."""
+NO_NUMBA = "numba is not installed"
 
 
 @cache
 def unsupported_reason() -> str | None:
-    """None when the kernel runs bit-identical to numpy here, else why not (one line)."""
+    """None when the compiled kernels run here, else why not (one line)."""
     if importlib.util.find_spec("numba") is None:
-        return "numba is not installed"
-    if "avx512f" not in simd_features():
-        return "the CPU has no AVX-512, which the kernel's exp (numpy's own) needs"
-    try:
-        import numpy._core._multiarray_umath as umath
-
-        lib = ctypes.CDLL(umath.__file__)
-        for symbol in ("__svml_exp8_ha", "__svml_log8_ha"):
-            if not hasattr(lib, symbol):
-                return f"this numpy build does not export SVML's {symbol}"
-    except (ImportError, OSError) as exc:
-        return f"numpy's SVML exp cannot be loaded ({exc})"
-    core = blas_core()
-    version, name = DERIVED_BLAS
-    if not (core.startswith(version) and core.endswith(name)):
-        return f"numpy's BLAS is {core}; the kernel writes out {version} {name}'s sum order"
+        return NO_NUMBA
     return None
 
 
@@ -77,7 +57,7 @@ def keyed_cache_dir(
 
 
 def effective_backend(requested: str) -> str:
-    """The backend a controller runs: "numba" only where it is bit-identical, else "numpy"."""
+    """The backend a controller runs: "numba" where numba is installed, else "numpy"."""
     return "numpy" if requested == "numba" and unsupported_reason() is not None else requested
 
 

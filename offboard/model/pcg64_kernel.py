@@ -1,12 +1,14 @@
 # mypy: disable-error-code="call-overload, call-arg, var-annotated, misc, no-untyped-def"
-"""numpy's PCG64 and its ziggurat normal draws, inline in compiled code, bit for bit.
+"""numpy's PCG64 and its ziggurat normal draws, inline in compiled code: every normal draw of
+the numba backend.
 
-The improved planner draws (N_P, 4, M) normals per step; numba's Generator makes each draw an
-indirect call into numpy's ``pcg64_next64``. These kernels run numpy's PCG64 (pcg64.h) and
-numpy's ziggurat (distributions.c ``random_standard_normal``, as numba's port of it) on the
-Generator's own state (``Pcg64Stream`` reads it and writes it back), so the numbers, their
-order and the Generator's state after are numpy's; ``pcg64_self_check`` verifies that on this
-machine before a planner uses them (else the planner keeps numba's Generator).
+These kernels run numpy's PCG64 (pcg64.h) and numpy's ziggurat (distributions.c
+``random_standard_normal``, as numba's port of it) on the Generator's own state
+(``Pcg64Stream`` reads it and writes it back). The integers, their order and the Generator's
+state after are numpy's; the ziggurat's rare paths (about 1 draw in 80: the wedges and the
+tail) take their exp and log1p from ``offboard.model.fma_kernel``, not libm, so a draw there
+may differ from numpy's in its last bits (tests/test_core_kernel.py: within 4 ulp), and is the
+same on every CPU. numpy's own ziggurat calls libm there, whose FMA and SSE2 variants differ.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from numba.core import cgutils
 from numba.extending import intrinsic
 from numba.np.random import _constants as _zig
 
+from offboard.model import fma_kernel as _fk
 from offboard.model.kernel import (
     _INLINE_OPTS,
     _OPTS,
@@ -232,14 +235,14 @@ def _pcg_normals(work: tuple, jump: np.ndarray, out: np.ndarray) -> None:
                 u1 = (raw[pos] >> np.uint64(11)) * inv53
                 last = pos
                 pos += 1
-                xx = -_ZIG_INV_R * np.log1p(-u1)
+                xx = -_ZIG_INV_R * _fk.log1p(-u1)
                 if pos == _PCG_BLOCK:
                     _pcg_refill(chains, jump, raw, sh, sl, xs, ok, rej)
                     pos = 0
                 u2 = (raw[pos] >> np.uint64(11)) * inv53
                 last = pos
                 pos += 1
-                yy = -np.log1p(-u2)
+                yy = -_fk.log1p(-u2)
                 if yy + yy > xx * xx:
                     if (rabs >> np.uint64(8)) & np.uint64(1):
                         out[k] = -(_ZIG_R + xx)
@@ -254,7 +257,7 @@ def _pcg_normals(work: tuple, jump: np.ndarray, out: np.ndarray) -> None:
             u = (raw[pos] >> np.uint64(11)) * inv53
             last = pos
             pos += 1
-            if ((_ZIG_FI[idx - np.uint64(1)] - _ZIG_FI[idx]) * u + _ZIG_FI[idx]) < np.exp(
+            if ((_ZIG_FI[idx - np.uint64(1)] - _ZIG_FI[idx]) * u + _ZIG_FI[idx]) < _fk.exp(
                 -0.5 * x * x
             ):
                 out[k] = x
@@ -358,7 +361,7 @@ class Pcg64Stream:
     """The inline PCG64 draws on a numpy Generator's own PCG64: ``begin`` reads the bit
     generator's state into a (4,) uint64 vector for the kernel, ``end`` writes the advanced
     state back (the 32-bit buffer, has_uint32 and uinteger, untouched: the normals use 64-bit
-    draws only). ``Pcg64Stream.for_generator`` gives None for another bit generator."""
+    draws only)."""
 
     def __init__(self, rng: np.random.Generator) -> None:
         self._bg = rng.bit_generator
@@ -368,12 +371,22 @@ class Pcg64Stream:
         self._st: dict[str, Any] = {}
 
     @classmethod
-    def for_generator(cls, rng: np.random.Generator) -> Pcg64Stream | None:
-        """A stream on rng when it runs numpy's PCG64 and the inline draws reproduce numpy's
-        here (``pcg64_self_check``), else None."""
-        if type(rng.bit_generator) is not np.random.PCG64 or not pcg64_self_check():
-            return None
+    def for_generator(cls, rng: np.random.Generator) -> Pcg64Stream:
+        """A stream on rng; ValueError unless rng runs numpy's PCG64 (``default_rng``)."""
+        if type(rng.bit_generator) is not np.random.PCG64:
+            name = type(rng.bit_generator).__name__
+            raise ValueError(f"the numba backend draws from a PCG64 Generator, not {name}")
         return cls(rng)
+
+    def normals(self, shape: tuple[int, ...], std: np.ndarray | None = None) -> np.ndarray:
+        """rng.standard_normal(shape) (* std, broadcast on the last axis) from the inline
+        draws: numpy's numbers but in the ziggurat's rare paths (module docstring)."""
+        out = np.empty(shape)
+        pcg64_standard_normal_into(self.begin(), self.jump, out.reshape(-1))
+        self.end()
+        if std is not None:
+            out *= std
+        return out
 
     def begin(self) -> np.ndarray:
         """The bit generator's state as the kernel's (4,) uint64 vector (advanced in place by
@@ -392,22 +405,3 @@ class Pcg64Stream:
         v = self._vec
         self._st["state"]["state"] = (int(v[0]) << 64) | int(v[1])
         self._bg.state = self._st
-
-
-_PCG64_CHECKED: list[bool] = []
-
-
-def pcg64_self_check() -> bool:
-    """Whether the inline draws equal numpy's standard_normal here, values and state after
-    (20 000 draws, the ziggurat's rare paths included, from a fixed seed); computed once."""
-    if not _PCG64_CHECKED:
-        ref = np.random.Generator(np.random.PCG64(20261215))
-        ours = np.random.Generator(np.random.PCG64(20261215))
-        want = ref.standard_normal(20000)
-        got = np.empty(20000)
-        stream = Pcg64Stream(ours)
-        pcg64_standard_normal_into(stream.begin(), stream.jump, got)
-        stream.end()
-        same = bool(np.array_equal(want.view(np.int64), got.view(np.int64)))
-        _PCG64_CHECKED.append(same and ref.bit_generator.state == ours.bit_generator.state)
-    return _PCG64_CHECKED[0]
