@@ -122,8 +122,11 @@ def fingerprint(backend: str) -> dict[str, Any]:
         import numba
 
         numba_version = numba.__version__
+    from offboard.model.kernel_support import NUMERICS
+
     return {
         "backend": backend,
+        "numerics": NUMERICS,
         "numpy": np.__version__,
         "numba": numba_version,
         "machine": platform.machine(),
@@ -134,8 +137,13 @@ def fingerprint(backend: str) -> dict[str, Any]:
 
 
 def fingerprint_differences(recorded: dict[str, Any], here: dict[str, Any]) -> list[str]:
-    """Why results may differ: 'numpy 2.4.6 -> 2.3.0' per field that changed (threads aside)."""
-    keys: tuple[str, ...] = ("backend", "numpy", "numba", "machine", "simd", "blas")
+    """Why results may differ: 'numpy 2.4.6 -> 2.3.0' per field that changed (threads aside).
+
+    On the numba backend the numbers are the kernels' (``kernel_support.NUMERICS``), the same
+    on every CPU, BLAS and numpy build: only the backend and that version count. A record from
+    before the version existed (no "numerics") differs by it. On numpy the numbers are numpy's
+    and the BLAS's on this CPU: their versions, the machine and its SIMD count."""
+    keys: tuple[str, ...] = ("backend", "numerics")
     if recorded.get("backend") == "numpy" and here.get("backend") == "numpy":
         keys = ("numpy", "machine", "simd", "blas")
     return [

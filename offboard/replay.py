@@ -336,10 +336,13 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
 
         raise UsageError(str(exc)) from None
     platform_differences: list[str] = []
-    if run is not None and isinstance(run.get("platform"), dict):
+    if run is not None:
         from offboard.platform_info import fingerprint, fingerprint_differences
 
-        platform_differences = fingerprint_differences(run["platform"], fingerprint(cfg.backend))
+        recorded = run.get("platform")
+        platform_differences = fingerprint_differences(
+            recorded if isinstance(recorded, dict) else {}, fingerprint(cfg.backend)
+        )
     if args.seed is not None:
         if origin != "flags/defaults" and args.seed != seed:
             notes.append(f"--seed {args.seed} replaces the flight's seed {seed}")
