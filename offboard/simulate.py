@@ -1,6 +1,7 @@
 """Headless closed loop: the controller core against the paper's model used as truth.
 
-The truth advances with ``offboard.model.dynamics.step`` and the paper's process noise Sigma_v;
+The truth advances with ``offboard.model.dynamics``'s step on the configured backend (the
+compiled kernel on "numba": the same flight on every CPU) and the paper's process noise Sigma_v;
 the controller sees the true position (and attitude, rates) plus the measurement noise Sigma_w,
 one sample per dt_s. No ground: the vehicle starts at rest, hovering, at the start position.
 """
@@ -23,7 +24,10 @@ from offboard.controller import make_controller
 from offboard.flight.summary import controller_counters, summarize_flight
 from offboard.interfaces import Observation
 from offboard.model import dynamics
+from offboard.model import scalar_kernel as sk
+from offboard.model.kernel_support import effective_backend
 from offboard.sim.disturbances import Wind
+from offboard.sim.draws import TruthDraws
 from offboard.sim.world import World
 
 MODELS = ("full", "paper-linear")
@@ -94,14 +98,17 @@ def simulate(
         f"{cfg.filter.particles} particles)",
     )
     truth_seq, ctrl_seq = np.random.SeedSequence(seed).spawn(2)
-    truth_rng = np.random.default_rng(truth_seq)
+    backend = effective_backend(cfg.backend)
+    truth_rng = TruthDraws(np.random.default_rng(truth_seq), backend)
     target = np.asarray(target_ned_m, dtype=float)
     ctrl = make_controller(cfg, target, int(ctrl_seq.generate_state(1)[0]))
     v_true = dataclasses.replace(cfg.vehicle, mass_kg=cfg.vehicle.mass_kg * world.mass_factor)
     drag_over_m = np.asarray(v_true.drag_n_s_m) / v_true.mass_kg
     dt = cfg.dt_s
     delay = round(world.latency_s / dt)
-    air = Wind(world.wind_ned_m_s, world.gust_std_m_s, world.gust_time_constant_s, dt, truth_rng)
+    air = Wind(world.wind_ned_m_s, world.gust_std_m_s, world.gust_time_constant_s, dt, truth_rng,
+               exp=sk.exp)  # fmt: skip
+    truth_step = dynamics.Stepper(v_true, dt, backend)
     xi_std = np.sqrt(np.asarray(cfg.noise.process_var))
     eta_std = np.sqrt(np.asarray(cfg.noise.measurement_var))
     x = dynamics.hover_state(np.asarray(start_ned_m, dtype=float))
@@ -151,7 +158,7 @@ def simulate(
         push[k] = ctrl.disturbance_estimate
         xi = truth_rng.standard_normal(6) * xi_std
         xi[:3] += drag_over_m * wind[k]
-        x = dynamics.step(x, u, v_true, dt, xi[None, :])
+        x = truth_step(np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), xi[:, None]).T
         air.advance()
     all_finite = bool(np.all(np.isfinite(true)) and np.all(np.isfinite(est)))
     summary = summarize_flight(

@@ -4,7 +4,8 @@
 no noise, full noise, one pushed column, angles up to the pitch limit), the improved
 planner's rollout and MPPI average, the elementary functions, the inline normals, the filter's
 update, estimate and regularized resampling, and 150 steps of each controller (paper,
-improved, pid) on synthetic telemetry. The hashes are committed in
+improved, pid) on synthetic telemetry, and a headless flight in gusty wind with lost samples
+(``offboard.simulate``: the truth, its noise and the commands). The hashes are committed in
 tests/fixtures/kernel_hashes.json; tests/test_kernel_hashes.py compares them on whatever CPU
 target numba compiles for. To check another machine (an ARM one, say):
 
@@ -25,7 +26,8 @@ from pathlib import Path
 import numpy as np
 
 HASHES = Path(__file__).resolve().parent / "fixtures" / "kernel_hashes.json"
-KEYS = ("elementary", "normals", "model_step", "rollout", "filter", "paper", "improved", "pid")
+KEYS = ("elementary", "normals", "model_step", "rollout", "filter", "paper", "improved", "pid",
+        "simulate")  # fmt: skip
 
 
 def _digest(*arrays: object) -> str:
@@ -118,6 +120,13 @@ def compute() -> dict[str, str]:
             c = ctl.update(Observation(t, pos, euler, rates))
             cmds.append([c.thrust, *c.rates_frd_rad_s])
         out[controller] = _digest(np.array(cmds), ctl.filter.particles, ctl.estimate())
+
+    from offboard.sim.world import World
+    from offboard.simulate import simulate
+
+    world = World(wind_ned_m_s=(2.0, 1.0, 0.0), gust_std_m_s=(0.8, 0.8, 0.2), telemetry_loss=0.1)
+    sim = simulate(Config(backend="numba"), seed=5, duration_s=3.0, world=world)
+    out["simulate"] = _digest(sim.true_state, sim.commands, sim.wind_ned_m_s, sim.est_ned_m)
     return out
 
 

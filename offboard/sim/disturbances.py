@@ -7,9 +7,16 @@ The one wind model of the headless world (``offboard.simulate``) and the stub ve
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Protocol
 
 import numpy as np
+
+
+class NormalSource(Protocol):
+    """What Wind draws from: a numpy Generator, or ``offboard.sim.draws.TruthDraws``."""
+
+    def standard_normal(self, size: int) -> np.ndarray: ...
 
 
 class Wind:
@@ -31,11 +38,12 @@ class Wind:
         gust_std_m_s: Sequence[float] | np.ndarray,
         time_constant_s: float,
         dt_s: float,
-        rng: np.random.Generator,
+        rng: NormalSource,
+        exp: Callable[[float], float] = math.exp,
     ) -> None:
         self.steady = np.asarray(steady_ned_m_s, dtype=float)
         self.gust_std = np.asarray(gust_std_m_s, dtype=float)
-        self.decay = math.exp(-dt_s / time_constant_s)
+        self.decay = exp(-dt_s / time_constant_s)
         self.drive = self.gust_std * math.sqrt(1.0 - self.decay**2)
         self.rng = rng
         self.gust = rng.standard_normal(3) * self.gust_std
