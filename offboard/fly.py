@@ -626,9 +626,10 @@ def _loop(
     but the newest, are skipped, not queued: they are counted, and the tlog shows which samples
     were answered (docs/flying.md). Meanwhile the session's keep-alive resends the last command.
 
-    Before OFFBOARD, on the first sample, a copy of the controller is timed over WARMUP_STEPS
-    steps; when their p99 exceeds the control period the flight is not flown
-    (ControllerTooSlowError).
+    In real time, before OFFBOARD, on the first sample, a copy of the controller is timed over
+    WARMUP_STEPS steps; when their p99 exceeds the control period the flight is not flown
+    (ControllerTooSlowError). In lockstep nothing is timed: the vehicle waits for each answer,
+    so a step slower than the period slows the flight down, not the control.
     """
     perf = time.perf_counter
     clock = SessionClock(opts.lockstep, time.monotonic(), stall_s=opts.lockstep_stall_s)
@@ -642,8 +643,8 @@ def _loop(
         vt = tel.vehicle_time_s
         return vt if vt is not None else obs.t_s
 
-    session.hold_offboard = True  # until the controller's step has been timed
-    warmup: concurrent.futures.Future[Warmup] | Warmup | None = None
+    session.hold_offboard = not opts.lockstep  # real time: until the step has been timed
+    warmup: concurrent.futures.Future[Warmup] | None = None
     session.start(mono())
     next_progress: float | None = None
     stop_asked = 0
@@ -686,19 +687,20 @@ def _loop(
                     arrived, newest_in_control = perf(), in_control
             now = mono()
             # --- the step timed before OFFBOARD (on a copy), once, on the first sample
-            if newest is not None and warmup is None and session.streaming:
-                if opts.lockstep:
-                    warmup = _time_a_copy(controller, rebuild, newest, max_rate, period_s)
-                else:  # the copy too: a big controller takes a while to copy
-                    warm_pool = concurrent.futures.ThreadPoolExecutor(1)
-                    warmup = warm_pool.submit(
-                        _time_a_copy, controller, rebuild, newest, max_rate, period_s
-                    )
+            # (real time only), in a worker: a big controller takes a while to copy too
+            if (
+                newest is not None
+                and warmup is None
+                and session.hold_offboard
+                and session.streaming
+            ):
+                warm_pool = concurrent.futures.ThreadPoolExecutor(1)
+                warmup = warm_pool.submit(
+                    _time_a_copy, controller, rebuild, newest, max_rate, period_s
+                )
             if session.hold_offboard and warmup is not None:
                 timed: Warmup | None = None
-                if isinstance(warmup, Warmup):
-                    timed = warmup
-                elif warmup.done():
+                if warmup.done():
                     try:
                         timed = warmup.result()
                     except Exception:  # could not be timed: fly as before the check existed

@@ -1,6 +1,8 @@
-"""A slow controller step (issue 12, item 5): measured before OFFBOARD and refused when its p99
-is over the control period (exit 2, the figure in the error); a step that overruns in flight
-does not stop the setpoint stream (the keep-alive resends the last command at >= 20 Hz).
+"""A slow controller step (issue 12, item 5): in real time, measured before OFFBOARD and refused
+when its p99 is over the control period (exit 2, the figure in the error); a step that overruns
+in flight does not stop the setpoint stream (the keep-alive resends the last command at >= 20
+Hz). In lockstep (issue 23, item 6) the vehicle waits for the controller: a slow step flies,
+``offboard fly --lockstep`` and ``offboard demo`` alike.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import itertools
 import time
 
 import pytest
+from cli_helpers import offboard
 from test_fly_e2e import Stub, free_udp_port, sent_setpoint_times
 from test_fly_loop import Cascade
 
@@ -95,9 +98,9 @@ def test_overrunning_steps_do_not_stop_the_setpoint_stream(tmp_path):
 
 def test_a_controller_slower_than_the_control_period_is_refused_before_offboard(tmp_path):
     port = free_udp_port()
-    stub = Stub(port, "--lockstep")
+    stub = Stub(port)  # real time: the vehicle does not wait for a late answer
     try:
-        result, out, err = _fly(tmp_path, port, CpuHeavy, lockstep=True)
+        result, out, err = _fly(tmp_path, port, CpuHeavy)
     finally:
         stub.stop()
     assert result.exit_code == EXIT_TOO_SLOW == 2, (out, err)
@@ -109,3 +112,40 @@ def test_a_controller_slower_than_the_control_period_is_refused_before_offboard(
     assert w["p99"] > 10.0 and w["cpu_p99"] > 10.0
     assert result.summary["steps"] == 0
     assert "Traceback" not in err
+
+
+def test_lockstep_flies_a_controller_slower_than_the_control_period(tmp_path):
+    """The vehicle waits for each answer: nothing is timed before OFFBOARD, nothing refused."""
+    port = free_udp_port()
+    stub = Stub(port, "--lockstep")
+    try:
+        result, out, err = _fly(tmp_path, port, CpuHeavy, lockstep=True, duration_s=1.0)
+    finally:
+        stub.stop()
+    s = result.summary
+    assert result.exit_code == 0, (out, err)
+    assert "error:" not in err and "control period" not in err
+    assert s["warmup_step_ms"] is None  # not timed
+    assert s["steps"] >= 90  # 1 s at 100 Hz
+    assert s["controller_step_ms"]["p50"] > 20.0  # every step took 2.5 control periods
+    assert s["deadline_misses"] == 0  # on the vehicle's clock, which waited
+    assert "Traceback" not in err
+
+
+def _slow_demo(monkeypatch, capsys, tmp_path, *flags):
+    monkeypatch.setattr("offboard.controller.make_controller", CpuHeavy)  # the demo's build
+    return offboard(capsys, "demo", "--duration", "1", "--log", str(tmp_path / "d"), *flags)
+
+
+def test_the_demo_in_lockstep_never_refuses_for_speed(monkeypatch, capsys, tmp_path):
+    r = _slow_demo(monkeypatch, capsys, tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert "control period" not in r.stderr and "error:" not in r.stderr
+
+
+def test_the_demo_in_real_time_refuses_a_slow_step_in_one_line(monkeypatch, capsys, tmp_path):
+    r = _slow_demo(monkeypatch, capsys, tmp_path, "--no-lockstep")
+    assert r.returncode == EXIT_TOO_SLOW, r.stderr
+    errors = [line for line in r.stderr.splitlines() if "error:" in line]
+    assert len(errors) == 1 and "more than the control period" in errors[0], r.stderr
+    assert "Traceback" not in r.stderr
