@@ -58,6 +58,7 @@ from offboard.link.session import Output as SessionOutput
 from offboard.link.session import Session, SessionSettings
 from offboard.link.tlog import TlogWriter
 from offboard.metrics import percentiles_ms
+from offboard.platform_info import backend_fallback
 
 EXIT_IO = 1
 EXIT_TOO_SLOW = 2  # the controller's step is slower than the control period: not flown
@@ -327,6 +328,10 @@ def fly(opts: FlyOptions, out: Output | None = None) -> FlightResult:
 
             factory = make_controller
         controller = factory(cfg, np.asarray(opts.target_ned_m, dtype=float), opts.seed)
+        if getattr(controller, "backend", None) == "numpy":  # ours, on the numpy reference
+            fallback = backend_fallback(cfg.backend, cfg.controller)
+            if fallback is not None:
+                out.warning(fallback)  # and run.json's platform record says it
         hover_thrust = controller.hover_command(0.0).thrust
         max_rate = cfg.vehicle.max_rate_rad_s
 

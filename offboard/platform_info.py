@@ -1,8 +1,11 @@
 """What the floating-point results of a flight depend on, and one BLAS thread per process.
 
-``fingerprint(backend)`` is the platform record run.json carries: numpy and numba versions, the
-CPU's SIMD features, numpy's BLAS core and thread count. Two machines with the same fingerprint
-give bit-identical commands for the same flight; ``replay`` demands equality only then.
+``fingerprint(backend, controller)`` is the platform record run.json carries: the backend the
+controller runs (and why not the one asked for), numpy and numba versions, the CPU numba
+compiles for, the CPU's SIMD features, numpy's BLAS core and thread count. Two machines with
+the same fingerprint give bit-identical commands for the same flight; ``replay`` demands
+equality only then. ``backend_fallback`` is the one line ``bench``, ``fly`` and ``demo`` print
+when the numpy reference runs where the compiled kernels were asked for.
 
 ``pin_blas_threads()`` sets numpy's OpenBLAS to one thread (a second thread doubles the step
 at M = 4000 on a 2-core machine, issue 13): the CLI sets the environment before numpy loads,
@@ -13,6 +16,8 @@ from __future__ import annotations
 
 import ctypes
 import glob
+import importlib.metadata
+import importlib.util
 import os
 import platform
 import sys
@@ -108,24 +113,81 @@ def simd_features() -> tuple[str, ...]:
         return ()
 
 
-def fingerprint(backend: str) -> dict[str, Any]:
-    """The platform record of run.json for a controller asked to run on ``backend`` ("numba" or
-    "numpy"): the backend it runs (numpy where the kernel is not bit-exact), versions, CPU, BLAS."""
-    import numpy as np
+def numba_version() -> str | None:
+    """The installed numba's version (from its metadata: numba is not imported), None when it
+    cannot be imported (what ``kernel_support.unsupported_reason`` calls not installed)."""
+    if importlib.util.find_spec("numba") is None:
+        return None
+    try:
+        return importlib.metadata.version("numba")
+    except importlib.metadata.PackageNotFoundError:  # importable, but without its metadata
+        numba = sys.modules.get("numba")
+        return str(getattr(numba, "__version__", "unknown"))
 
+
+@cache
+def _host_cpu_name() -> str:
+    import llvmlite.binding as llb
+
+    return str(llb.get_host_cpu_name())
+
+
+def numba_cpu() -> tuple[str | None, str | None]:
+    """(CPU name, feature string) numba compiles for: ``numba.config.CPU_NAME`` and
+    ``CPU_FEATURES`` once numba is imported (NUMBA_CPU_NAME / NUMBA_CPU_FEATURES before), the
+    host's CPU (llvmlite's name for it) when no name is set; features None when not set (numba
+    then takes the host's). (None, None) without numba."""
+    if numba_version() is None:
+        return None, None
+    numba = sys.modules.get("numba")
+    config = getattr(numba, "config", None)
+    if config is not None:
+        name, features = config.CPU_NAME, config.CPU_FEATURES
+    else:
+        name = os.environ.get("NUMBA_CPU_NAME") or None
+        features = os.environ.get("NUMBA_CPU_FEATURES")
+    if not name:
+        try:
+            name = _host_cpu_name()
+        except Exception:  # an llvmlite that does not load: numba would not either
+            name = None
+    return name, (features or None)
+
+
+def running_backend(backend: str, controller: str | None = None) -> str:
+    """The backend a controller asked to run on ``backend`` runs: numpy for the pid (it has no
+    kernels) and where ``kernel_support.effective_backend`` says the kernels cannot run."""
     from offboard.model.kernel_support import effective_backend
 
-    backend = effective_backend(backend)
+    return "numpy" if controller == "pid" else effective_backend(backend)
 
-    numba_version = None
-    if backend == "numba" or "numba" in sys.modules:
-        import numba
 
-        numba_version = numba.__version__
+def backend_fallback(backend: str, controller: str | None = None) -> str | None:
+    """One line when the compiled kernels were asked for and the numpy reference runs instead
+    (``kernel_support.unsupported_reason`` says why), else None."""
+    if backend != "numba" or running_backend(backend, controller) == "numba" or controller == "pid":
+        return None  # the kernels run, or none were asked for (numpy, the pid)
+    from offboard.model.kernel_support import unsupported_reason
+
+    hint = "; pip install numba" if numba_version() is None else ""
+    return f"{unsupported_reason()}: the numpy reference runs (slower){hint}"
+
+
+def fingerprint(backend: str, controller: str | None = None) -> dict[str, Any]:
+    """The platform record of run.json for a ``controller`` ("paper", "improved", "pid"; None:
+    one with kernels) asked to run on ``backend`` ("numba" or "numpy"): the backend it runs
+    (``running_backend``) and why not the one asked for (``backend_fallback``), versions, the
+    CPU numba compiles for, the CPU's SIMD features, BLAS."""
+    import numpy as np
+
+    cpu_name, cpu_features = numba_cpu()
     return {
-        "backend": backend,
+        "backend": running_backend(backend, controller),
+        "backend_fallback": backend_fallback(backend, controller),
         "numpy": np.__version__,
-        "numba": numba_version,
+        "numba": numba_version(),
+        "numba_cpu": cpu_name,
+        "numba_cpu_features": cpu_features,
         "machine": platform.machine(),
         "simd": list(simd_features()),
         "blas": blas_core(),

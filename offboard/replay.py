@@ -339,7 +339,9 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
     if run is not None and isinstance(run.get("platform"), dict):
         from offboard.platform_info import fingerprint, fingerprint_differences
 
-        platform_differences = fingerprint_differences(run["platform"], fingerprint(cfg.backend))
+        platform_differences = fingerprint_differences(
+            run["platform"], fingerprint(cfg.backend, cfg.controller)
+        )
     if args.seed is not None:
         if origin != "flags/defaults" and args.seed != seed:
             notes.append(f"--seed {args.seed} replaces the flight's seed {seed}")

@@ -17,7 +17,7 @@ import numpy as np
 from offboard.bench import PARTICLE_COUNTS, repetitions, time_controller_step
 from offboard.cli.args import UsageError, config_tables, positive_int, write_json_output
 from offboard.config import CONTROLLERS, Config, ConfigError, config_from_dict, with_overrides
-from offboard.platform_info import fingerprint
+from offboard.platform_info import backend_fallback, fingerprint
 
 
 def make_policy_backend(cfg: Config) -> str:
@@ -68,6 +68,11 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     controllers = CONTROLLERS if args.controller == "all" else (args.controller,)
+    fallback = next(
+        (why for name in controllers if (why := backend_fallback(base.backend, name))), None
+    )
+    if fallback is not None:
+        sys.stderr.write(f"offboard bench: warning: {fallback}\n")
     by_controller: dict[str, dict[str, Any]] = {}
     for name in controllers:
         cfg = with_overrides(base, controller=name)
@@ -105,13 +110,16 @@ def run(args: argparse.Namespace) -> int:
         "by_controller": by_controller,
         "horizon": args.horizon,
         "config_file": args.config,
-        "backend": base.backend,
+        # what the default controller's rows ran on (each row names its own), and why not
+        # the compiled kernels when they were asked for and the numpy reference ran
+        "backend": by_controller[default][str(counts[0])]["backend"],
+        "backend_fallback": backend_fallback(base.backend, default),
         "machine": {
             "python": platform.python_version(),
             "numpy": np.__version__,
             "cpus": os.cpu_count(),
             "platform": platform.platform(),
-            "fingerprint": fingerprint(base.backend),
+            "fingerprint": fingerprint(base.backend, default),
         },
     }
     if args.json:

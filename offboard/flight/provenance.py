@@ -81,8 +81,9 @@ class RunRecord:
     tlog: str = "offboard.tlog"
     version: str = __version__
     started_utc: str | None = None
-    # offboard.platform_info.fingerprint: backend, numpy/numba versions, SIMD, BLAS core and
-    # threads; written when None. Replay demands bit-equality only on an equal platform.
+    # offboard.platform_info.fingerprint: the backend run (and why not numba's, when not),
+    # numpy/numba versions, numba's CPU target, SIMD, BLAS core and threads; written when None.
+    # Replay demands bit-equality only on an equal platform.
     platform: dict[str, Any] | None = None
 
     def banner(self) -> str:
@@ -105,7 +106,7 @@ class RunRecord:
             "signed": self.signed,
             "tlog": self.tlog,
             "started_utc": self.started_utc or _utc_now(),
-            "platform": self.platform or fingerprint(self.config.backend),
+            "platform": self.platform or fingerprint(self.config.backend, self.config.controller),
         }
 
     @classmethod
