@@ -218,7 +218,7 @@ def test_a_cold_cache_is_compiled_in_the_background(
     assert fast_step.cache_warm()
 
 
-def test_the_stub_kernel_cache_is_apart_from_offboards() -> None:
+def test_the_stub_kernel_cache_is_apart_from_offboards(tmp_path: Path) -> None:
     """numba's cache folder of the stub's kernel is keyed on the stub's kernel sources, not on
     offboard's (editing one never loads stale code of the other); one signature, compiled at
     import (a call with another layout is a TypeError, never a compile)."""
@@ -230,9 +230,12 @@ def test_the_stub_kernel_cache_is_apart_from_offboards() -> None:
     assert folder == fast_step.cache_folder()
     assert folder.name.startswith("numba-")
     here = Path(str(kernel.__file__)).parent
-    assert folder.name == Path(keyed_cache_dir(None, here, extra=(FMA_SOURCE,))).name
-    assert folder.name != Path(keyed_cache_dir(None, here)).name  # the shared fma is in the key
-    assert folder.name != Path(keyed_cache_dir(None)).name
+    # The names only, made in tmp_path: a new keyed folder (here: the stub's sources without
+    # the fma) would remove its stale siblings, the real cache among them.
+    names = str(tmp_path)
+    assert folder.name == Path(keyed_cache_dir(names, here, extra=(FMA_SOURCE,))).name
+    assert folder.name != Path(keyed_cache_dir(names, here)).name  # the shared fma is in the key
+    assert folder.name != Path(keyed_cache_dir(names)).name
     assert fast_step.cache_warm()
     with pytest.raises(TypeError):
         kernel.physics_steps(np.zeros(17)[::-1], np.zeros(kernel.N_IO), np.zeros(kernel.N_K), 1)

@@ -54,15 +54,29 @@ FMA_SOURCE = Path(__file__).resolve().parent / "fma_kernel.py"
 """offboard.model.fma_kernel, which sitl_stub's kernel inlines too (its cache key's extra)."""
 
 
+CACHE_FOLDER_NAME = r"numba-[0-9a-f]{16}"
+"""The keyed folders' names (``keyed_cache_dir``): the only ones it ever removes."""
+CACHE_SOURCE_MARK = "offboard-source.txt"
+"""In each keyed folder: the package folder whose sources it was compiled from."""
+
+
 def keyed_cache_dir(
     user_dir: str | None, package: Path | None = None, extra: Sequence[Path] = ()
 ) -> str:
     """numba's cache directory for the kernels: a folder named after a hash of every kernel
     module's source (and of the extra files, modules of another package they inline), under
-    user_dir (NUMBA_CACHE_DIR) or the package's ``__pycache__``.
+    the first of these that can be written: user_dir (NUMBA_CACHE_DIR) when given, the
+    package's ``__pycache__``, the user's cache folder (``$XDG_CACHE_HOME/offboard`` or
+    ``~/.cache/offboard``: a wheel installed system-wide, a read-only container layer), a
+    private folder of the temporary directory (``offboard-<uid>``). When none can, the first,
+    and numba falls back to its own folders (they are not keyed: a last resort).
 
     numba keys a cached function on its own file only, so a function in update_kernel.py that
     inlines kernel.step_into would otherwise load its old machine code after kernel.py changed.
+    The folder is created here; when it is new, the folders of earlier sources beside it are
+    removed (``numba-<16 hex>`` only): in the package's own ``__pycache__`` all of them, in a
+    shared folder only those compiled from this package folder or from one that is gone
+    (their CACHE_SOURCE_MARK says which), not another checkout's or the other package's.
     """
     package = package or Path(__file__).resolve().parent.parent
     digest = hashlib.sha256()
@@ -72,8 +86,99 @@ def keyed_cache_dir(
     for path in extra:
         digest.update(path.name.encode())
         digest.update(path.read_bytes())
-    base = Path(user_dir) if user_dir else package / "__pycache__"
-    return str(base / f"numba-{digest.hexdigest()[:16]}")
+    name = f"numba-{digest.hexdigest()[:16]}"
+    own = package / "__pycache__"
+    first = Path(user_dir) if user_dir else own
+    for base_of in (lambda: first, lambda: own, _user_cache_base, _private_temp_base):
+        base = base_of()
+        if base is not None and _writable_folder(base / name, package, prune_all=base == own):
+            return str(base / name)
+    return str(first / name)
+
+
+def _user_cache_base() -> Path | None:
+    """$XDG_CACHE_HOME/offboard (an absolute XDG_CACHE_HOME only, as the XDG spec says) or
+    ~/.cache/offboard; None without a home."""
+    import os
+
+    xdg = os.environ.get("XDG_CACHE_HOME", "")
+    if os.path.isabs(xdg):
+        return Path(xdg) / "offboard"
+    try:
+        return Path.home() / ".cache" / "offboard"
+    except (RuntimeError, KeyError):  # no HOME and no passwd entry
+        return None
+
+
+def _private_temp_base() -> Path | None:
+    """``offboard-<uid>`` in the temporary directory, when it is ours alone (created 0700, or
+    found owned by us with no group or other access): numba's cache files are loaded as code."""
+    import os
+    import stat
+    import tempfile
+
+    getuid = getattr(os, "getuid", None)
+    if getuid is None:
+        return None
+    try:
+        base = Path(tempfile.gettempdir()) / f"offboard-{getuid()}"
+        base.mkdir(mode=0o700, exist_ok=True)
+        st = base.lstat()
+    except OSError:
+        return None
+    if not stat.S_ISDIR(st.st_mode) or st.st_uid != getuid() or st.st_mode & 0o077:
+        return None
+    return base
+
+
+def _writable_folder(folder: Path, package: Path, prune_all: bool) -> bool:
+    """Create folder (when new, remove its stale siblings), check that a file can be written in
+    it, as numba does before it uses a cache folder, and mark its source."""
+    import tempfile
+
+    try:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            folder.mkdir()
+            new = True
+        except FileExistsError:
+            new = False
+        tempfile.TemporaryFile(dir=folder).close()
+        mark = folder / CACHE_SOURCE_MARK
+        if new or not mark.exists():  # (a folder of an offboard before the marks)
+            mark.write_text(f"{package}\n", encoding="utf-8")
+    except OSError:
+        return False
+    if new:
+        _prune_stale_siblings(folder, package, prune_all)
+    return True
+
+
+def _prune_stale_siblings(folder: Path, package: Path, prune_all: bool) -> None:
+    """Remove the ``numba-<16 hex>`` folders beside folder that were compiled from earlier
+    sources: all of them when prune_all (the package's own ``__pycache__``), else those whose
+    CACHE_SOURCE_MARK names this package folder or one that no longer exists. Best effort: a
+    folder that cannot be removed stays, a process still loading from one recompiles."""
+    import re
+    import shutil
+
+    try:
+        siblings = list(folder.parent.iterdir())
+    except OSError:
+        return
+    for other in siblings:
+        if other.name == folder.name or not re.fullmatch(CACHE_FOLDER_NAME, other.name):
+            continue
+        if other.is_symlink() or not other.is_dir():
+            continue
+        if not prune_all:
+            try:
+                source = (other / CACHE_SOURCE_MARK).read_text(encoding="utf-8").strip()
+            except (OSError, UnicodeDecodeError):
+                continue  # not known to be ours: another checkout's, an older offboard's
+            if source != str(package) and (not source or Path(source).exists()):
+                continue
+        shutil.rmtree(other, ignore_errors=True)
 
 
 def effective_backend(requested: str) -> str:
