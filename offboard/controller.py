@@ -70,11 +70,11 @@ class OffboardController:
         self.target_ned_m = _finite_vec3(target_ned_m, "target")
         self.rng = rng
         v = cfg.vehicle
-        if effective_backend(cfg.backend) == "numba" and cfg.controller != "pid":
+        if effective_backend(cfg.backend) == "numba":
             import_numba_array_maths()  # before the kernels load (kernel_support says why)
         self.policy: Policy = make_policy(cfg.controller, cfg, rng)
         # The filter predicts with the policy's particle step: the compiled kernel for the
-        # PF-MPC policies (compiled or loaded from cache here, before any arming), numpy for pid.
+        # PF-MPC policies (compiled or loaded from cache here, before any arming), the pid's too.
         self.backend = self.policy.backend
         self.blas_threads = pin_blas_threads()  # one BLAS thread in every controller process
         self.filter = ParticleFilter(v, cfg.filter, cfg.dt_s, rng, backend=self.backend)

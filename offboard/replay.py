@@ -341,7 +341,7 @@ def build_setup(run: dict[str, Any] | None, banner: str | None, args: argparse.N
 
         recorded = run.get("platform")
         platform_differences = fingerprint_differences(
-            recorded if isinstance(recorded, dict) else {}, fingerprint(cfg.backend)
+            recorded if isinstance(recorded, dict) else {}, fingerprint(cfg.backend, cfg.controller)
         )
     if args.seed is not None:
         if origin != "flags/defaults" and args.seed != seed:
