@@ -181,6 +181,8 @@ def fingerprint(backend: str, controller: str | None = None) -> dict[str, Any]:
     CPU numba compiles for, the CPU's SIMD features, BLAS."""
     import numpy as np
 
+    from offboard.model.kernel_support import NUMERICS
+
     cpu_name, cpu_features = numba_cpu()
     return {
         "backend": running_backend(backend, controller),

@@ -1,10 +1,10 @@
 """Whether the vehicle runs the compiled physics step, and its constants and I/O vector.
 
-``sitl_stub.physics_kernel`` reproduces the readable reference (``physics``, ``flight``) bit for
-bit on this machine's numpy and OpenBLAS; elsewhere (no numba, another BLAS whose small
-products may sum in another order, a kernel that does not compile) the vehicle runs the
-reference: the same numbers, only slower. ``SITL_STUB_KERNEL=0`` in the environment (or
-``sitl-stub --no-kernel``) asks for the reference.
+``sitl_stub.physics_kernel`` defines the stub's numbers: the same bits on every CPU numba
+compiles for (IEEE operations in one written order, no libm, no BLAS). The readable reference
+(``physics``, ``flight``) agrees with it within rounding (tests/test_stub_physics_kernel.py) and
+flies only where numba is not installed, or when asked for: ``SITL_STUB_KERNEL=0`` in the
+environment, or ``sitl-stub --no-kernel``.
 
 The kernel is loaded from numba's cache when the vehicle is built (about 0.4 s, before the
 first HEARTBEAT). Compiling it takes 10-20 s, once per version of its source: a stub that
@@ -32,8 +32,6 @@ from offboard.model.kernel_support import FMA_SOURCE, keyed_cache_dir
 from offboard.model.params import VehicleParams
 from sitl_stub.flight import RatePID
 
-DERIVED_BLAS = ("OpenBLAS 0.3.31", "SkylakeX")
-"""The BLAS version (prefix) and core whose gemv and ddot orders the kernel writes out."""
 ENV_SWITCH = "SITL_STUB_KERNEL"
 # The kernel's I/O slots the vehicle sets per step (sitl_stub.physics_kernel, without numba).
 IO_MODE, IO_THRUST, IO_GROUND, IO_YAW = 0, 1, 21, 29
@@ -86,25 +84,20 @@ def compile_in_background() -> bool:
 
 
 def platform_reason() -> str | None:
-    """None when this machine and environment allow the compiled step, else why not (no side
-    effect: the cache is not looked at)."""
+    """None when the compiled step may run (numba is installed and not switched off), else why
+    not. No check of the CPU or BLAS: the kernel's numbers are the same on all. No side effect:
+    the cache is not looked at."""
     if os.environ.get(ENV_SWITCH, "1").strip() in ("0", "no", "off", "false"):
         return f"{ENV_SWITCH}=0 asks for the reference"
     if importlib.util.find_spec("numba") is None:
         return "numba is not installed"
-    from offboard.platform_info import blas_core
-
-    core = blas_core()
-    version, name = DERIVED_BLAS
-    if not (core.startswith(version) and core.endswith(name)):
-        return f"numpy's BLAS is {core}; the kernel writes out {version} {name}'s sum order"
     return None
 
 
 @cache
 def unsupported_reason() -> str | None:
-    """None when the compiled step runs here (bit-identical to the reference), else why not;
-    a cold cache starts the background compile."""
+    """None when the compiled step runs here, else why not; a cold cache starts the
+    background compile."""
     reason = platform_reason()
     if reason is not None:
         return reason
@@ -152,10 +145,11 @@ def load() -> ModuleType:
 
 
 def constants(p: VehicleParams, pid: RatePID, dt_s: float, att_gain: np.ndarray) -> np.ndarray:
-    """The kernel's constant vector k (N_K,) for a vehicle, as the reference computes them."""
+    """The kernel's constant vector k (N_K,) for a vehicle: IEEE operations on the parameters
+    (no libm, no LAPACK), so the same bits on every machine."""
     kn = load()
     k = np.zeros(kn.N_K)
-    k[kn.K_AINV : kn.K_AINV + 16] = np.asarray(p.allocation_inv, dtype=float).ravel()
+    k[kn.K_AINV : kn.K_AINV + 16] = p.allocation_inv.ravel()  # Gauss-Jordan, params.inverse
     k[kn.K_A : kn.K_A + 16] = np.asarray(p.allocation, dtype=float).ravel()
     k[kn.K_INV_M] = 1.0 / p.mass_kg
     k[kn.K_G] = p.gravity_m_s2
@@ -163,11 +157,12 @@ def constants(p: VehicleParams, pid: RatePID, dt_s: float, att_gain: np.ndarray)
     k[kn.K_KE : kn.K_KE + 3] = [float(v) for v in p.rot_drag_n_m_s]
     k[kn.K_J : kn.K_J + 3] = [float(v) for v in p.inertia_kg_m2]
     k[kn.K_INV_TAU_M] = 1.0 / p.motor_time_constant_s
-    s2_max = p.max_rotor_speed_rad_s**2
-    k[kn.K_S_MAX] = p.max_rotor_speed_rad_s
+    s_max = p.max_rotor_speed_rad_s
+    s2_max = s_max * s_max  # not ** 2: Python's float power is libm's pow
+    k[kn.K_S_MAX] = s_max
     k[kn.K_S2_MAX] = s2_max
     k[kn.K_THRUST_HI] = 4.0 * p.thrust_coeff_n_s2 * s2_max
-    k[kn.K_MAX_THRUST] = p.max_thrust_n
+    k[kn.K_MAX_THRUST] = 4.0 * (p.thrust_coeff_n_s2 * s2_max)  # p.max_thrust_n
     k[kn.K_KP : kn.K_KP + 3] = pid.kp
     k[kn.K_KI : kn.K_KI + 3] = pid.ki
     k[kn.K_I_LIMIT] = pid.i_limit

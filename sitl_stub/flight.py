@@ -28,9 +28,9 @@ def rate_gain(p: VehicleParams) -> np.ndarray:
     tau, tau_m = p.rate_time_constant_s, p.motor_time_constant_s
     a2 = j * tau_m
     a1 = j + ke * tau_m
-    kp = a1 / tau - a2 / tau**2
+    kp = a1 / tau - a2 / (tau * tau)
     # If the motor is too slow for that placement, fall back to a critically damped loop.
-    crit = a1**2 / (4.0 * a2)
+    crit = a1 * a1 / (4.0 * a2)
     return np.minimum(kp, crit)
 
 

@@ -70,8 +70,7 @@ def mix_prioritized(wrench_cmd: np.ndarray, p: VehicleParams) -> np.ndarray:
     direct = a_inv @ w
     if all(0.0 <= v <= s2_max for v in direct.tolist()):  # False for NaN, as min()/max()
         return direct
-    # On Python floats from here (the same operations as numpy's elementwise ones); the one
-    # product of more than one term stays numpy's (its BLAS sums with fused multiply-adds).
+    # On Python floats from here (numpy's elementwise operations on one float at a time).
     thrust = _np_clip(float(w[0]), 0.0, 4.0 * p.thrust_coeff_n_s2 * s2_max)
     a0, a3 = _columns(p)
     base = [a * thrust for a in a0]
@@ -280,9 +279,9 @@ class Plant:
     def step(self, dt_s: float, rotor_cmd: np.ndarray, dist: Disturbance) -> None:
         """Advance by dt_s with one classical RK4 step, then apply ground contact.
 
-        The stages run on Python floats with numpy's elementwise order (s0 + (h k) per
-        component, k1 + 2 k2 + 2 k3 + k4 left to right), the quaternion norm is numpy's
-        (sqrt of its dot): bit for bit the numpy formulation, at a third of its cost."""
+        The stages run on Python floats (s0 + (h k) per component, k1 + 2 k2 + 2 k3 + k4 left
+        to right): numpy's elementwise formulation at a third of its cost. A step that is not
+        finite in every component is not taken."""
         s_max = self.p.max_rotor_speed_rad_s
         cmd = [min(max(v, 0.0), s_max) for v in np.asarray(rotor_cmd).tolist()]
         wind = dist.wind_ned_m_s.tolist()
@@ -306,7 +305,7 @@ class Plant:
         q = s1[QUAT]
         q /= math.sqrt(q.dot(q))  # np.linalg.norm's value
         s1[ROTOR] = [min(max(v, 0.0), s_max) for v in s1[ROTOR].tolist()]
-        if not math.isfinite(float(s1.sum())):  # never expected; keep the plant alive regardless
+        if not np.isfinite(s1).all():  # never expected; keep the plant alive regardless
             s1 = s0.copy()
         self.s = s1
         self._ground_contact(dist, s0)

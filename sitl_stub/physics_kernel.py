@@ -6,22 +6,22 @@ physics step once the autopilot's demand is known (``sitl_stub.fast_step`` fills
 reads it back): the attitude P loop (``flight.attitude_rates``) or the rate clip, the body-rate
 PID (``flight.RatePID.torque``, no D term), the prioritized mixer (``physics.mix_prioritized``),
 the square root to rotor speeds, the RK4 step on the 17-state (``Plant.step``) and the ground
-contact (``Plant._ground_contact``), and the yaw the autopilot is told. The readable reference
-is those functions; ``tests/test_stub_physics_kernel.py`` checks this one against them bit for
-bit on random states and inputs, and whole scripted flights (``sitl_stub.scripted``).
+contact (``Plant._ground_contact``), and the yaw the autopilot is told.
 
-Bit-identity by construction: the same IEEE operations in the same order as the reference's
-Python floats, numpy elementwise operations and small products:
-- numpy's (4, 4) @ (4,) of the mixer is OpenBLAS's gemv, which sums (a0 w0 + a2 w2) +
-  (a1 w1 + a3 w3) without fused multiply-adds, and its (4, 2) @ (2,) on a strided view is
-  fma(a1, w1, a2 w2); a (4,) dot itself is a fused chain from 0 (OpenBLAS 0.3.31 SkylakeX,
-  found by search on this machine; ``fast_step.unsupported_reason`` demands that BLAS).
-- np.clip keeps NaN and its max(a, b) is (a > b ? a : b); Python's max/min as written.
-- sqrt is IEEE's; sin, cos, atan2, asin are libm's in both.
-- the finiteness check sums the state in numpy's pairwise order (an overflow stays an overflow).
-fastmath is off (no reassociation, no contraction); explicit signature, compiled or loaded
-from numba's cache when this module is imported (``cache=True``), into a folder of its own
-keyed on the stub's kernel sources, apart from offboard's.
+This kernel defines the stub's numbers, the same bits on every CPU numba compiles for: IEEE's
++, -, *, / and sqrt (each defined to the last bit) in the order written here, fastmath off (no
+reassociation, no contraction into fused multiply-adds), no libm, no BLAS, no SVML: atan2 and
+sincos are ``offboard.model.fma_kernel``'s, written out in those operations and fma (one
+rounding on every CPU; LLVM calls the C library's exact ``fma`` where there is no instruction).
+Every sum
+of products is written left to right (a0 w0 + a1 w1 + a2 w2 + a3 w3, the mixer's A^-1 w too).
+The readable reference is those functions (numpy, its BLAS and libm);
+``tests/test_stub_physics_kernel.py`` checks that the two agree within a stated tolerance on
+random states and inputs and over whole scripted flights (``sitl_stub.scripted``), and
+``tests/test_stub_kernel_hash.py`` that the outputs over fixed inputs hash to the committed value
+(also compiled for other CPUs). Explicit signature, compiled or loaded from numba's cache when
+this module is imported (``cache=True``), into a folder of its own keyed on the stub's kernel
+sources, apart from offboard's.
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ import numba
 import numpy as np
 from numba import njit
 
-from offboard.model.fma_kernel import fma as _fma
+from offboard.model.fma_kernel import atan2 as _atan2
+from offboard.model.fma_kernel import sincos as _sincos
 from sitl_stub.fast_step import cache_folder
 
 # Layout of io (per-step inputs and outputs, float64).
@@ -144,19 +145,11 @@ def _derivative(x: np.ndarray, cmd: np.ndarray, io: np.ndarray, k: np.ndarray, o
 
 
 @njit(inline="always", **_OPTS)
-def _pairwise_sum17(a: np.ndarray) -> float:
-    """numpy's pairwise sum of 17 values: 8 lanes, one pass of 8, their tree, the last one."""
-    r0, r1, r2, r3 = a[0] + a[8], a[1] + a[9], a[2] + a[10], a[3] + a[11]
-    r4, r5, r6, r7 = a[4] + a[12], a[5] + a[13], a[6] + a[14], a[7] + a[15]
-    return (((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))) + a[16]
-
-
-@njit(inline="always", **_OPTS)
 def _yaw(w: float, x: float, y: float, z: float) -> float:
     """physics._euler(...)[2]."""
     n = math.sqrt(w * w + x * x + y * y + z * z)
     w, x, y, z = w / n, x / n, y / n, z / n
-    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return _atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 @njit(inline="always", **_OPTS)
@@ -210,7 +203,7 @@ def _rotor_command(s: np.ndarray, io: np.ndarray, k: np.ndarray, cmd: np.ndarray
     inside = True
     for i in range(4):
         a = K_AINV + 4 * i
-        v = (k[a] * w[0] + k[a + 2] * w[2]) + (k[a + 1] * w[1] + k[a + 3] * w[3])
+        v = k[a] * w[0] + k[a + 1] * w[1] + k[a + 2] * w[2] + k[a + 3] * w[3]
         direct[i] = v
         inside = inside and (0.0 <= v <= s2_max)
     if inside:
@@ -223,7 +216,7 @@ def _rotor_command(s: np.ndarray, io: np.ndarray, k: np.ndarray, cmd: np.ndarray
     for i in range(4):
         a = K_AINV + 4 * i
         base[i] = k[a] * thrust
-        rp[i] = _fma(k[a + 1], w[1], k[a + 2] * w[2])
+        rp[i] = k[a + 1] * w[1] + k[a + 2] * w[2]
     scale_rp = _fit_scale(base, rp, s2_max)
     yaw = np.empty(4)
     for i in range(4):
@@ -263,10 +256,11 @@ def _ground_contact(s: np.ndarray, io: np.ndarray, k: np.ndarray, n0: float, e0:
         s[i] = 0.0
     for i in range(10, 13):
         s[i] = 0.0
-    s[6] = math.cos(0.5 * yaw)
+    sin_half, cos_half = _sincos(0.5 * yaw)
+    s[6] = cos_half
     s[7] = 0.0
     s[8] = 0.0
-    s[9] = math.sin(0.5 * yaw)
+    s[9] = sin_half
 
 
 # The cache folder is chosen when a cached function is decorated: this module's own (keyed on
@@ -303,14 +297,15 @@ def _step(s: np.ndarray, io: np.ndarray, k: np.ndarray) -> None:
     h6 = dt / 6.0
     for i in range(17):
         x[i] = x0[i] + h6 * (((k1[i] + 2.0 * k2[i]) + 2.0 * k3[i]) + k4[i])
-    # q /= sqrt(q.dot(q)): OpenBLAS's ddot of 4, a fused chain from 0, added onto 0
-    nn = 0.0 + _fma(x[9], x[9], _fma(x[8], x[8], _fma(x[7], x[7], _fma(x[6], x[6], 0.0))))
-    norm = math.sqrt(nn)
+    norm = math.sqrt(x[6] * x[6] + x[7] * x[7] + x[8] * x[8] + x[9] * x[9])
     for i in range(6, 10):
         x[i] = x[i] / norm
     for i in range(13, 17):
         x[i] = _py_clamp(x[i], 0.0, s_max)
-    if math.isfinite(_pairwise_sum17(x)):
+    finite = True
+    for i in range(17):
+        finite = finite and math.isfinite(x[i])
+    if finite:
         for i in range(17):
             s[i] = x[i]
     _ground_contact(s, io, k, x0[0], x0[1])

@@ -153,7 +153,7 @@ class VehicleOptions:
     home_lon_deg: float = 8.545594
     home_alt_m: float = 488.0
     idle_thrust: float = 0.05  # armed on the ground outside OFFBOARD
-    kernel: bool = True  # the compiled physics step where it is bit-identical (sitl_stub.fast_step)
+    kernel: bool = True  # the compiled physics step where numba is installed (sitl_stub.fast_step)
 
 
 def frame_us(rate_hz: float) -> int:
@@ -214,7 +214,7 @@ class Vehicle:
         self.q_sp: np.ndarray | None = None
         self.sp_type_mask = 0
         self._rotor_cmd = np.zeros(4)
-        # The compiled physics step (same numbers as _control + Plant.step), where it can run.
+        # The compiled physics step (_control + Plant.step, within rounding), where it can run.
         self._fast: CompiledStep | None = None
         self.physics_backend = "numpy"
         self.physics_backend_note: str | None = "not asked for (--no-kernel)"
@@ -312,7 +312,7 @@ class Vehicle:
 
     def _update_autopilot(self) -> None:
         pl = self.plant
-        if self._fast is not None and self.t_us > 0:  # the kernel's yaw, the same number
+        if self._fast is not None and self.t_us > 0:  # the kernel's yaw
             yaw = float(self._fast.io[IO_YAW])
         else:
             yaw = _euler(*pl.s[6:10].tolist())[2]  # float(pl.euler_rad[2]), without the array
@@ -372,7 +372,7 @@ class Vehicle:
 
     def _control_compiled(self, fast: CompiledStep) -> None:
         """_control and Plant.step in one compiled call (sitl_stub.physics_kernel): the demand
-        and the position loop here, the rest there; the same numbers."""
+        and the position loop here, the rest there."""
         thrust = self._demand_inputs(fast)
         pl = self.plant
         fast.io[IO_GROUND] = 1.0 if pl.on_ground else 0.0

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -47,6 +48,19 @@ def _states(rng: np.random.Generator, m: int) -> np.ndarray:
     return x
 
 
+def _normals(seed: int, shape: tuple[int, ...]) -> np.ndarray:
+    """Standard normals from the kernels' own PCG64 + ziggurat (numpy's tail takes libm's log)."""
+    from offboard.model import pcg64_kernel
+
+    return pcg64_kernel.Pcg64Stream(np.random.default_rng(seed)).normals(shape)
+
+
+def _simplex(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n,) positive weights summing to 1 (rng.dirichlet's gamma draws take libm's log)."""
+    u = rng.uniform(0.01, 1.0, n)
+    return u / math.fsum(u.tolist())
+
+
 def compute() -> dict[str, str]:
     """The hash of each group of outputs (KEYS)."""
     from offboard.config import Config
@@ -54,6 +68,7 @@ def compute() -> dict[str, str]:
     from offboard.estimation import update_kernel
     from offboard.interfaces import Observation
     from offboard.model import kernel, pcg64_kernel
+    from offboard.model import scalar_kernel as sk
     from offboard.model.dynamics import Stepper
     from offboard.model.params import VehicleParams
 
@@ -65,7 +80,7 @@ def compute() -> dict[str, str]:
     kernel.log_into(np.abs(x), lg)
     angles = np.ascontiguousarray(_states(rng, 4000))
     mean = np.empty(12)
-    update_kernel.mean_state_into(rng.dirichlet(np.ones(4000)), angles, mean)
+    update_kernel.mean_state_into(_simplex(rng, 4000), angles, mean)
     out["elementary"] = _digest(ex, lg, mean)
     stream = pcg64_kernel.Pcg64Stream(np.random.default_rng(7))
     out["normals"] = _digest(stream.normals((200_000,)))
@@ -77,9 +92,11 @@ def compute() -> dict[str, str]:
     res = []
     for m in (1, 1000):
         xt = np.ascontiguousarray(_states(rng, m))
-        ut = np.ascontiguousarray(np.vstack([rng.uniform(0, 1, (1, m)), rng.uniform(-3, 3, (3, m))]))
-        full = np.ascontiguousarray(rng.standard_normal((6, m)))
-        column = np.ascontiguousarray(rng.standard_normal((6, 1)))
+        ut = np.ascontiguousarray(
+            np.vstack([rng.uniform(0, 1, (1, m)), rng.uniform(-3, 3, (3, m))])
+        )
+        full = _normals(m, (6, m))
+        column = _normals(m + 1, (6, 1))
         for mode, noise in ((kernel.NOISE_NONE, kernel.EMPTY_NOISE), (kernel.NOISE_FULL, full),
                             (kernel.NOISE_COLUMN, column)):  # fmt: skip
             o = np.empty((12, m))
@@ -100,23 +117,23 @@ def compute() -> dict[str, str]:
     out["rollout"] = _digest(states, cost, seq)
 
     xt = np.ascontiguousarray(_states(rng, 300) * 0.1)
-    w = rng.dirichlet(np.ones(300))
+    w = _simplex(rng, 300)
     mean, root = np.empty(12), np.empty((12, 12))
     update_kernel.liu_west_into(w, xt, mean, root)
     jit = np.zeros((300, 12))
-    update_kernel.jitter_into(jit, np.ascontiguousarray(rng.standard_normal((300, 12))), root, 0.1)
+    update_kernel.jitter_into(jit, _normals(2, (300, 12)), root, 0.1)
     out["filter"] = _digest(mean, root, jit)
 
     for controller in ("paper", "improved", "pid"):
         cfg = Config(controller=controller, backend="numba")
         ctl = make_controller(cfg, np.array([20.0, 0.0, -5.0]), seed=3)
-        obs_rng = np.random.default_rng(11)
+        noise = _normals(11, (150, 9))
         cmds = []
         for k in range(150):
             t = 0.01 * k
-            pos = np.array([0.5 * t * t, 0.1 * t, -t]) + obs_rng.normal(0, 0.05, 3)
-            euler = np.array([0.02 * np.sin(t), 0.1 * t, 0.0]) + obs_rng.normal(0, 0.01, 3)
-            rates = obs_rng.normal(0, 0.05, 3)
+            pos = np.array([0.5 * t * t, 0.1 * t, -t]) + 0.05 * noise[k, 0:3]
+            euler = np.array([0.02 * sk.sin(t), 0.1 * t, 0.0]) + 0.01 * noise[k, 3:6]
+            rates = 0.05 * noise[k, 6:9]
             c = ctl.update(Observation(t, pos, euler, rates))
             cmds.append([c.thrust, *c.rates_frd_rad_s])
         out[controller] = _digest(np.array(cmds), ctl.filter.particles, ctl.estimate())

@@ -1,7 +1,26 @@
 """The compiled physics step (sitl_stub.physics_kernel) against the readable reference
-(Vehicle._control + Plant.step, sitl_stub.physics and sitl_stub.flight): bit for bit on random
-states, demands and disturbances, and over whole scripted flights (every message packed as on
-the wire, the truth rows, the counters)."""
+(Vehicle._control + Plant.step, sitl_stub.physics and sitl_stub.flight): within a stated
+tolerance on random states, demands and disturbances, and over whole scripted flights.
+
+The kernel defines the stub's numbers; the reference computes the same equations with numpy's
+BLAS products (the mixer's A^-1 w), LAPACK's A^-1 and libm's atan2, sin and cos, so the two
+differ by rounding only. Per step, each output is compared as
+``|kernel - ref| <= REL * (|ref| + scale)`` with ``scale`` the quantity's magnitude in flight
+(``SCALES``): REL = 1e-12, about 5000 ulp, where a 4-term sum in another order or fused is off
+by a few ulp of its largest term and the rotor speed's square root doubles a relative error;
+the one amplifier is that square root near 0 (a rotor commanded to about 0 (rad/s)^2 from
+cancelling terms, e.g. 1e-10 against -1e-10 (rad/s)^2 gives 1e-5 against 0 rad/s), hence the
+absolute tolerance ROTOR_ATOL of the rotor command and of the rotor speeds that follow it. NaN
+where the reference has NaN, the same infinities, the same landed state and setpoint kind.
+
+Over a flight (scripted.py: lockstep, the pilot answering every frame) the closed loop carries
+the differences on, and a last-bit change can flip a float32 rounding in the telemetry the pilot
+answers (4 of the 13 scripts send other packets). Measured on the full-precision state at every
+frame over the 13 scripts: at most 5e-12 of (|value| + scale), and 1.1e-6 rad/s on a rotor
+saturated near 0 rad/s (the square root again). FLIGHT_REL = 1e-9 (the reference's BLAS and
+libm differ per machine; the margin is theirs) and ROTOR_ATOL on the rotor speeds, with the
+same steps, packet count, counters and every mode, armed and landed column.
+"""
 
 from __future__ import annotations
 
@@ -36,6 +55,23 @@ pytestmark = pytest.mark.skipif(
 )
 
 KINDS = ("off", "idle", "rates", "attitude", "hold", "land")
+REL = 1e-12
+ROTOR_ATOL = 1e-3  # rad/s: the square root of a few ulp of s^2 terms up to 1e8 (rad/s)^2
+SCALES = {  # the magnitude of each quantity in flight
+    "pos": 10.0,  # m
+    "vel": 10.0,  # m/s
+    "quat": 1.0,
+    "rates": 10.0,  # rad/s
+    "rotor": 1000.0,  # rad/s
+    "integral": 0.05,  # N m (its clamp)
+    "yaw": math.pi,
+}
+STATE_SCALE = np.repeat(
+    [SCALES["pos"], SCALES["vel"], SCALES["quat"], SCALES["rates"], SCALES["rotor"]],
+    [3, 3, 4, 3, 4],
+)
+STATE_ATOL = np.where(np.arange(17) >= 13, ROTOR_ATOL, 0.0)  # the rotors lag their command
+FLIGHT_REL = 1e-9
 
 
 def pair(personality: str = "px4") -> tuple[Vehicle, Vehicle]:
@@ -50,10 +86,22 @@ def pair(personality: str = "px4") -> tuple[Vehicle, Vehicle]:
     return fast, ref
 
 
-def bits(x: object) -> bytes:
-    """The float64 bytes of x, NaN made one pattern (its sign is not part of the contract)."""
-    a = np.array(x, dtype=float, ndmin=1)
-    return np.where(np.isnan(a), np.nan, a).tobytes()
+def assert_close(
+    name: str, got: object, want: object, scale: object, atol: object = 0.0, rel: float = REL
+) -> None:
+    """|got - want| <= rel (|want| + scale) + atol elementwise; NaN and infinities alike."""
+    g = np.array(got, dtype=float, ndmin=1)
+    w = np.array(want, dtype=float, ndmin=1)
+    assert g.shape == w.shape, name
+    assert (np.isnan(g) == np.isnan(w)).all(), f"{name}: NaN {g} against {w}"
+    inf = np.isinf(w) | np.isinf(g)
+    assert (g[inf] == w[inf]).all(), f"{name}: infinities {g} against {w}"
+    ok = ~(np.isnan(w) | inf)
+    with np.errstate(over="ignore", invalid="ignore"):
+        bound = rel * (np.abs(w) + np.asarray(scale, dtype=float)) + np.asarray(atol)
+        assert (np.abs(g - w)[ok] <= np.broadcast_to(bound, w.shape)[ok]).all(), (
+            f"{name}: {g} against {w} (difference {g - w}, allowed {bound})"
+        )
 
 
 finite = st.floats(-1e3, 1e3, allow_nan=False, width=64)
@@ -109,65 +157,84 @@ def situations(draw: st.DrawFn) -> dict[str, object]:
 @pytest.mark.filterwarnings("ignore::RuntimeWarning")  # the reference on inf and NaN
 @settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(situations())
-def test_one_step_is_bit_identical_to_the_reference(sit: dict) -> None:
+def test_one_step_agrees_with_the_reference(sit: dict) -> None:
     vehicles = pair(sit["personality"])
+    kn = fast_step.load()
+    integral = slice(kn.IO_INTEGRAL, kn.IO_INTEGRAL + 3)
     for v in vehicles:
         v.plant.s = np.array(sit["s"])
         v.plant.on_ground = sit["on_ground"]
         v.rate_pid.integral = np.array(sit["integral"])
         if v._fast is not None:
-            v._fast.io[fast_step.load().IO_INTEGRAL : fast_step.load().IO_INTEGRAL + 3] = sit[
-                "integral"
-            ]
+            v._fast.io[integral] = sit["integral"]
         v.autopilot.demand = lambda: sit["demand"]  # type: ignore[method-assign]
         v.env.current = sit["dist"]
         v.next_env_us = 10**12  # keep the disturbance drawn here
         if v._fast is not None:
             v._load_disturbance()
     fast, ref = vehicles
+    assert fast._fast is not None
     for _ in range(sit["steps"]):
         for v in vehicles:
             v._physics()
             v.t_us += v.tick_us
             v._update_autopilot()
-        assert bits(fast.plant.s) == bits(ref.plant.s)
         assert fast.plant.on_ground == ref.plant.on_ground
-        assert bits(fast.rates_sp) == bits(ref.rates_sp)
-        assert bits(fast.thrust_cmd) == bits(ref.thrust_cmd)
+        assert_close("state", fast.plant.s, ref.plant.s, STATE_SCALE, STATE_ATOL)
+        assert_close("rates_sp", fast.rates_sp, ref.rates_sp, SCALES["rates"])
+        assert_close("thrust_cmd", fast.thrust_cmd, ref.thrust_cmd, 1.0)
         assert (fast.q_sp is None) == (ref.q_sp is None)
-        if ref.q_sp is not None:
-            assert bits(fast.q_sp) == bits(ref.q_sp)
-        kn = fast_step.load()
-        assert bits(fast._fast.io[kn.IO_INTEGRAL : kn.IO_INTEGRAL + 3]) == bits(  # type: ignore[union-attr]
-            ref.rate_pid.integral
-        )
-        assert bits(fast._rotor_cmd) == bits(ref._rotor_cmd)
-        assert bits(fast.autopilot._yaw) == bits(ref.autopilot._yaw)
-        assert bits(fast.pos_ctrl.vel_int) == bits(ref.pos_ctrl.vel_int)
-
-
-@pytest.mark.parametrize("script", scripted.SCRIPTS, ids=[s.name for s in scripted.SCRIPTS])
-def test_scripted_flight_is_bit_identical_to_the_reference(script: scripted.Script) -> None:
-    """Every packet (as on the wire), truth row and counter of a whole flight: the compiled
-    step with the physics-only steps merged (as the server runs it), the compiled step one
-    step at a time, and the reference."""
-    v = scripted.make_vehicle(script)
-    merged = scripted.fly(script, v)
-    single = scripted.fly(script, scripted.make_vehicle(script), quiet=False)
-    ref_vehicle = Vehicle(VehicleOptions(**{**vars(v.opts), "kernel": False}), *_rngs(script.seed))
-    ref = scripted.fly(script, ref_vehicle)
-    assert ref_vehicle.physics_backend == "numpy"
-    for flight in (merged, single):
-        assert flight.steps == ref.steps > 1000
-        assert len(flight.packets) == len(ref.packets) > 100
-        assert flight.truth == ref.truth
-        assert flight.packets == ref.packets
-        assert flight.counters == ref.counters
+        if ref.q_sp is not None:  # the position loop's (Python) on the state
+            assert_close("q_sp", fast.q_sp, ref.q_sp, SCALES["quat"])
+        assert_close("integral", fast._fast.io[integral], ref.rate_pid.integral, SCALES["integral"])
+        assert_close("rotor_cmd", fast._rotor_cmd, ref._rotor_cmd, SCALES["rotor"], ROTOR_ATOL)
+        assert_close("yaw", fast.autopilot._yaw, ref.autopilot._yaw, SCALES["yaw"])
+        assert_close("vel_int", fast.pos_ctrl.vel_int, ref.pos_ctrl.vel_int, SCALES["vel"])
 
 
 def _rngs(seed: int) -> tuple[np.random.Generator, np.random.Generator]:
     ss = np.random.SeedSequence(seed).spawn(2)
     return np.random.default_rng(ss[0]), np.random.default_rng(ss[1])
+
+
+def _fly_with_states(
+    script: scripted.Script, v: Vehicle, quiet: bool = True
+) -> tuple[scripted.Flight, np.ndarray]:
+    """scripted.fly, and the plant's full state (17,) at every truth row."""
+    states: list[np.ndarray] = []
+    row = v.truth_row
+
+    def truth_row() -> list[str]:
+        states.append(v.plant.s.copy())
+        return row()
+
+    v.truth_row = truth_row  # type: ignore[method-assign]
+    flight = scripted.fly(script, v, quiet=quiet)
+    return flight, np.array(states)
+
+
+@pytest.mark.parametrize("script", scripted.SCRIPTS, ids=[s.name for s in scripted.SCRIPTS])
+def test_scripted_flight_agrees_with_the_reference(script: scripted.Script) -> None:
+    """A whole flight: the compiled step with the physics-only steps merged (as the server
+    runs it) equals the compiled step one step at a time bit for bit (every packet, truth row
+    and counter); the reference flies the same flight within FLIGHT_ATOL of the state at every
+    frame (FLIGHT_REL, and ROTOR_ATOL on the rotor speeds), through the same modes, arming and
+    ground contacts."""
+    v = scripted.make_vehicle(script)
+    assert v.physics_backend == "numba"
+    merged, states = _fly_with_states(script, v)
+    single = scripted.fly(script, scripted.make_vehicle(script), quiet=False)
+    assert single.steps == merged.steps and single.digest() == merged.digest()
+    ref_vehicle = Vehicle(VehicleOptions(**{**vars(v.opts), "kernel": False}), *_rngs(script.seed))
+    ref, ref_states = _fly_with_states(script, ref_vehicle)
+    assert ref_vehicle.physics_backend == "numpy"
+    assert merged.steps == ref.steps > 1000
+    assert len(merged.packets) == len(ref.packets) > 100
+    assert merged.counters == ref.counters
+    assert states.shape == ref_states.shape
+    assert_close("states", states, ref_states, STATE_SCALE, STATE_ATOL, rel=FLIGHT_REL)
+    for row, ref_row in zip(merged.truth, ref.truth, strict=True):
+        assert row[0] == ref_row[0] and row[11:13] == ref_row[11:13] and row[16:] == ref_row[16:]
 
 
 def test_scripted_flights_take_the_paths_they_name() -> None:
@@ -184,6 +251,14 @@ def test_scripted_flights_take_the_paths_they_name() -> None:
     assert "0" in {row[16] for row in airborne.truth}
 
 
+def test_the_kernel_runs_without_a_platform_check(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Only a missing numba or the switch keep the compiled step off; no CPU or BLAS check."""
+    assert not hasattr(fast_step, "DERIVED_BLAS")
+    assert fast_step.platform_reason() is None
+    monkeypatch.setattr(fast_step.importlib.util, "find_spec", lambda name: None)
+    assert fast_step.platform_reason() == "numba is not installed"
+
+
 def test_reference_when_switched_off(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv(fast_step.ENV_SWITCH, "0")
     fast_step.unsupported_reason.cache_clear()
@@ -195,6 +270,19 @@ def test_reference_when_switched_off(monkeypatch: pytest.MonkeyPatch) -> None:
         monkeypatch.delenv(fast_step.ENV_SWITCH)
         fast_step.unsupported_reason.cache_clear()
     assert scripted.make_vehicle(scripted.SCRIPTS[0]).physics_backend == "numba"
+
+
+def test_the_constants_are_the_parameters_without_lapack() -> None:
+    """The kernel's A^-1 (Gauss-Jordan on Python floats) inverts A as numpy's LAPACK does."""
+    from offboard.model.params import VehicleParams, inverse
+
+    for p in (VehicleParams(), VehicleParams(arm_length_m=0.17, torque_coeff_n_m_s2=4.1e-8)):
+        inv = inverse(p.allocation)
+        assert np.array_equal(inv, p.allocation_inv)
+        assert np.allclose(inv, np.linalg.inv(p.allocation), rtol=1e-14, atol=0.0)
+        assert np.allclose(p.allocation @ inv, np.eye(4), atol=1e-12)
+    with pytest.raises(ValueError, match="singular"):
+        inverse(np.zeros((2, 2)))
 
 
 @pytest.mark.slow

@@ -4,7 +4,8 @@
 
 Prints, for the compiled physics step (``sitl_stub.physics_kernel``), the readable reference
 (``SITL_STUB_KERNEL=0``) and, with --baseline SRC, another source tree (the "before" of a
-change), measured alternately in the same run:
+change: its compiled step, past any platform check it has, in-process; its stub as it starts
+on this machine otherwise), measured alternately in the same run, each in a process of its own:
 - start: ``python -m sitl_stub --lockstep`` from process start to its first HEARTBEAT on the
   wire (wall s), and the CPU s of that process (start, then SIGINT);
 - in-process (no sockets, ``sitl_stub.scripted``, the pilot flying rates): CPU us per physics
@@ -14,7 +15,8 @@ change), measured alternately in the same run:
 - demos (``--demos N``): ``offboard demo --quiet`` (20 s lockstep): wall s and the stub
   process's CPU s (RUSAGE_CHILDREN), and that CPU less the start's, per frame.
 Medians over --repeat runs. Figures, not a test: the machine and whatever else runs on it set
-them (quote them with the load, and compare ratios measured in one run).
+them (quote them with the load, and compare ratios measured in one run). ``NUMBA_CPU_NAME``
+(e.g. haswell) in the environment reaches every process: the figures of that target.
 """
 
 from __future__ import annotations
@@ -74,14 +76,20 @@ def stub_start(backend: str) -> tuple[float, float]:
 
 def in_process(backend: str, duration_s: float) -> tuple[float, float]:
     """(CPU us per physics step of the vehicle: Vehicle.step and run_quiet, CPU us per frame
-    of the whole scripted flight: the pilot's setpoint handled, every message packed)."""
+    of the whole scripted flight: the pilot's setpoint handled, every message packed), in
+    this process, of the sitl_stub it imports; backend "numba" (past any platform check the
+    tree has: an older one demanded one CPU's BLAS) or "numpy"."""
     from sitl_stub import fast_step, scripted
     from sitl_stub.vehicle import Vehicle, VehicleOptions
 
     script = scripted.Script("bench", duration_s=duration_s)
     kernel = backend == "numba"
-    if kernel and fast_step.unsupported_reason() is not None:
-        raise SystemExit(f"stub_speed: no compiled step here: {fast_step.unsupported_reason()}")
+    if kernel:
+        fast_step.load()
+        fast_step.platform_reason = lambda: None
+        fast_step.unsupported_reason.cache_clear()
+        if fast_step.unsupported_reason() is not None:
+            raise SystemExit(f"stub_speed: no compiled step: {fast_step.unsupported_reason()}")
     made = scripted.make_vehicle(script)
     v = Vehicle(
         VehicleOptions(**{**vars(made.opts), "kernel": kernel}), made.env.rng, made.sensors.rng
@@ -107,6 +115,29 @@ def in_process(backend: str, duration_s: float) -> tuple[float, float]:
     flight = scripted.fly(script, v)
     per_frame = (time.process_time() - t0) / flight.frames * 1e6
     return in_vehicle[0] / flight.steps * 1e6, per_frame
+
+
+def in_process_child(backend: str, duration_s: float) -> tuple[float, float]:
+    """in_process in a process of its own, on the backend's source tree."""
+    code = (
+        "import importlib.util, json, sys\n"
+        f"spec = importlib.util.spec_from_file_location('stub_speed', {str(Path(__file__))!r})\n"
+        "m = importlib.util.module_from_spec(spec)\n"
+        "spec.loader.exec_module(m)\n"
+        f"print(json.dumps(m.in_process({'numba' if backend == BASE else backend!r}, "
+        f"{duration_s!r})))\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code],
+        env=_env(backend),
+        cwd=_cwd(backend),
+        capture_output=True,
+        text=True,
+        check=True,
+        stdin=subprocess.DEVNULL,
+    )
+    step_us, frame_us = json.loads(out.stdout.strip().splitlines()[-1])
+    return float(step_us), float(frame_us)
 
 
 def demo(backend: str) -> tuple[float, float, int]:
@@ -147,8 +178,8 @@ def main(argv: list[str] | None = None) -> int:
         "--baseline",
         type=Path,
         metavar="SRC",
-        help="also measure the start and the demos of the source tree SRC (e.g. "
-        "`git archive COMMIT | tar -x -C SRC`), on PYTHONPATH: the 'base' column",
+        help="also measure the source tree SRC (e.g. `git archive COMMIT | tar -x -C SRC`), "
+        "on PYTHONPATH: the 'base' column",
     )
     ap.add_argument("--json", type=Path, help="also write the figures here")
     args = ap.parse_args(argv)
@@ -167,10 +198,9 @@ def main(argv: list[str] | None = None) -> int:
             wall, cpu = stub_start(backend)
             add(backend, "start_wall_s", wall)
             add(backend, "start_cpu_s", cpu)
-            if backend != BASE:
-                step_us, frame_us = in_process(backend, args.duration)
-                add(backend, "step_us", step_us)
-                add(backend, "frame_us", frame_us)
+            step_us, frame_us = in_process_child(backend, args.duration)
+            add(backend, "step_us", step_us)
+            add(backend, "frame_us", frame_us)
     for _ in range(args.demos):
         for backend in backends:
             wall, cpu, frames = demo(backend)

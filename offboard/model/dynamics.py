@@ -173,20 +173,25 @@ class _Consts:
         self.gyro = col([j[2] - j[1], j[0] - j[2], j[1] - j[0]])
         self.a = p.allocation
         self.a_inv = p.allocation_inv
-        self.s2_max = p.max_rotor_speed_rad_s**2
+        self.s2_max = p.max_rotor_speed_rad_s * p.max_rotor_speed_rad_s
+
+
+def _column(v: list[float]) -> np.ndarray:
+    return np.array(v).reshape(-1, 1)
 
 
 class _StepConsts:
     """Per-step-size factors of the exact rate integration, shaped (3, 1)."""
 
     def __init__(self, c: _Consts, dt: float) -> None:
-        k = c.decay_rate * dt
-        self.decay = np.exp(-k)  # E = exp(-Ke dt / I)
+        from offboard.model import scalar_kernel as sk  # the same bits on every CPU
+
+        k = (c.decay_rate * dt).ravel().tolist()
+        self.decay = _column([sk.exp(-v) for v in k])  # E = exp(-Ke dt / I)
         # G = (1 - E) I / Ke: rate gained over the step per unit constant angular accel.
-        safe = np.where(k > 1e-9, k, 1.0)
-        self.gain = np.where(k > 1e-9, -np.expm1(-k) / safe * dt, dt)
+        self.gain = _column([-sk.expm1(-v) / v * dt if v > 1e-9 else dt for v in k])
         self.inv_gain_j = c.j / self.gain  # I / G: angular accel -> torque over the step
-        lag = float(np.exp(-dt / c.tau))  # first-order rate loop over one step
+        lag = sk.exp(-dt / c.tau)  # first-order rate loop over one step
         self.lag_minus_decay = lag - self.decay
         self.one_minus_lag = 1.0 - lag
 

@@ -18,7 +18,7 @@ from functools import cache
 from pathlib import Path
 
 NO_NUMBA = "numba is not installed"
-NUMERICS = "fma-1"
+NUMERICS = "fma-2"
 """The version of the numba backend's numbers (run.json's platform "numerics"): a change of
 the kernels that changes any bit of a flight bumps it, and replay then expects deviations
 instead of equality for flights recorded before (tests/fixtures/kernel_hashes.json pins it)."""

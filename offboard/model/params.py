@@ -57,7 +57,7 @@ class VehicleParams:
     @property
     def max_rotor_thrust_n(self) -> float:
         """Thrust of one rotor at s_max, N (eq. 2)."""
-        return self.thrust_coeff_n_s2 * self.max_rotor_speed_rad_s**2
+        return self.thrust_coeff_n_s2 * self.max_rotor_speed_rad_s * self.max_rotor_speed_rad_s
 
     @property
     def max_thrust_n(self) -> float:
@@ -90,8 +90,8 @@ class VehicleParams:
 
     @cached_property
     def allocation_inv(self) -> np.ndarray:
-        """A^-1 of eq. 9, shape (4, 4)."""
-        return np.linalg.inv(self.allocation)
+        """A^-1 of eq. 9, shape (4, 4), the same bits on every machine (``inverse``)."""
+        return inverse(self.allocation)
 
     @cached_property
     def inertia(self) -> np.ndarray:
@@ -108,4 +108,31 @@ def thrust_coeff_for_hover(
     ``VehicleParams.hover_thrust``; raises ValueError naming ``vehicle.hover_thrust``."""
     if not (np.isfinite(hover_thrust) and 0.0 < hover_thrust < 1.0):
         raise ValueError(f"vehicle.hover_thrust must be within (0, 1), got {hover_thrust!r}")
-    return mass_kg * gravity_m_s2 / (4.0 * hover_thrust * max_rotor_speed_rad_s**2)
+    return (
+        mass_kg
+        * gravity_m_s2
+        / (4.0 * hover_thrust * max_rotor_speed_rad_s * max_rotor_speed_rad_s)
+    )
+
+
+def inverse(a: np.ndarray) -> np.ndarray:
+    """The inverse (n, n) of the square matrix a by Gauss-Jordan elimination with partial
+    pivoting on Python floats: IEEE operations in a written order, the same bits on every
+    machine (numpy's ``linalg.inv`` is LAPACK's, whose BLAS kernels differ per CPU)."""
+    n = len(a)
+    m = [
+        [float(v) for v in row] + [1.0 if i == j else 0.0 for j in range(n)]
+        for i, row in enumerate(np.asarray(a, dtype=float).tolist())
+    ]
+    for c in range(n):
+        r = max(range(c, n), key=lambda i: abs(m[i][c]))
+        if m[r][c] == 0.0:
+            raise ValueError("the matrix is singular")
+        m[c], m[r] = m[r], m[c]
+        inv_pivot = 1.0 / m[c][c]
+        m[c] = [v * inv_pivot for v in m[c]]
+        for i in range(n):
+            if i != c and m[i][c] != 0.0:
+                f = m[i][c]
+                m[i] = [v - f * w for v, w in zip(m[i], m[c], strict=True)]
+    return np.array([row[n:] for row in m])

@@ -59,6 +59,18 @@ else:
     exp, log, sin, cos, tan, atan2 = math.exp, math.log, math.sin, math.cos, math.tan, math.atan2
 
 
+def expm1(x: float) -> float:
+    """exp(x) - 1 without the cancellation near 0 (Kahan's: (u - 1) x / log u, u = exp(x)),
+    within a few ulp, from this module's exp and log."""
+    u = exp(x)
+    if u == 1.0:
+        return x
+    um1 = u - 1.0
+    if um1 == -1.0 or not math.isfinite(u):
+        return um1
+    return um1 * x / log(u)
+
+
 def hypot(a: float, b: float) -> float:
     """sqrt(a^2 + b^2) in that order (math.hypot is libm's; these sizes cannot overflow)."""
     return math.sqrt(a * a + b * b)
