@@ -110,8 +110,9 @@ def compute() -> dict[str, str]:
     ref = kernel.pack_reference(np.zeros(3), np.array([20.0, 0.0, -5.0]), 3.0, np.array([1.0, 0.0]))
     states = np.empty((n + 1, 12, m))
     cost = np.empty(m)
-    kernel.rollout_into(xt, inputs, kernel.EMPTY_NOISE3, kernel.NOISE_NONE,
-                        Stepper(p, 0.05, "numba").kernel_consts, ref, 0.5, states, cost)  # fmt: skip
+    consts_05 = Stepper(p, 0.05, "numba").kernel_consts
+    kernel.rollout_into(xt, inputs, kernel.EMPTY_NOISE3, kernel.NOISE_NONE, consts_05, ref, 0.5,
+                        states, cost)  # fmt: skip
     seq = np.empty((n, 4))
     kernel.mppi_sequence_into(-cost / 0.3, inputs, seq)
     out["rollout"] = _digest(states, cost, seq)

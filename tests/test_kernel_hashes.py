@@ -10,9 +10,9 @@ from __future__ import annotations
 import json
 import os
 
+import kernel_hashes
 import pytest
 
-import kernel_hashes
 from offboard.model.kernel_support import NUMERICS
 
 

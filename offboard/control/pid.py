@@ -19,6 +19,7 @@ The arithmetic is Python's floats in written orders (no BLAS), sin/cos/tan from
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -146,9 +147,9 @@ class CascadedPid:
         f = thrust_vec.tolist()
         norm = math.sqrt(_dot3(f, f))
         z_des = [-f[0] / norm, -f[1] / norm, -f[2] / norm]  # body down axis, NED
-        y_des = scalar.cross(z_des, self._heading)
-        norm = math.sqrt(_dot3(y_des, y_des))
-        y_des = [y_des[0] / norm, y_des[1] / norm, y_des[2] / norm]
+        y_cross = scalar.cross(z_des, self._heading)
+        norm = math.sqrt(_dot3(y_cross, y_cross))
+        y_des = [y_cross[0] / norm, y_cross[1] / norm, y_cross[2] / norm]
         x_des = scalar.cross(y_des, z_des)
         # e = (R_des^T R - R^T R_des) / 2, its vee; R_des's columns are x_des, y_des, z_des.
         e21 = 0.5 * (_dot3(z_des, R[1]) - _dot3(R[2], y_des))
@@ -157,7 +158,7 @@ class CascadedPid:
         return -self._katt * np.array([e21, e02, e10])
 
 
-def _dot3(a: list[float], b: list[float] | tuple[float, ...]) -> float:
+def _dot3(a: Sequence[float], b: Sequence[float]) -> float:
     """a . b of two 3-vectors, (a0 b0 + a1 b1) + a2 b2."""
     return (a[0] * b[0] + a[1] * b[1]) + a[2] * b[2]
 

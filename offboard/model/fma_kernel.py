@@ -1,4 +1,4 @@
-# mypy: disable-error-code="no-untyped-def"
+# mypy: disable-error-code="call-overload, call-arg, var-annotated, misc, no-untyped-def"
 """The elementary functions of the compiled kernels, written out: ``fma``, ``exp``, ``log``,
 ``log1p``, ``sincos`` and ``atan2`` for compiled code, from IEEE operations only (+, -, *, /,
 sqrt, fused multiply-add, comparisons, bit casts): no libm, no SVML, no fastmath.

@@ -1,4 +1,4 @@
-# mypy: disable-error-code="misc, no-untyped-def"
+# mypy: disable-error-code="call-overload, call-arg, var-annotated, misc, no-untyped-def"
 """exp, log, sin, cos, tan and atan2 of one Python float, the same bits on every CPU: the
 compiled ``offboard.model.fma_kernel`` functions, for the scalar arithmetic of the
 controller that runs in Python (the PID law, the latency estimator, the reference's frame).
