@@ -117,13 +117,25 @@ _loader: threading.Thread | None = None
 _loader_lock = threading.Lock()
 
 
+def _compile_then_decide() -> None:
+    """unsupported_reason(), compiling the kernel here first when the cache is cold."""
+    if platform_reason() is None and not cache_warm():
+        try:
+            load()
+        except Exception:  # noqa: BLE001 - unsupported_reason says why, from load() again
+            pass
+    unsupported_reason()
+
+
 def prepare() -> None:
-    """Decide (and load the kernel) on a thread of its own, while the caller goes on: the
-    stub's server sends its first HEARTBEAT and waits for a peer meanwhile. ``ready`` joins."""
+    """Decide (and load the kernel, compiling it on a cold cache) on a thread of its own,
+    while the caller goes on: the stub's lockstep server sends its first HEARTBEAT and waits
+    for a peer meanwhile; ``ready`` joins. A lockstep flight so always runs the compiled step
+    where numba is installed, and flies the same bits on a cold cache as on a warm one."""
     global _loader
     with _loader_lock:
         if _loader is None:
-            _loader = threading.Thread(target=unsupported_reason, name="stub-kernel", daemon=True)
+            _loader = threading.Thread(target=_compile_then_decide, name="stub-kernel", daemon=True)
             _loader.start()
 
 

@@ -81,9 +81,9 @@ def test_bench_without_numba_says_so_in_one_line(
     assert fp["numba"] is None and fp["numba_cpu"] is None
 
 
-def test_the_pid_runs_numpy_and_falls_back_from_nothing() -> None:
+def test_the_pid_runs_the_kernels_filter_and_falls_back_from_nothing() -> None:
     fp = fingerprint("numba", "pid")
-    assert fp["backend"] == "numpy" and fp["backend_fallback"] is None
+    assert fp["backend"] == "numba" and fp["backend_fallback"] is None
     assert backend_fallback("numpy", "improved") is None  # numpy asked for, numpy run
 
 

@@ -107,14 +107,16 @@ def test_gusts_have_the_stated_spread_around_the_steady_wind() -> None:
 
 
 def test_a_hovering_vehicle_drifts_downwind_at_the_wind_speed() -> None:
-    """Zero thrust tilt and drag K(v - w): the ground speed tends to the wind (no gusts)."""
+    """Drag K(v - w) carries the vehicle downwind before the controller, which only sees it
+    through the filter, leans against it (no gusts)."""
     cfg = Config()
     wind = (2.0, 0.0, 0.0)
     r = simulate(cfg, target_ned_m=(0.0, 0.0, 0.0), seed=0, duration_s=1.0,
                  world=World(wind_ned_m_s=wind, gust_std_m_s=(0.0, 0.0, 0.0)))  # fmt: skip
     v_north = np.diff(r.true_ned_m[:, 0]) / cfg.dt_s
-    # time constant m/K = 0.42 s: after 1 s the vehicle moves at about 90 % of the wind
-    assert 1.4 < np.mean(v_north[-10:]) < 2.1
+    # time constant m/K = 0.42 s: untouched, 90 % of the wind after 1 s; with the controller
+    # leaning up to 0.2 rad into it, 1.35-1.61 m/s over seeds 0-3 (either backend)
+    assert 1.2 < np.mean(v_north[-10:]) < 2.1
 
 
 def test_disturbance_observer_converges_to_a_constant_push() -> None:

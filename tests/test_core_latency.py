@@ -9,6 +9,7 @@ from collections import deque
 
 import numpy as np
 import pytest
+from reference_tolerance import CHAIN_TOL, assert_close
 
 from offboard.config import Config, ConfigError, LatencyParams, config_from_dict, with_overrides
 from offboard.controller import LOST_SPEED_M_S, OffboardController, make_controller
@@ -164,7 +165,9 @@ class _ArrayLatencyEstimator(LatencyEstimator):
 
 @pytest.mark.parametrize("index", range(4))
 @pytest.mark.parametrize("window_s", [0.5, 2.0])
-def test_the_float_estimator_equals_the_array_one_bit_for_bit(index: int, window_s: float) -> None:
+def test_the_float_estimator_agrees_with_the_array_one(index: int, window_s: float) -> None:
+    """The estimator's scalar code (the kernels' exp) against the readable array one (libm's
+    exp): the error sums within CHAIN_TOL (tests/reference_tolerance.py), the same best lag."""
     name, seq = _recorded_sequences()[index]
     params = LatencyParams(window_s=window_s)
     floats = LatencyEstimator(params, 0.01, 0.05)
@@ -175,7 +178,7 @@ def test_the_float_estimator_equals_the_array_one_bit_for_bit(index: int, window
         floats.observe(t, rates, hist)
         arrays.observe(t, rates, hist)
         want, got = np.asarray(arrays._sum), np.asarray(floats._sum)
-        assert np.array_equal(want.view(np.int64), got.view(np.int64)), (name, t)
+        assert_close(want, got, CHAIN_TOL, f"{name} t {t}")
         assert (floats._best, floats.samples, floats.unresponsive) == (
             arrays._best, arrays.samples, arrays.unresponsive
         ), (name, t)  # fmt: skip

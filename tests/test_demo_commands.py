@@ -5,7 +5,10 @@ runs with each other). This compares one with the flights recorded by the code b
 loop and end were reworked for speed (commit 0adc93e): the setpoints the controller sent (their
 SET_ATTITUDE_TARGET fields, in order, from offboard.tlog) and the stub's truth.csv, as sha256
 digests (``tools/demo_timeline.py`` prints the same ones for a full demo). A change that alters
-the controller's or the stub's numbers on purpose records them again and says so.
+the controller's or the stub's numbers on purpose records them again and says so: recorded
+again for issue 23 (the kernels' own elementary functions, numerics fma-2), the same under
+``NUMBA_CPU_NAME=generic`` and on a cold kernel cache (the lockstep stub compiles its kernel
+before its first physics step instead of flying the reference meanwhile).
 """
 
 from __future__ import annotations
@@ -20,8 +23,8 @@ from offboard.link.tlog import iter_messages
 
 RECORDED = {
     # seed: (setpoints, truth.csv), 3 s of flight from entering offboard
-    3: ("8a6ea966b08b46e3", "49de0f856b132a10"),
-    7: ("f23673333a3faf9d", "6033b734e38fa3c5"),
+    3: ("cc7ea29221f22ae8", "0df103a19b5e8c5a"),
+    7: ("f6016607c0904723", "bbe6af519ff72489"),
 }
 
 

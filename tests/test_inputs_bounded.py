@@ -21,7 +21,8 @@ from offboard.config import Config, ConfigError, load_config, with_overrides
 from offboard.interfaces import Observation
 from offboard.protocol.tlog import walk_records
 
-FIXTURES = Path(__file__).parent / "fixtures" / "pre_refactor"
+FIXTURES = Path(__file__).parent / "fixtures" / "generic_target"  # this version's numerics
+PRE_REFACTOR = FIXTURES.parent / "pre_refactor"  # a log whose first third ends before OFFBOARD
 LIMIT_FLAG = "--max-memory-gb"
 
 
@@ -250,12 +251,12 @@ def test_read_input_bytes_bounds_what_it_reads(tmp_path):
 
 
 def test_replay_of_a_fly_log_lost_before_offboard_is_one_line(tmp_path, capsys):
-    data = (FIXTURES / "improved" / "offboard.tlog").read_bytes()
+    data = (PRE_REFACTOR / "improved" / "offboard.tlog").read_bytes()
     walk = walk_records(data)
     log = tmp_path / "lost"
     log.mkdir()
     (log / "offboard.tlog").write_bytes(data[: walk.offsets[len(walk.offsets) // 3] - 8])
-    shutil.copy(FIXTURES / "improved" / "run.json", log / "run.json")
+    shutil.copy(PRE_REFACTOR / "improved" / "run.json", log / "run.json")
     js = tmp_path / "r.json"
     argv = ["replay", str(log / "offboard.tlog"), "--out", str(tmp_path / "o"), "--json", str(js)]
     assert main(argv) == 2

@@ -112,7 +112,7 @@ def test_paper_profile_replays_a_recorded_flight_command_for_command(tmp_path) -
     import json
     from pathlib import Path
 
-    tlog = Path(__file__).parent / "fixtures" / "pre_refactor" / "pid" / "offboard.tlog"
+    tlog = Path(__file__).parent / "fixtures" / "generic_target" / "pid" / "offboard.tlog"
     out = tmp_path / "r.json"
     argv = [
         "replay",

@@ -4,7 +4,8 @@ tests/fixtures/generic_target/{improved,paper,pid}/ hold the offboard.tlog, run.
 config.toml of ``offboard demo --quiet --seed 3 --duration 6 --controller ...`` recorded with
 the kernels compiled for numba's lowest x86-64 target and the numpy/BLAS of another machine:
 
-    NUMBA_CPU_NAME=generic OPENBLAS_CORETYPE=Nehalem NPY_DISABLE_CPU_FEATURES=X86_V3
+    NUMBA_CPU_NAME=generic OPENBLAS_CORETYPE=Nehalem \
+    NPY_DISABLE_CPU_FEATURES="X86_V3 X86_V4 AVX512_ICL AVX512_SPR"
 
 The suite replays them under the host's best target (the README's ``pytest``) and, in
 ``.ci/run``'s second pass, under the lowest one again with glibc's FMA and AVX2 variants off

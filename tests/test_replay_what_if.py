@@ -2,7 +2,8 @@
 how far the commands and the predicted path differ, exits 0 and says no mismatch; one with the
 recorded setup is judged bit for bit as before.
 
-Uses the recorded demo flights of tests/fixtures/pre_refactor (seed 3, 6 s, 599 commands).
+Uses the recorded demo flights of tests/fixtures/generic_target (seed 3, 6 s, 599 commands,
+recorded with this version's numerics; tests/fixtures/pre_refactor holds the old ones).
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from offboard.replay_compare import (
     setup_changes,
 )
 
-FIXTURES = Path(__file__).resolve().parent / "fixtures" / "pre_refactor"
+FIXTURES = Path(__file__).resolve().parent / "fixtures" / "generic_target"
 TLOG = FIXTURES / "improved" / "offboard.tlog"
 
 
@@ -129,7 +130,7 @@ def test_setup_changes_name_each_difference():
     assert setup_changes(banner, other, 2, (20.0, 0.0, -5.0)) == []
     assert setup_changes(RecordedSetup(None, None, None, "none"), other, 9, (0, 0, 0)) == []
     # the fixture's file is the defaults of the offboard it flew with (0.1.0), not of today's
-    flown = load_config(FIXTURES / "improved" / "config.toml")
+    flown = load_config(FIXTURES.parent / "pre_refactor" / "improved" / "config.toml")
     assert config_changes(config_from_record({}, "0.1.0"), flown) == []
     assert config_changes(cfg, flown) == ["improved.rollout_trig 'poly' -> 'libm'"]
 
