@@ -122,7 +122,7 @@ def _compile_then_decide() -> None:
     if platform_reason() is None and not cache_warm():
         try:
             load()
-        except Exception:  # noqa: BLE001 - unsupported_reason says why, from load() again
+        except Exception:  # unsupported_reason says why (it calls load() again)
             pass
     unsupported_reason()
 
