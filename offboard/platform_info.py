@@ -2,10 +2,12 @@
 
 ``fingerprint(backend, controller)`` is the platform record run.json carries: the backend the
 controller runs (and why not the one asked for), numpy and numba versions, the CPU numba
-compiles for, the CPU's SIMD features, numpy's BLAS core and thread count. Two machines with
-the same fingerprint give bit-identical commands for the same flight; ``replay`` demands
-equality only then. ``backend_fallback`` is the one line ``bench``, ``fly`` and ``demo`` print
-when the numpy reference runs where the compiled kernels were asked for.
+compiles for, the CPU's SIMD features, numpy's BLAS core and thread count. On the numba backend
+the commands depend only on ``backend`` and ``numerics`` (the kernels' version): the same bits
+on every CPU; on the numpy backend also on numpy, the machine, its SIMD and the BLAS.
+``replay`` demands equality only where those match (``fingerprint_differences``).
+``backend_fallback`` is the one line ``bench``, ``fly`` and ``demo`` print when the numpy
+reference runs where the compiled kernels were asked for.
 
 ``pin_blas_threads()`` sets numpy's OpenBLAS to one thread (a second thread doubles the step
 at M = 4000 on a 2-core machine, issue 13): the CLI sets the environment before numpy loads,

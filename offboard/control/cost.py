@@ -53,7 +53,7 @@ class PathCost:
 
 
 def _kernel_distance(reference: Reference) -> Callable[[np.ndarray], np.ndarray]:
-    """reference.distance_rows computed by the compiled kernel (bit-identical)."""
+    """reference.distance_rows computed by the compiled kernel (within rounding)."""
     from offboard.model import kernel
 
     packed = kernel.pack_reference(

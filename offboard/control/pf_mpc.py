@@ -110,7 +110,7 @@ class PfMpcPlanner:
         lw: np.ndarray,
         reference: Reference,
     ) -> Plan:
-        """The horizon loop of ``plan`` in one compiled call (bit-identical, same draws)."""
+        """The horizon loop of ``plan`` in one compiled call (the same draws, the kernels' math)."""
         from offboard.control import pf_mpc_kernel
         from offboard.estimation.update_kernel import SCHEME_CODES
         from offboard.model import kernel

@@ -1,9 +1,10 @@
 # mypy: disable-error-code="call-overload, call-arg, var-annotated, misc, no-untyped-def"
 """The paper planner's horizon loop (``PfMpcPlanner.plan``, eq. 21-29) in one compiled call,
-bit-identical to its numpy lines: the model step and eq. 28 distance of
-``offboard.model.kernel``, the in-horizon weights and N_eff test with numpy's sum and
-OpenBLAS's ddot, and the resampling of ``offboard.estimation.update_kernel`` drawing from the
-planner's own Generator in the same order.
+the numpy lines' operations with the kernels' numbers (the same bits on every CPU): the model
+step and eq. 28 distance of ``offboard.model.kernel``, the in-horizon weights and N_eff test in
+written sum orders, and the resampling of ``offboard.estimation.update_kernel`` drawing from the
+planner's own Generator in the same order; within tests/reference_tolerance.py of the numpy
+lines.
 
 The cache follows every kernel module's source (``kernel_support.keyed_cache_dir``): editing
 ``offboard/model/kernel.py`` or ``offboard/estimation/update_kernel.py`` rebuilds this loop too.

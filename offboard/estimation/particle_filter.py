@@ -222,7 +222,8 @@ class ParticleFilter:
 
         The numpy backend makes exactly those calls (the reference); the numba backend makes
         one compiled call for the predict and the weighing (``update_kernel.predict_weigh_into``)
-        and, when it resamples, one for the draws: the same numbers, bit for bit."""
+        and, when it resamples, one for the draws: the same numbers as the separate kernel calls,
+        bit for bit, and the reference's within tests/reference_tolerance.py's CHAIN_TOL."""
         if self.backend == "numba":
             return self._advance_kernel(segments, obs, accel_ned_m_s2, want_prior)
         return self._advance_numpy(segments, obs, accel_ned_m_s2, want_prior)
@@ -348,8 +349,8 @@ class ParticleFilter:
         return np.log(np.maximum(w, 1e-300)), w, ess(w)
 
     def _weigh_kernel(self, obs: Observation) -> tuple[np.ndarray, np.ndarray, float] | None:
-        """``_weigh`` in one compiled call (offboard.estimation.update_kernel), bit-identical:
-        numpy's sums follow the particles' memory layout, which the kernel is told."""
+        """``_weigh`` in one compiled call (offboard.estimation.update_kernel), within STEP_TOL
+        of the reference (tests/reference_tolerance.py); the kernel is told the layout."""
         x = self.particles
         if not (x.flags.c_contiguous or x.flags.f_contiguous):
             return self._weigh(obs)

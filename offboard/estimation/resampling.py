@@ -46,9 +46,10 @@ def stratified(w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def multinomial(w: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """M independent draws from the weights (sorted uniforms via exponential spacings)."""
+    """M independent draws from the weights (sorted uniforms via exponential spacings, each
+    -log(1 - u) of a uniform u: the compiled scheme's draws, ``update_kernel``)."""
     m = w.shape[0]
-    e = rng.exponential(size=m + 1)
+    e = -np.log1p(-rng.random(m + 1))
     u = np.cumsum(e[:-1]) / e.sum()
     return _inverse_cdf(w, u)
 

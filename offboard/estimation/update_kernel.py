@@ -6,10 +6,10 @@ Same rules as ``offboard.model.kernel`` (explicit signatures on C-contiguous flo
 compiled or loaded from numba's cache at import, fastmath off, exp/log/sin/cos/atan2 from
 ``offboard.model.fma_kernel``, every sum in a written order, no BLAS, no LAPACK: the
 covariance's square root is this module's Jacobi iteration). ``ParticleFilter`` on numpy is the
-readable reference, equal within tests/test_core_kernel.py's tolerance. Uniform draws are the
+readable reference, equal within tests/reference_tolerance.py's tolerances. Uniform draws are the
 filter's own numpy Generator's (exact); the multinomial scheme turns M + 1 of them into
-exponentials by inversion (-log1p(-u)), where numpy's reference draws numpy's ziggurat
-exponentials; normals come from ``offboard.model.pcg64_kernel``, drawn by the caller.
+exponentials by inversion (-log1p(-u)), as the reference does with numpy's log1p; normals
+come from ``offboard.model.pcg64_kernel``, drawn by the caller.
 
 The cache follows every kernel module's source (``kernel_support.keyed_cache_dir``): editing
 ``offboard/model/kernel.py`` rebuilds these functions too.
@@ -347,7 +347,7 @@ def predict_weigh_into(
     w_prior: np.ndarray,
     w_post: np.ndarray,
 ) -> float:
-    """One filter step in one call, bit-identical to ``ParticleFilter.predict`` over each
+    """One filter step in one call: ``ParticleFilter.predict`` over each
     model step then ``ParticleFilter.update`` without its resampling, on the numba backend.
 
     xt (12, M): the particles (particles.T, C-contiguous). Model step s of S: constants
@@ -465,7 +465,7 @@ def resample_shrink_drawn_into(
     out: np.ndarray,
 ) -> None:
     """``resample_shrink_into`` with the scheme's draws (``rng.random()``, ``rng.random(M)`` or
-    ``rng.exponential(size=M + 1)``) and the normals z made by the caller: no Generator to
+    ``rng.random(M + 1)``) and the normals z made by the caller: no Generator to
     unbox (see ``predict_weigh_drawn_into``)."""
     idx = np.empty(w.shape[0], dtype=np.int64)
     _ancestors_from(scheme, w, draws, idx)

@@ -91,7 +91,8 @@ def step(
 
 BACKENDS = ("numba", "numpy")
 """Array backends of the particle step: the compiled kernel (``offboard.model.kernel``) and this
-module's numpy code, its readable reference; the two give bit-identical states."""
+module's numpy code, its readable reference; the two agree within rounding
+(tests/reference_tolerance.py), and the kernel's states are the same bits on every CPU."""
 
 
 TRIGS = ("libm", "poly")

@@ -9,8 +9,8 @@ every function has an explicit signature on C-contiguous float64 arrays, so it i
 compiled again mid-flight; an array of another layout is a TypeError, never a compile. The
 callers make every array C-contiguous (``np.ascontiguousarray``) first.
 
-Why the bits do not depend on the CPU (tests/test_kernel_targets.py compiles it for other
-targets and compares hashes with the committed ones):
+Why the bits do not depend on the CPU (tests/test_kernel_hashes.py hashes its outputs under every
+target and compares them with the committed ones):
 - exp, log, sin, cos and atan2 are ``offboard.model.fma_kernel``'s, written from IEEE
   operations and fused multiply-adds: no libm, no SVML, no fastmath (no contraction either:
   every fma is written).
@@ -21,7 +21,7 @@ targets and compares hashes with the committed ones):
   changes no bit.
 The numpy code of ``offboard.model.dynamics`` is the readable reference: the same equations,
 with numpy's exp/sin/cos and BLAS, equal to this kernel within the tolerance that
-tests/test_core_kernel.py states, not bit for bit.
+tests/reference_tolerance.py states, not bit for bit.
 
 Randomness: normal draws come from ``offboard.model.pcg64_kernel`` (numpy's PCG64 and its
 ziggurat, inline, with this package's exp and log1p in the ziggurat's rare paths), on the
