@@ -1,9 +1,18 @@
 """The filter step in one compiled call (``ParticleFilter.advance`` on the numba backend:
-``update_kernel.predict_weigh_into`` / ``predict_weigh_drawn_into`` and the resampling's
-``resample_shrink_into`` / ``resample_shrink_drawn_into``) against the numpy reference, which
-makes the separate ``predict`` / ``estimate`` / ``update`` / ``estimate`` calls: bit-identical
-particles, log-weights, N_eff, velocity before the update and estimate after it, the same
-resamplings and re-initializations, and the Generator left in the same state."""
+``update_kernel.predict_weigh_drawn_into`` and, when it resamples,
+``resample_shrink_drawn_into``) against the same step as separate calls, on both backends.
+
+- Against the separate calls on the numba backend (``predict`` / ``estimate`` / ``update`` /
+  ``estimate``, each a kernel): bit-identical particles, log-weights, N_eff, velocity before
+  the update and estimate after it, the same resamplings and re-initializations and the
+  Generator left in the same state (kernel against kernel: the same numbers by construction).
+- Against the numpy reference (the same separate calls on numpy, libm and BLAS): within
+  ``reference_tolerance.CHAIN_TOL`` over the 14 steps (a singular cloud's Liu-West root
+  aside, ``SINGULAR_ROOT_TOL``); the discrete outcomes (resamplings, re-initializations, the
+  draws taken, the particles' layout) equal, as they are for these seeds.
+- Flights with latency and the reported velocity: the first 0.5 s of commands within
+  CHAIN_TOL of numpy's; after that the two are two realizations of one controller.
+"""
 
 from __future__ import annotations
 
@@ -11,20 +20,27 @@ import dataclasses
 
 import numpy as np
 import pytest
+from reference_tolerance import CHAIN_TOL, assert_close
 
 from offboard.config import Config
-from offboard.estimation import particle_filter
 from offboard.estimation.particle_filter import ParticleFilter
 from offboard.interfaces import Observation
-from offboard.model import kernel_support
+from offboard.model import dynamics, kernel_support
 
 pytestmark = pytest.mark.skipif(
     kernel_support.unsupported_reason() is not None,
-    reason=f"kernel not bit-exact here: {kernel_support.unsupported_reason()}",
+    reason=f"no compiled kernels here: {kernel_support.unsupported_reason()}",
 )
 
 CFG = Config()
 V = CFG.vehicle
+
+SINGULAR_ROOT_TOL = 1e-6
+"""numpy against the kernels for a cloud of M <= 12 particles resampled with the Liu-West
+kernel: the weighted covariance (12, 12) is singular, and the square root of its rounding-level
+eigenvalues (numpy's eigh against the kernel's Jacobi sweeps, both clamped at 0) is of the
+order sqrt(eps) ~ 1.5e-8 of the cloud's spread, not eps: a square root is not Lipschitz at 0.
+Measured: 5.2e-8 (M = 3, 14 steps, mostly the log-weights after the jitter)."""
 
 
 def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
@@ -59,7 +75,8 @@ def _run(
     process_var: tuple[float, float, float, float, float, float] | None = None,
     steps: int = 14,
 ) -> tuple[int, int]:
-    """Both backends through the same random steps; returns (resamplings, re-inits)."""
+    """The numpy reference, the fused numba step and the separate numba calls through the same
+    random steps; returns (resamplings, re-inits)."""
     params = dataclasses.replace(
         CFG.filter,
         particles=m,
@@ -70,8 +87,11 @@ def _run(
     )
     pfs = [
         ParticleFilter(V, params, CFG.dt_s, np.random.default_rng(7 + m), m, backend)
-        for backend in ("numpy", "numba")
+        for backend in ("numpy", "numba", "numba")
     ]
+    ref, fused, calls = pfs
+    singular = regularization > 0.0 and m <= dynamics.NX
+    tol = SINGULAR_ROOT_TOL if singular else CHAIN_TOL
     rng = np.random.default_rng(100 + m)
     t = 0.0
     for k in range(steps):
@@ -91,53 +111,76 @@ def _run(
             if not pf.initialized:
                 pf.initialize(obs)
                 got.append((None, pf.estimate()))
+            elif pf is calls:  # predict, estimate, update, estimate: each its own kernel
+                got.append(pf._advance_numpy(segments, obs, accel, want_prior=k % 3 != 0))
             else:
                 got.append(pf.advance(segments, obs, accel, want_prior=k % 3 != 0))
-        (va, ma), (vb, mb) = got
-        a, b = pfs
-        assert _same(va, vb) and _same(ma, mb), k
-        assert _same(a.particles, b.particles) and _same(a.logw, b.logw), k
-        assert a.ess == b.ess and a.t_s == b.t_s, k
-        assert a.rng.bit_generator.state == b.rng.bit_generator.state, k
-        # The particles keep the layout the planners were written against.
-        assert a.particles.flags.f_contiguous == b.particles.flags.f_contiguous, k
-        assert a.resample_count == b.resample_count and a.reinit_count == b.reinit_count, k
-    return pfs[1].resample_count, pfs[1].reinit_count
+        (vr, mr), (vf, mf), (vc, mc) = got
+        # The fused kernel against the separate kernels: the same numbers, bit for bit.
+        assert _same(vf, vc) and _same(mf, mc), k
+        assert _same(fused.particles, calls.particles) and _same(fused.logw, calls.logw), k
+        assert fused.ess == calls.ess and fused.t_s == calls.t_s, k
+        assert fused.rng.bit_generator.state == calls.rng.bit_generator.state, k
+        assert fused.particles.flags.f_contiguous == calls.particles.flags.f_contiguous, k
+        assert (fused.resample_count, fused.reinit_count) == (
+            calls.resample_count,
+            calls.reinit_count,
+        ), k
+        # The kernels against the numpy reference: within rounding over the chain of steps.
+        assert (vr is None) == (vf is None), k  # re-initialized in the same step
+        if vr is not None:
+            assert_close(vr, vf, tol, f"velocity before the update, step {k}")
+        assert_close(mr, mf, tol, f"estimate, step {k}")
+        assert_close(ref.particles, fused.particles, tol, f"particles, step {k}")
+        assert_close(ref.logw, fused.logw, tol, f"log-weights, step {k}")
+        assert_close(ref.ess, fused.ess, tol, f"N_eff, step {k}")
+        assert ref.t_s == fused.t_s, k
+        # Discrete outcomes, equal for these seeds: no N_eff near the resampling threshold, no
+        # closest particle near reinit_sigma, so the same resamplings and re-initializations;
+        # the same draws taken (the inline PCG64 consumes numpy's 64-bit draws one for one,
+        # ziggurat rejections included), so the same Generator state; the particles keep the
+        # layout the planners were written against.
+        assert ref.rng.bit_generator.state == fused.rng.bit_generator.state, k
+        assert ref.particles.flags.f_contiguous == fused.particles.flags.f_contiguous, k
+        assert (ref.resample_count, ref.reinit_count) == (
+            fused.resample_count,
+            fused.reinit_count,
+        ), k
+    return fused.resample_count, fused.reinit_count
 
 
 @pytest.mark.parametrize("m", (1, 20, 1000))
 @pytest.mark.parametrize("velocity_std_m_s", [0.0, 0.2])  # 0: the reported velocity unweighed
 @pytest.mark.parametrize("latency", [False, True])  # True: several segments, remainder steps
-def test_fused_filter_step_is_bit_identical(m: int, velocity_std_m_s: float, latency: bool) -> None:
+def test_fused_filter_step_equals_the_separate_calls(
+    m: int, velocity_std_m_s: float, latency: bool
+) -> None:
     resamples, reinits = _run(m, velocity_std_m_s, latency, push=True)
     assert reinits >= 1  # the far sample
     assert m == 1 or resamples > 0  # one particle never resamples
 
 
-@pytest.mark.parametrize("m", (20, 1000))  # the draws numpy's, then numba's (DRAWN_BY_NUMPY_MAX)
+@pytest.mark.parametrize("m", (20, 1000))  # 20: a full-rank cloud of few particles
 @pytest.mark.parametrize("resampling", ["systematic", "stratified", "multinomial"])
 @pytest.mark.parametrize("regularization", [0.0, 0.2])
-def test_fused_resampling_is_bit_identical(m: int, resampling: str, regularization: float) -> None:
+def test_fused_resampling_equals_the_separate_calls(
+    m: int, resampling: str, regularization: float
+) -> None:
     resamples, _ = _run(m, 0.0, False, push=False, resampling=resampling,
                         regularization=regularization)  # fmt: skip
     assert resamples > 0
 
 
-@pytest.mark.parametrize("m", (3, 300))
-def test_fused_step_without_process_noise_is_bit_identical(m: int) -> None:
+@pytest.mark.parametrize("m", (3, 300))  # 3: a singular cloud (SINGULAR_ROOT_TOL)
+def test_fused_step_without_process_noise_equals_the_separate_calls(m: int) -> None:
     """No process noise: nothing drawn in the predict; pushed by the disturbance or not."""
     for push in (False, True):
         _run(m, 0.2, True, push=push, process_var=(0.0,) * 6)
 
 
-def test_both_ways_of_drawing_are_exercised() -> None:
-    """20 particles draw their predict noise with numpy, 1000 with numba's Generator."""
-    assert 20 * 6 <= particle_filter.DRAWN_BY_NUMPY_MAX < 1000 * 6
-    assert 20 * 12 <= particle_filter.DRAWN_BY_NUMPY_MAX < 1000 * 12
-
-
 def test_the_fused_functions_never_compile_after_import() -> None:
-    """Each has its one explicit signature after flights of both PF-MPC controllers."""
+    """Each kernel the filter calls has its one explicit signature after flights of both
+    PF-MPC controllers."""
     from offboard.config import with_overrides
     from offboard.estimation import update_kernel
     from offboard.simulate import simulate
@@ -146,19 +189,25 @@ def test_the_fused_functions_never_compile_after_import() -> None:
         cfg = with_overrides(CFG, controller=controller, **{"filter.particles": 30})
         simulate(cfg, (2.0, 0.0, -2.0), seed=1, duration_s=0.5)
     for fn in (
-        update_kernel.predict_weigh_into,
         update_kernel.predict_weigh_drawn_into,
-        update_kernel.resample_shrink_into,
         update_kernel.resample_shrink_drawn_into,
-        update_kernel.resample_into,
+        update_kernel.weigh_into,
+        update_kernel.liu_west_into,
+        update_kernel.jitter_into,
+        update_kernel.mean_state_into,
+        update_kernel.normalized_weights_into,
     ):
         assert len(fn.signatures) == 1, fn
 
 
 @pytest.mark.parametrize("controller", ["improved", "paper"])
-def test_flights_with_latency_and_velocity_fly_the_same_commands(controller: str) -> None:
+def test_flights_with_latency_and_velocity_agree_with_numpy(controller: str) -> None:
     """A 4 s simulate with a fixed 50 ms latency (the filter predicts over several commands
-    per sample) and the reported velocity weighed: numba's commands equal numpy's."""
+    per sample) and the reported velocity weighed: numba's first 0.5 s of commands and N_eff
+    within CHAIN_TOL of numpy's (measured: 1.8e-12 and 2.7e-12, improved). Later the planner's
+    sampling and the filter's resampling turn the rounding differences into other draws'
+    outcomes (beyond 1e-9 from about 0.8 s on): two realizations of one controller, both
+    flying and resampling (reference_tolerance's docstring)."""
     from offboard.config import with_overrides
     from offboard.simulate import simulate
 
@@ -172,5 +221,10 @@ def test_flights_with_latency_and_velocity_fly_the_same_commands(controller: str
         )
         runs.append(simulate(cfg, seed=4, duration_s=4.0))
     a, b = runs
-    assert _same(a.commands, b.commands) and _same(a.ess, b.ess)
-    assert a.summary["filter_resamples"] == b.summary["filter_resamples"] > 0
+    first = round(0.5 / CFG.dt_s)
+    assert a.commands.shape == b.commands.shape and a.ess.shape == b.ess.shape
+    assert_close(a.commands[:first], b.commands[:first], CHAIN_TOL, "commands, first 0.5 s")
+    assert_close(a.ess[:first], b.ess[:first], CHAIN_TOL, "N_eff, first 0.5 s")
+    for run in runs:
+        assert np.all(np.isfinite(run.commands)) and run.summary["nan_commands"] == 0
+        assert run.summary["states_finite"] and run.summary["filter_resamples"] > 0

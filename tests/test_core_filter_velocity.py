@@ -1,6 +1,8 @@
 """The reported velocity in the particle filter's likelihood (``filter.velocity_std_m_s``):
 known answers, off by default, samples without a finite velocity weighed as without the term,
-and the compiled weighing bit-identical to numpy's with the term on."""
+and the compiled weighing with the term on within ``reference_tolerance.STEP_TOL`` of numpy's
+(the same lost / not-lost decision, NaN and infinities in the same places).
+"""
 
 from __future__ import annotations
 
@@ -9,11 +11,12 @@ import math
 
 import numpy as np
 import pytest
+from reference_tolerance import STEP_TOL, assert_close
 
 from offboard.config import Config, ConfigError, FilterParams, config_from_dict
 from offboard.estimation.particle_filter import ParticleFilter
 from offboard.interfaces import Observation
-from offboard.model import dynamics
+from offboard.model import dynamics, kernel_support
 
 CFG = Config()
 V = CFG.vehicle
@@ -97,9 +100,18 @@ def test_the_velocity_term_pulls_the_estimate_to_the_reported_velocity() -> None
     assert down[2] > 0.8
 
 
+@pytest.mark.skipif(
+    kernel_support.unsupported_reason() is not None,
+    reason=f"no compiled kernels here: {kernel_support.unsupported_reason()}",
+)
 @pytest.mark.parametrize("m", (1, 2, 5, 20, 1003))
 @pytest.mark.parametrize("layout", ["C", "F"])
-def test_compiled_weighing_with_velocity_is_bit_identical(m: int, layout: str) -> None:
+def test_compiled_weighing_with_velocity_agrees_with_numpy(m: int, layout: str) -> None:
+    """One weighing (one call) within STEP_TOL: the weights and N_eff of their values
+    (measured: 4 and 8 ulp), the log-weights of the terms each is computed from: a log-weight
+    is (prior log-weight + log-likelihood) minus their maximum and the log of the sum, with
+    terms down to -1e2 here, so its rounding is that of the terms (measured: 2 ulp of them;
+    35 ulp of a log-weight of -3.5 from terms of -137)."""
     params = dataclasses.replace(CFG.filter, velocity_std_m_s=0.15)
     rng = np.random.default_rng(70 + m)
     pfs = [_filter(params, m, backend) for backend in ("numpy", "numba")]
@@ -129,9 +141,14 @@ def test_compiled_weighing_with_velocity_is_bit_identical(m: int, layout: str) -
             pf.particles, pf.logw = x, logw.copy()
             got.append(pf._weigh_kernel(obs) if pf.backend == "numba" else pf._weigh(obs))
         a, b = got
-        assert (a is None) == (b is None)
+        assert (a is None) == (b is None), trial  # lost in both or in neither
         if a is not None and b is not None:
-            assert _same(a[0], b[0]) and _same(a[1], b[1]) and a[2] == b[2]
+            terms = pfs[0].log_likelihood(obs) + logw
+            scale = np.where(np.isfinite(terms), np.maximum(np.abs(terms), 1.0), 1.0)
+            # each log-weight / its terms' size: assert_close's max(|.|, 1) is then that size
+            assert_close(a[0] / scale, b[0] / scale, STEP_TOL, f"log-weights, trial {trial}")
+            assert_close(a[1], b[1], STEP_TOL, f"weights, trial {trial}")
+            assert_close(a[2], b[2], STEP_TOL, f"N_eff, trial {trial}")
 
 
 @pytest.mark.parametrize("bad", [-0.1, math.nan, math.inf])

@@ -1,43 +1,71 @@
-"""The compiled kernel is used only where it is bit-identical to numpy; elsewhere numpy runs."""
+"""Where the compiled kernels run and where numba caches them: the kernels define the numbers
+on every CPU, so the one reason left to fall back to numpy is that numba is not installed
+(decided without importing numba); the cache folder is keyed on every kernel source."""
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 import os
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from offboard.model import kernel_support
-from offboard.platform_info import fingerprint
+from offboard.platform_info import backend_fallback, fingerprint
 
 
 def test_numpy_is_always_numpy() -> None:
     assert kernel_support.effective_backend("numpy") == "numpy"
 
 
-def test_numba_falls_back_with_a_reason_where_the_kernel_is_not_exact(
+def test_without_numba_the_numpy_reference_runs_and_says_why(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
+    real_find_spec = importlib.util.find_spec
+
+    def find_spec(name: str, package: str | None = None) -> importlib.machinery.ModuleSpec | None:
+        return None if name == "numba" else real_find_spec(name, package)
+
     kernel_support.unsupported_reason.cache_clear()
-    monkeypatch.setattr(kernel_support, "simd_features", lambda: ("sse4_2", "avx", "avx2"))
+    monkeypatch.setattr(importlib.util, "find_spec", find_spec)
     try:
-        reason = kernel_support.unsupported_reason()
-        assert reason is not None and "AVX-512" in reason
+        assert kernel_support.unsupported_reason() == "numba is not installed"
         assert kernel_support.effective_backend("numba") == "numpy"
         assert fingerprint("numba")["backend"] == "numpy"
+        fallback = backend_fallback("numba")
+        assert fallback is not None and fallback.startswith("numba is not installed")
     finally:
         kernel_support.unsupported_reason.cache_clear()
 
 
-def test_another_blas_core_falls_back(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_with_numba_the_kernels_run_on_any_cpu() -> None:
+    """No CPU, SIMD or BLAS gate: numba installed is enough, whatever the CPU numba compiles
+    for (this file runs under NUMBA_CPU_NAME=generic too)."""
+    pytest.importorskip("numba")
     kernel_support.unsupported_reason.cache_clear()
-    monkeypatch.setattr(kernel_support, "simd_features", lambda: ("avx2", "avx512f"))
-    monkeypatch.setattr(kernel_support, "blas_core", lambda: "OpenBLAS 0.3.27 Haswell")
     try:
-        reason = kernel_support.unsupported_reason()
-        assert reason is not None and "Haswell" in reason
+        assert kernel_support.unsupported_reason() is None
+        assert kernel_support.effective_backend("numba") == "numba"
+        assert backend_fallback("numba") is None
     finally:
         kernel_support.unsupported_reason.cache_clear()
+
+
+def test_the_gate_does_not_import_numba() -> None:
+    code = (
+        "import sys\n"
+        "from offboard.model import kernel_support\n"
+        "kernel_support.unsupported_reason()\n"
+        "kernel_support.effective_backend('numba')\n"
+        "print('numba' in sys.modules)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60
+    )
+    assert out.stdout.strip() == "False"
 
 
 def test_the_kernel_cache_is_keyed_on_every_kernel_source(tmp_path: Path) -> None:
