@@ -121,9 +121,10 @@ class ImprovedParams:
     disturbance_max_m_s2: float = 8.0
     warm_start: bool = True  # perturb the previous plan shifted in time (off: hover)
     averaging: bool = True  # MPPI average of the sequences (off: the lowest-cost sequence)
-    # sin/cos of the rollouts' model step (offboard.model.dynamics.TRIGS): "poly", within 1 ulp
-    # of libm's, which the kernel vectorizes, or "libm" (np.sin; what flights recorded before
-    # offboard 0.2.0 ran: DEFAULT_CHANGES).
+    # sin/cos of the rollouts' model step on the numpy backend (offboard.model.dynamics.TRIGS):
+    # "poly" (rotations.sincos, within 1 ulp of libm's) or "libm" (np.sin; what flights recorded
+    # before offboard 0.2.0 ran: DEFAULT_CHANGES). The numba kernels use fma_kernel.sincos for
+    # both: there the key changes nothing.
     rollout_trig: str = "poly"
 
 

@@ -230,7 +230,7 @@ def _ancestors_from(scheme: int, w: np.ndarray, draws: np.ndarray, out: np.ndarr
 @njit(types.void(GENERATOR, types.int64, types.float64[::1], types.int64[::1]), **_OPTS)
 def resample_into(gen, scheme: int, w: np.ndarray, out: np.ndarray) -> None:
     """Ancestor indices (M,) of normalized weights w (M,) by resampling.SCHEMES[scheme], with
-    the same draws from gen as the numpy scheme makes."""
+    the same uniform draws from gen as the numpy scheme makes (``resampling.scheme_draws``)."""
     _ancestors_from(scheme, w, _scheme_draws(gen, scheme, w.shape[0]), out)
 
 

@@ -519,8 +519,8 @@ def step_into(
     out: np.ndarray,
 ) -> None:
     """One model step (dynamics._step_t) of xt (12, M) under ut (4, M) into out (12, M), on
-    tiles of _TW particles (one particle when M = 1: numpy's gemv sum order); sin and cos are
-    the ones K[_TRIG] names."""
+    tiles of _TW particles (one particle when M = 1); sin and cos are fma_kernel.sincos whatever
+    K[_TRIG] says (it picks the numpy reference's)."""
     m = xt.shape[1]
     if m == 1:
         T = np.empty(_T_ROWS)
