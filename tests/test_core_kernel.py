@@ -305,8 +305,6 @@ def test_kernel_never_compiles_after_import() -> None:
         kernel.log_into,
         kernel.np_sum,
         kernel.np_dot,
-        kernel.normal_scaled_into,
-        kernel.smooth_inputs_into,
         kernel.mppi_sequence_into,
         pcg64_kernel.pcg64_standard_normal_into,
         pcg64_kernel.smooth_inputs_pcg64_into,
@@ -314,9 +312,7 @@ def test_kernel_never_compiles_after_import() -> None:
         kernel.interp_columns_into,
         update_kernel.weigh_into,
         update_kernel.resample_into,
-        update_kernel.predict_weigh_into,
         update_kernel.predict_weigh_drawn_into,
-        update_kernel.resample_shrink_into,
         update_kernel.resample_shrink_drawn_into,
         update_kernel.mean_state_into,
         update_kernel.normalized_weights_into,
@@ -363,25 +359,6 @@ def test_backend_is_a_config_key_checked_by_name() -> None:
         config_from_dict({"backend": "fortran"})
 
 
-def test_kernel_normals_follow_numpys_and_leave_the_same_state() -> None:
-    """kernel.normal_scaled_into, on numba's own Generator (numba's port of numpy's ziggurat,
-    libm in its rare paths): 2.4 M draws, numpy's integers (the same state after), the values
-    within 4 ulp (measured: all equal)."""
-    from offboard.model import kernel
-
-    a, b = np.random.default_rng(21), np.random.default_rng(21)
-    std = np.array([1.0, 0.0, 2.5, -0.5])
-    # 2.4 M draws: the ziggurat's rejections and its tail (|z| > 3.65) occur many times.
-    ours = np.empty((600, 4, 1000))
-    kernel.normal_scaled_into(a, std, ours)
-    theirs = b.standard_normal((600, 4, 1000))
-    theirs *= std[:, None]
-    _assert_normals_within_4_ulp(ours, theirs)
-    assert np.abs(theirs).max() > 3.7
-    assert a.bit_generator.state == b.bit_generator.state
-    assert a.random() == b.random()
-
-
 def test_inline_pcg64_normals_follow_numpys_and_leave_the_same_state() -> None:
     """The inline PCG64 + ziggurat: 2.4 M draws in pieces of sizes around its 256-draw blocks
     (rejections and the tail included), after a 32-bit draw (numpy's buffered half-word is
@@ -415,12 +392,28 @@ def test_inline_pcg64_runs_only_on_pcg64() -> None:
             pcg64_kernel.Pcg64Stream.for_generator(np.random.Generator(bg))
 
 
+def _smoothed_numpy(
+    rng: np.random.Generator, std: np.ndarray, beta: float, nominal: np.ndarray,
+    lo: np.ndarray, hi: np.ndarray, m: int
+) -> np.ndarray:  # fmt: skip
+    """The improved planner's AR(1) input sampling in numpy (its ``plan`` lines)."""
+    n = nominal.shape[0]
+    z = rng.standard_normal((n, 4, m)) * std[:, None]
+    eps = np.empty_like(z)
+    eps[0] = z[0]
+    c = np.sqrt(1.0 - beta * beta)
+    for j in range(1, n):
+        eps[j] = eps[j - 1] * beta + c * z[j]
+    eps[:, :, 0] = 0.0
+    return np.minimum(np.maximum(nominal[:, :, None] + eps, lo[:, None]), hi[:, None])
+
+
 @pytest.mark.parametrize("m", SIZES)
-def test_inline_pcg64_smoothing_follows_the_generator_kernels(m: int) -> None:
-    """smooth_inputs_pcg64_into / normal_scaled_pcg64_into against smooth_inputs_into /
-    normal_scaled_into on numba's Generator: the same state after, xi within 4 ulp, the
-    smoothed inputs within STEP_TOL (measured: all equal)."""
-    from offboard.model import kernel, pcg64_kernel
+def test_inline_pcg64_smoothing_follows_numpy(m: int) -> None:
+    """smooth_inputs_pcg64_into / normal_scaled_pcg64_into against the same sampling in numpy
+    on numpy's draws: the same state after, xi within 4 ulp, the smoothed inputs within
+    STEP_TOL (measured: all equal)."""
+    from offboard.model import pcg64_kernel
 
     a, b = np.random.default_rng(23 + m), np.random.default_rng(23 + m)
     n = CFG.planner.horizon
@@ -429,15 +422,14 @@ def test_inline_pcg64_smoothing_follows_the_generator_kernels(m: int) -> None:
     nominal = np.ascontiguousarray(np.tile([V.hover_thrust, 0.3, -0.2, 0.0], (n, 1)))
     xi_std = np.array([0.5, 0.5, 0.5, 2.0, 2.0, 2.0])
     for beta in (0.0, 0.8, 1.0):
-        ours, theirs = np.empty((n, 4, m)), np.empty((n, 4, m))
-        xo, xt = np.empty((n, 6, m)), np.empty((n, 6, m))
+        ours, xo = np.empty((n, 4, m)), np.empty((n, 6, m))
         stream = pcg64_kernel.Pcg64Stream.for_generator(a)
         state = stream.begin()
         pcg64_kernel.smooth_inputs_pcg64_into(state, stream.jump, std, beta, nominal, lo, hi, ours)
         pcg64_kernel.normal_scaled_pcg64_into(state, stream.jump, xi_std, xo)
         stream.end()
-        kernel.smooth_inputs_into(b, std, beta, nominal, lo, hi, theirs)
-        kernel.normal_scaled_into(b, xi_std, xt)
+        theirs = _smoothed_numpy(b, std, beta, nominal, lo, hi, m)
+        xt = b.standard_normal((n, 6, m)) * xi_std[:, None]
         assert_close(ours, theirs, STEP_TOL, "smoothed inputs")
         _assert_normals_within_4_ulp(xo, xt)
         assert a.bit_generator.state == b.bit_generator.state

@@ -221,9 +221,10 @@ class ParticleFilter:
         the update re-initialized the cloud) and ``estimate()`` (12,) after it.
 
         The numpy backend makes exactly those calls (the reference); the numba backend makes
-        one compiled call for the predict and the weighing (``update_kernel.predict_weigh_into``)
-        and, when it resamples, one for the draws: the same numbers as the separate kernel calls,
-        bit for bit, and the reference's within tests/reference_tolerance.py's CHAIN_TOL."""
+        one compiled call for the predict and the weighing
+        (``update_kernel.predict_weigh_drawn_into``) and, when it resamples, one for the draws:
+        the same numbers as the separate kernel calls, bit for bit, and the reference's within
+        tests/reference_tolerance.py's CHAIN_TOL."""
         if self.backend == "numba":
             return self._advance_kernel(segments, obs, accel_ned_m_s2, want_prior)
         return self._advance_numpy(segments, obs, accel_ned_m_s2, want_prior)

@@ -255,7 +255,7 @@ def _normalized_into(logw: np.ndarray, w: np.ndarray) -> None:
 
 
 FLAG_NOISY, FLAG_PUSHED, FLAG_PRIOR, FLAG_F_ORDER = 3, 4, 5, 6
-"""Indices in the flags vector (7,) int64 of ``predict_weigh_into``, after ``has``'s three."""
+"""Indices in the flags vector (7,) int64 of ``predict_weigh_drawn_into``, after ``has``'s three."""
 
 _PREDICT_WEIGH_ARGS = (
     types.float64[:, ::1],  # xt
@@ -284,7 +284,7 @@ def _predict_weigh(
     z, xt, step_consts, step_inputs, process_std, accel, logw, obs, inv_var, flags, reinit_chi2,
     out, new_logw, w, w_prior, w_post,
 ):  # fmt: skip
-    """``predict_weigh_into`` with the process noise's N(0, 1) draws z (S, M, 6) made."""
+    """``predict_weigh_drawn_into``'s body."""
     n_steps = step_consts.shape[0]
     m = xt.shape[1]
     noisy = flags[FLAG_NOISY] != 0
@@ -328,51 +328,6 @@ def _predict_weigh(
     return n_eff
 
 
-@njit(types.float64(GENERATOR, *_PREDICT_WEIGH_ARGS), **_OPTS)
-def predict_weigh_into(
-    gen,
-    xt: np.ndarray,
-    step_consts: np.ndarray,
-    step_inputs: np.ndarray,
-    process_std: np.ndarray,
-    accel: np.ndarray,
-    logw: np.ndarray,
-    obs: np.ndarray,
-    inv_var: np.ndarray,
-    flags: np.ndarray,
-    reinit_chi2: float,
-    out: np.ndarray,
-    new_logw: np.ndarray,
-    w: np.ndarray,
-    w_prior: np.ndarray,
-    w_post: np.ndarray,
-) -> float:
-    """One filter step in one call: ``ParticleFilter.predict`` over each
-    model step then ``ParticleFilter.update`` without its resampling, on the numba backend.
-
-    xt (12, M): the particles (particles.T, C-contiguous). Model step s of S: constants
-    step_consts[s] (S, N_CONSTS) (``Stepper.kernel_consts`` of its size), input
-    step_inputs[s] (S, 4). flags (7,) int64: ``has`` (whether the angles, the rates, the
-    velocity are weighed), then FLAG_NOISY, FLAG_PUSHED, FLAG_PRIOR, FLAG_F_ORDER. Per step,
-    when noisy, the process noise N(0, 1) * process_std (6,), drawn from gen (M, 6) in C order
-    as ``_process_noise`` draws it (all steps' draws first: the states do not change them),
-    plus accel (3,) m/s^2 NED when pushed (the disturbance estimate). out (12, M) receives the
-    predicted particles (xt copied when S = 0). Then ``weigh_into`` on them (F_ORDER: whether
-    the filter's particles (M, 12) are F-ordered, as predict leaves them) into new_logw,
-    w (M,). w_prior (M,): the normalized weights of logw (what ``estimate`` weighs before the
-    update) when PRIOR; w_post (M,): those of new_logw. Returns N_eff, or -1.0 when the cloud
-    has lost the vehicle (w, w_post meaningless; the caller re-initializes)."""
-    m = xt.shape[1]
-    z = np.empty((step_consts.shape[0] if flags[FLAG_NOISY] != 0 else 0, m, 6))
-    for s in range(z.shape[0]):
-        for j in range(m):
-            for c in range(6):
-                z[s, j, c] = gen.standard_normal()
-    return _predict_weigh(z, xt, step_consts, step_inputs, process_std, accel, logw, obs,
-                          inv_var, flags, reinit_chi2, out, new_logw, w, w_prior,
-                          w_post)  # fmt: skip
-
-
 @njit(types.float64(types.float64[:, :, ::1], *_PREDICT_WEIGH_ARGS), **_OPTS)
 def predict_weigh_drawn_into(
     z: np.ndarray,
@@ -392,10 +347,21 @@ def predict_weigh_drawn_into(
     w_prior: np.ndarray,
     w_post: np.ndarray,
 ) -> float:
-    """``predict_weigh_into`` with the N(0, 1) draws z (S, M, 6) made by the caller
-    (``rng.standard_normal((S, M, 6))``: the same numbers): a call that takes a numpy
-    Generator costs about 9 us more (numba's typing and unboxing of it), which at a few
-    particles is more than numpy's drawing them."""
+    """One filter step in one call: ``ParticleFilter.predict`` over each model step then
+    ``ParticleFilter.update`` without its resampling, on the numba backend.
+
+    z (S, M, 6): the process noise's N(0, 1) draws, made by the caller (``pcg64_kernel``; no
+    Generator to unbox, which costs numba about 9 us a call). xt (12, M): the particles
+    (particles.T, C-contiguous). Model step s of S: constants step_consts[s] (S, N_CONSTS)
+    (``Stepper.kernel_consts`` of its size), input step_inputs[s] (S, 4). flags (7,) int64:
+    ``has`` (whether the angles, the rates, the velocity are weighed), then FLAG_NOISY,
+    FLAG_PUSHED, FLAG_PRIOR, FLAG_F_ORDER. Per step, when noisy, z[s] * process_std (6,), plus
+    accel (3,) m/s^2 NED when pushed (the disturbance estimate). out (12, M) receives the
+    predicted particles (xt copied when S = 0). Then ``weigh_into`` on them (F_ORDER: whether
+    the filter's particles (M, 12) are F-ordered, as predict leaves them) into new_logw,
+    w (M,). w_prior (M,): the normalized weights of logw (what ``estimate`` weighs before the
+    update) when PRIOR; w_post (M,): those of new_logw. Returns N_eff, or -1.0 when the cloud
+    has lost the vehicle (w, w_post meaningless; the caller re-initializes)."""
     return _predict_weigh(z, xt, step_consts, step_inputs, process_std, accel, logw, obs,
                           inv_var, flags, reinit_chi2, out, new_logw, w, w_prior,
                           w_post)  # fmt: skip
@@ -426,33 +392,6 @@ def _gather_shrink(idx, xt, mean, a, regularized, out):
                 out[i, c] = xt[c, k]
 
 
-@njit(types.void(GENERATOR, types.int64, *_SHRINK_ARGS, types.float64[:, ::1]), **_OPTS)
-def resample_shrink_into(
-    gen,
-    scheme: int,
-    w: np.ndarray,
-    xt: np.ndarray,
-    mean: np.ndarray,
-    a: float,
-    regularized: bool,
-    out: np.ndarray,
-    z: np.ndarray,
-) -> None:
-    """The draws and the elementwise half of ``ParticleFilter._resample_regularized``:
-    ancestors of w (M,) by resampling.SCHEMES[scheme] (``resample_into``), out (M, 12) the
-    particles xt (12, M) (particles.T) copied from them; when regularized, shrunk towards
-    mean (12,) by a (``a * x + (1 - a) * mean``) and z (M, 12) drawn N(0, 1) in C order after
-    the ancestors' uniforms (the numpy path's order); the caller adds sqrt(h^2) z @ root.T."""
-    m = w.shape[0]
-    idx = np.empty(m, dtype=np.int64)
-    _ancestors_from(scheme, w, _scheme_draws(gen, scheme, m), idx)
-    _gather_shrink(idx, xt, mean, a, regularized, out)
-    if regularized:
-        for i in range(m):
-            for c in range(12):
-                z[i, c] = gen.standard_normal() * 1.0
-
-
 @njit(types.void(types.int64, types.float64[::1], *_SHRINK_ARGS), **_OPTS)
 def resample_shrink_drawn_into(
     scheme: int,
@@ -464,9 +403,9 @@ def resample_shrink_drawn_into(
     regularized: bool,
     out: np.ndarray,
 ) -> None:
-    """``resample_shrink_into`` with the scheme's draws (``rng.random()``, ``rng.random(M)`` or
-    ``rng.random(M + 1)``) and the normals z made by the caller: no Generator to
-    unbox (see ``predict_weigh_drawn_into``)."""
+    """The resampling's ancestors from the scheme's draws (``rng.random()``, ``rng.random(M)``
+    or ``rng.random(M + 1)``: ``resampling.scheme_draws``), the gather and the Liu-West shrink
+    toward mean, made by the caller: no Generator to unbox (see ``predict_weigh_drawn_into``)."""
     idx = np.empty(w.shape[0], dtype=np.int64)
     _ancestors_from(scheme, w, draws, idx)
     _gather_shrink(idx, xt, mean, a, regularized, out)

@@ -681,63 +681,6 @@ def rollout_cost_into(
     _rollout(xt0, inputs, noise, noise_mode, K, R, lam, work, cost, False)
 
 
-@njit(types.void(GENERATOR, types.float64[::1], types.float64[:, :, ::1]), **_OPTS)
-def normal_scaled_into(gen, std: np.ndarray, out: np.ndarray) -> None:
-    """out (A, K, B) = gen.standard_normal((A, K, B)) * std[:, None] for std (K,), drawn in C
-    order: what ``z = rng.standard_normal(shape); z *= std[:, None]`` gives, bit for bit."""
-    a, k, b = out.shape
-    for i in range(a):
-        for c in range(k):
-            s = std[c]
-            for j in range(b):
-                out[i, c, j] = gen.standard_normal() * s
-
-
-@njit(
-    types.void(
-        GENERATOR,
-        types.float64[::1],
-        types.float64,
-        types.float64[:, ::1],
-        types.float64[::1],
-        types.float64[::1],
-        types.float64[:, :, ::1],
-    ),
-    **_OPTS,
-)
-def smooth_inputs_into(
-    gen,
-    std: np.ndarray,
-    beta: float,
-    nominal: np.ndarray,
-    lo: np.ndarray,
-    hi: np.ndarray,
-    inputs: np.ndarray,
-) -> None:
-    """The improved planner's sampled inputs (N_P, 4, M): nominal (N_P, 4) plus AR(1)
-    perturbations eps_j = beta eps_{j-1} + sqrt(1 - beta^2) z_j, z = N(0, 1) * std (4,) drawn
-    (N_P, 4, M) in C order, slot 0 unperturbed, clipped to [lo, hi] (4,): the same operations,
-    in the same order, as ``ImprovedPfMpcPlanner.plan`` on numpy."""
-    n, k, m = inputs.shape
-    c = math.sqrt(1.0 - beta * beta)
-    for j in range(n):
-        for i in range(k):
-            s = std[i]
-            for p in range(m):
-                z = gen.standard_normal() * s
-                if j == 0:
-                    inputs[j, i, p] = z
-                else:
-                    inputs[j, i, p] = inputs[j - 1, i, p] * beta + c * z
-    for j in range(n):
-        for i in range(k):
-            inputs[j, i, 0] = 0.0
-            nom = nominal[j, i]
-            for p in range(m):
-                u = nom + inputs[j, i, p]
-                inputs[j, i, p] = _np_min(_np_max(u, lo[i]), hi[i])
-
-
 @njit("boolean(float64[::1], float64[::1], float64[:, ::1], float64[:, ::1])", **_OPTS)
 def interp_columns_into(x: np.ndarray, xp: np.ndarray, fp: np.ndarray, out: np.ndarray) -> bool:
     """out[:, c] = np.interp(x, xp, fp[:, c]) for every column c of fp (K, C), x (N,), out

@@ -299,10 +299,12 @@ def smooth_inputs_pcg64_into(
     hi: np.ndarray,
     inputs: np.ndarray,
 ) -> None:
-    """``smooth_inputs_into`` with its normals from the inline PCG64 (the same numbers in the
-    same order when state is the Generator's PCG64 state, ``Pcg64Stream``): one pass per
-    horizon step, its draws first, then the same operations; the step before's unclipped
-    perturbations kept in a (4, M) buffer."""
+    """The improved planner's sampled inputs (N_P, 4, M): nominal (N_P, 4) plus AR(1)
+    perturbations eps_j = beta eps_{j-1} + sqrt(1 - beta^2) z_j, z = N(0, 1) * std (4,) drawn
+    (N_P, 4, M) in C order from the inline PCG64 (the Generator's own state, ``Pcg64Stream``),
+    slot 0 unperturbed, clipped to [lo, hi] (4,): ``ImprovedPfMpcPlanner.plan``'s numpy lines.
+    One pass per horizon step, its draws first; the step before's unclipped perturbations kept
+    in a (4, M) buffer."""
     n, k, m = inputs.shape
     c = math.sqrt(1.0 - beta * beta)
     work = _pcg_begin(state, jump)
@@ -337,7 +339,8 @@ def smooth_inputs_pcg64_into(
 def normal_scaled_pcg64_into(
     state: np.ndarray, jump: np.ndarray, std: np.ndarray, out: np.ndarray
 ) -> None:
-    """``normal_scaled_into`` with its normals from ``pcg64_standard_normal_into``."""
+    """out (A, K, B) = standard normals (``pcg64_standard_normal_into``, C order) * std[:, None]
+    for std (K,): ``z = rng.standard_normal(shape); z *= std[:, None]``."""
     a, k, b = out.shape
     pcg64_standard_normal_into(state, jump, out.reshape(out.size))
     for i in range(a):
