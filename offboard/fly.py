@@ -580,14 +580,18 @@ def _judge_warmup(w: Warmup, period_s: float, rec: FlightRecord) -> None:
     rec.warmup_too_slow = p99 > period_ms and cpu_p99 > period_ms
 
 
-def _too_slow_text(rec: FlightRecord, period_s: float) -> str:
+def _too_slow_text(rec: FlightRecord, period_s: float, kernels: bool) -> str:
+    """The refusal's line; kernels: whether the step runs the compiled kernels."""
+    from offboard.platform_info import software_fma_note
+
     w = rec.warmup_step_ms or {}
+    note = software_fma_note() if kernels else None
     return (
         f"the controller's step takes p99 {w.get('p99') or 0.0:.1f} ms (CPU "
         f"{w.get('cpu_p99') or 0.0:.1f} ms, p50 {w.get('p50') or 0.0:.1f} ms, over "
         f"{rec.warmup_steps} steps timed before OFFBOARD), more than the control period "
         f"{period_s * 1e3:.1f} ms: not flying (fewer --particles, a shorter --horizon or a "
-        "lower --control-rate)"
+        "lower --control-rate" + (f"; {note}" if note else "") + ")"
     )
 
 
@@ -716,7 +720,8 @@ def _loop(
                     _judge_warmup(timed, period_s, rec)
                     if rec.warmup_too_slow:
                         session.stop(now)
-                        raise ControllerTooSlowError(_too_slow_text(rec, period_s))
+                        kernels = getattr(controller, "backend", None) == "numba"
+                        raise ControllerTooSlowError(_too_slow_text(rec, period_s, kernels))
                     session.hold_offboard = False
             # --- the controller: the newest controlled sample goes to it when it is free
             controlled = newest is not None and newest_in_control and session.controlling

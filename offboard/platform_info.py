@@ -96,6 +96,21 @@ def blas_core() -> str:
     return f"{' '.join(version)} {core().decode(errors='replace')}"
 
 
+def software_fma_note() -> str | None:
+    """On an x86-64 CPU without FMA (before Haswell / Piledriver, some Atoms, a VM's qemu64
+    model) the kernels' fused multiply-adds call glibc's software fma: the same numbers, 20-40
+    times slower (docs/performance.md). A one-line hint then, else None."""
+    if platform.machine() not in ("x86_64", "AMD64"):
+        return None
+    simd = simd_features()
+    if not simd or "fma" in simd:
+        return None  # FMA present, or nothing known of the CPU
+    return (
+        "this CPU has no FMA: the kernels' fused multiply-adds run in software (the same "
+        'numbers, 20-40x slower); backend = "numpy" is faster here'
+    )
+
+
 @cache
 def simd_features() -> tuple[str, ...]:
     """The SIMD_FLAGS this CPU has (/proc/cpuinfo; numpy's runtime detection elsewhere)."""

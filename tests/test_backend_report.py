@@ -119,3 +119,31 @@ def test_the_demo_without_numba_says_so_in_one_line_and_in_run_json(
     platform = json.loads((log / "run.json").read_text())["platform"]
     assert platform["backend"] == "numpy" and platform["backend_fallback"] == NOT_INSTALLED
     assert platform["numba"] is None and platform["numba_cpu"] is None
+
+
+@pytest.mark.parametrize(
+    ("machine", "simd", "noted"),
+    [
+        ("x86_64", ("sse4_2", "avx"), True),  # Sandy Bridge, qemu64: no FMA
+        ("x86_64", ("sse4_2", "avx", "avx2", "fma"), False),
+        ("x86_64", (), False),  # nothing known of the CPU: no guess
+        ("aarch64", (), False),  # FMA is part of the architecture
+    ],
+)
+def test_a_cpu_without_fma_is_named_in_the_too_slow_refusal(
+    monkeypatch: pytest.MonkeyPatch, machine: str, simd: tuple[str, ...], noted: bool
+) -> None:
+    """Without FMA the kernels' fma runs in glibc's software (20-40x slower: docs/performance.md):
+    the real-time refusal says so and names the faster backend, once, on its one line."""
+    import types
+
+    from offboard import fly, platform_info
+
+    monkeypatch.setattr(platform_info.platform, "machine", lambda: machine)
+    monkeypatch.setattr(platform_info, "simd_features", lambda: simd)
+    rec = types.SimpleNamespace(warmup_step_ms={"p50": 30.0, "p99": 41.0, "cpu_p99": 40.0},
+                                warmup_steps=5)  # fmt: skip
+    text = fly._too_slow_text(rec, 0.01, kernels=True)  # type: ignore[arg-type]
+    assert "\n" not in text and "more than the control period 10.0 ms" in text
+    assert ("no FMA" in text and 'backend = "numpy"' in text) is noted
+    assert "no FMA" not in fly._too_slow_text(rec, 0.01, kernels=False)  # type: ignore[arg-type]

@@ -1,7 +1,8 @@
 """The controller's speed and numbers under several CPU targets on this one machine (issue 23).
 
 For each target (the host's best; ``haswell``: AVX2 and FMA, no AVX-512; ``generic``: numba's
-x86-64 baseline without FMA), one after another in one run, each in a fresh process with its
+x86-64 baseline, whose fma is a call to glibc's; ``generic-nofma``: that with glibc's software
+fma, as on a CPU without FMA; only when asked for), one after another in one run, each in a fresh process with its
 own numba cache folder (the first call compiles: not timed):
 
 - ``offboard bench --json`` (improved, paper, pid; M = 20, 1000, 4000 by default): p50, p99
@@ -42,6 +43,13 @@ TARGETS: dict[str, dict[str, str]] = {
         "NUMBA_CPU_NAME": "generic",
         "NPY_DISABLE_CPU_FEATURES": NO_AVX,
         "OPENBLAS_CORETYPE": "Nehalem",
+    },
+    # A CPU without FMA at all: glibc's fma (which the generic target calls) in software.
+    "generic-nofma": {
+        "NUMBA_CPU_NAME": "generic",
+        "NPY_DISABLE_CPU_FEATURES": NO_AVX,
+        "OPENBLAS_CORETYPE": "Nehalem",
+        "GLIBC_TUNABLES": "glibc.cpu.hwcaps=-AVX2,-FMA,-AVX512F",
     },
 }
 CONTROLLERS = ("improved", "paper", "pid")

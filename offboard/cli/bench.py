@@ -17,7 +17,7 @@ import numpy as np
 from offboard.bench import PARTICLE_COUNTS, repetitions, time_controller_step
 from offboard.cli.args import UsageError, config_tables, positive_int, write_json_output
 from offboard.config import CONTROLLERS, Config, ConfigError, config_from_dict, with_overrides
-from offboard.platform_info import backend_fallback, fingerprint
+from offboard.platform_info import backend_fallback, fingerprint, software_fma_note
 
 
 def make_policy_backend(cfg: Config) -> str:
@@ -73,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
     )
     if fallback is not None:
         sys.stderr.write(f"offboard bench: warning: {fallback}\n")
+    elif base.backend == "numba" and (note := software_fma_note()) is not None:
+        sys.stderr.write(f"offboard bench: warning: {note}\n")
     by_controller: dict[str, dict[str, Any]] = {}
     for name in controllers:
         cfg = with_overrides(base, controller=name)
