@@ -2,8 +2,8 @@
 
 For each target (the host's best; ``haswell``: AVX2 and FMA, no AVX-512; ``generic``: numba's
 x86-64 baseline, whose fma is a call to glibc's; ``generic-nofma``: that with glibc's software
-fma, as on a CPU without FMA; only when asked for), one after another in one run, each in a fresh process with its
-own numba cache folder (the first call compiles: not timed):
+fma, as on a CPU without FMA; only when asked for), one after another in one run, each in a
+fresh process with its own numba cache folder (the first call compiles: not timed):
 
 - ``offboard bench --json`` (improved, paper, pid; M = 20, 1000, 4000 by default): p50, p99
   and thread-CPU p50 of one controller step, and the numpy reference beside it;
