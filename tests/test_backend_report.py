@@ -96,7 +96,10 @@ def test_run_json_records_the_backend_run_and_why(no_numba: None) -> None:
 
 def test_the_numba_cpu_is_what_numba_is_told(monkeypatch: pytest.MonkeyPatch) -> None:
     """Before numba is imported, NUMBA_CPU_NAME / NUMBA_CPU_FEATURES (what numba.config reads)."""
-    host = _expected_numba_cpu()  # imports numba (its config), before it is hidden
+    pytest.importorskip("numba")  # imported (its config), before it is hidden
+    import llvmlite.binding as llb
+
+    host = llb.get_host_cpu_name()  # what numba compiles for with neither variable set
     monkeypatch.delitem(sys.modules, "numba")  # not imported yet, as far as fingerprint sees
     monkeypatch.setenv("NUMBA_CPU_NAME", "generic")
     monkeypatch.setenv("NUMBA_CPU_FEATURES", "+sse4.2")

@@ -283,8 +283,11 @@ def test_without_latency_measured_mode_flies_as_the_paper_loop(controller: str) 
 def _fly_with_delay(
     cfg: Config, delay_s: float, seconds: float, seed: int = 0
 ) -> OffboardController:
-    """Truth and controller as offboard.simulate, samples delayed by delay_s; the controller."""
+    """Truth and controller as offboard.simulate, samples delayed by delay_s; the controller.
+    The truth steps on the configured backend's step (the kernel's: the same flight on every
+    CPU; numpy's sin/cos differ between numpy's SIMD targets)."""
     rng = np.random.default_rng(seed)
+    truth = dynamics.Stepper(cfg.vehicle, cfg.dt_s, cfg.backend)
     ctrl = make_controller(cfg, TARGET, seed)
     dt = cfg.dt_s
     delay = round(delay_s / dt)
@@ -299,7 +302,7 @@ def _fly_with_delay(
         while queue and queue[0][0] <= k:
             cmd = ctrl.update(queue.popleft()[1])
         u = np.array([[cmd.thrust, *cmd.rates_frd_rad_s]])
-        x = dynamics.step(x, u, cfg.vehicle, dt)
+        x = truth(x.T, u.T).T
     return ctrl
 
 
