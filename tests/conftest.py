@@ -3,7 +3,9 @@
 ``slow``: tests that fly the stub vehicle in real time, sweep seeds, or fly a real autopilot SITL;
 ``pytest -m "not slow"`` is the quick loop; plain ``pytest`` (and .ci/run) still runs them. Whole
 modules are marked here (SLOW_MODULES), single tests where they are; ``sitl`` is marked where the
-tests are.
+tests are. ``targets``: compile the kernels anew (for other CPU targets, from a built wheel,
+into a cold cache: up to minutes each); skipped unless ``OFFBOARD_TARGET_TESTS=1``, which
+.ci/run sets for a pass of its own.
 
 Scheduling (pyproject: ``--dist loadgroup``): each test goes to whichever xdist worker is free,
 so the long real-time flights of one file spread over the workers, except that the tests of a
@@ -101,13 +103,25 @@ def pytest_configure(config: pytest.Config) -> None:
         importlib.import_module("sitl_stub.physics_kernel")
 
 
+TARGETS_ENV = "OFFBOARD_TARGET_TESTS"
+"""Set to 1 (as .ci/run does) to run the ``targets`` tests: the kernels compiled anew for other
+CPU targets in subprocesses, and the wheel built and installed: minutes of compiling each, which
+would keep the README's ``pytest`` over its 3 minutes."""
+
+
 @pytest.hookimpl(tryfirst=True)
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    run_targets = os.environ.get(TARGETS_ENV, "").strip() == "1"
+    skip_targets = pytest.mark.skip(reason=f"compiles for other targets: {TARGETS_ENV}=1 runs it")
     for item in items:
         pymodule = getattr(item, "module", None)
         module = pymodule.__name__.rsplit(".", 1)[-1] if pymodule is not None else ""
         if module in SLOW_MODULES:
             item.add_marker(pytest.mark.slow)
+        if item.get_closest_marker("targets") is not None:
+            item.add_marker(pytest.mark.slow)
+            if not run_targets:
+                item.add_marker(skip_targets)
         if item.get_closest_marker("sitl") is not None:
             item.add_marker(pytest.mark.xdist_group(SITL_GROUP))
         if _shares_a_module_fixture(item) and item.get_closest_marker("xdist_group") is None:

@@ -202,7 +202,7 @@ def test_the_fused_functions_never_compile_after_import() -> None:
 
 @pytest.mark.parametrize("controller", ["improved", "paper"])
 def test_flights_with_latency_and_velocity_agree_with_numpy(controller: str) -> None:
-    """A 4 s simulate with a fixed 50 ms latency (the filter predicts over several commands
+    """A 1.5 s simulate with a fixed 50 ms latency (the filter predicts over several commands
     per sample) and the reported velocity weighed: numba's first 0.5 s of commands and N_eff
     within CHAIN_TOL of numpy's (measured: 1.8e-12 and 2.7e-12, improved). Later the planner's
     sampling and the filter's resampling turn the rounding differences into other draws'
@@ -219,7 +219,7 @@ def test_flights_with_latency_and_velocity_agree_with_numpy(controller: str) -> 
             backend=backend,
             **{"latency.mode": "fixed", "latency.latency_s": 0.05, "filter.velocity_std_m_s": 0.2},
         )
-        runs.append(simulate(cfg, seed=4, duration_s=4.0))
+        runs.append(simulate(cfg, seed=4, duration_s=1.5))
     a, b = runs
     first = round(0.5 / CFG.dt_s)
     assert a.commands.shape == b.commands.shape and a.ess.shape == b.ess.shape

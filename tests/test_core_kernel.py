@@ -242,11 +242,11 @@ def test_improved_flights_agree_at_first(seed: int, trig: str) -> None:
 
 
 def test_improved_flights_both_reach_the_target() -> None:
-    """Over 15 s (seed 0) the two realizations end within 0.3 m of the target (measured, seeds
-    0-3: 0.03-0.18 m on either backend), their truth positions apart by less than 4 m at any
-    time (measured: 0.97-1.86 m)."""
-    a = _flight("improved", "numpy", 15.0, seed=0)
-    b = _flight("improved", "numba", 15.0, seed=0)
+    """Over 12 s (seed 0) the two realizations end within 0.3 m of the target (measured, seeds
+    0-3: 0.10-0.21 m at 12 s, 0.03-0.18 m at 15 s, on either backend), their truth positions
+    apart by less than 4 m at any time (measured: 0.97-1.86 m)."""
+    a = _flight("improved", "numpy", 12.0, seed=0)
+    b = _flight("improved", "numba", 12.0, seed=0)
     assert _distance_to_target(a) < 0.3 and _distance_to_target(b) < 0.3
     assert float(np.abs(a.true_ned_m - b.true_ned_m).max()) < 4.0
 

@@ -83,7 +83,7 @@ def _read_only_prefix(folder: Path) -> list[str] | None:
     return None
 
 
-@pytest.mark.slow
+@pytest.mark.targets
 def test_the_wheel_flies_from_a_read_only_install_and_caches_in_the_user_folder(
     tmp_path: Path,
 ) -> None:

@@ -339,7 +339,7 @@ def reports(tmp_path_factory: pytest.TempPathFactory) -> dict[str, dict[str, obj
 
 
 @needs_kernel
-@pytest.mark.slow
+@pytest.mark.targets
 @pytest.mark.parametrize("target", TARGETS)
 def test_other_cpus_compute_the_same_bits(
     target: str, reports: dict[str, dict[str, object]]
@@ -361,7 +361,7 @@ def test_other_cpus_compute_the_same_bits(
 
 
 @needs_kernel
-@pytest.mark.slow
+@pytest.mark.targets
 def test_a_scripted_flight_is_the_same_on_every_target(
     reports: dict[str, dict[str, object]],
 ) -> None:

@@ -285,7 +285,7 @@ def test_the_constants_are_the_parameters_without_lapack() -> None:
         inverse(np.zeros((2, 2)))
 
 
-@pytest.mark.slow
+@pytest.mark.targets
 def test_a_cold_cache_is_compiled_in_the_background(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
