@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from offboard.model.kernel_support import FMA_SOURCE, keyed_cache_dir
+from offboard.model.kernel_support import FMA_SOURCES, keyed_cache_dir
 from offboard.model.params import VehicleParams
 from sitl_stub.flight import RatePID
 
@@ -45,7 +45,7 @@ def cache_folder() -> Path:
     $NUMBA_CACHE_DIR or sitl_stub/__pycache__ (apart from offboard's, keyed on its own), and on
     offboard's fma_kernel.py, which it inlines."""
     user_dir = os.environ.get("NUMBA_CACHE_DIR") or None
-    return Path(keyed_cache_dir(user_dir, PACKAGE, extra=(FMA_SOURCE,)))
+    return Path(keyed_cache_dir(user_dir, PACKAGE, extra=FMA_SOURCES))
 
 
 def cache_warm() -> bool:

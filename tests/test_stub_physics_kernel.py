@@ -310,7 +310,7 @@ def test_the_stub_kernel_cache_is_apart_from_offboards(tmp_path: Path) -> None:
     """numba's cache folder of the stub's kernel is keyed on the stub's kernel sources, not on
     offboard's (editing one never loads stale code of the other); one signature, compiled at
     import (a call with another layout is a TypeError, never a compile)."""
-    from offboard.model.kernel_support import FMA_SOURCE, keyed_cache_dir
+    from offboard.model.kernel_support import FMA_SOURCES, keyed_cache_dir
 
     kernel = fast_step.load()
     assert len(kernel.physics_steps.signatures) == 1
@@ -321,7 +321,7 @@ def test_the_stub_kernel_cache_is_apart_from_offboards(tmp_path: Path) -> None:
     # The names only, made in tmp_path: a new keyed folder (here: the stub's sources without
     # the fma) would remove its stale siblings, the real cache among them.
     names = str(tmp_path)
-    assert folder.name == Path(keyed_cache_dir(names, here, extra=(FMA_SOURCE,))).name
+    assert folder.name == Path(keyed_cache_dir(names, here, extra=FMA_SOURCES)).name
     assert folder.name != Path(keyed_cache_dir(names, here)).name  # the shared fma is in the key
     assert folder.name != Path(keyed_cache_dir(names)).name
     assert fast_step.cache_warm()

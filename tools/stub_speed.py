@@ -117,6 +117,19 @@ def in_process(backend: str, duration_s: float) -> tuple[float, float]:
     return in_vehicle[0] / flight.steps * 1e6, per_frame
 
 
+def _child(code: str, backend: str) -> str:
+    """The standard output of ``python -c code`` on the backend's environment and tree."""
+    return subprocess.run(
+        [sys.executable, "-c", code],
+        env=_env(backend),
+        cwd=_cwd(backend),
+        capture_output=True,
+        text=True,
+        check=True,
+        stdin=subprocess.DEVNULL,
+    ).stdout
+
+
 def in_process_child(backend: str, duration_s: float) -> tuple[float, float]:
     """in_process in a process of its own, on the backend's source tree."""
     code = (
@@ -127,16 +140,7 @@ def in_process_child(backend: str, duration_s: float) -> tuple[float, float]:
         f"print(json.dumps(m.in_process({'numba' if backend == BASE else backend!r}, "
         f"{duration_s!r})))\n"
     )
-    out = subprocess.run(
-        [sys.executable, "-c", code],
-        env=_env(backend),
-        cwd=_cwd(backend),
-        capture_output=True,
-        text=True,
-        check=True,
-        stdin=subprocess.DEVNULL,
-    )
-    step_us, frame_us = json.loads(out.stdout.strip().splitlines()[-1])
+    step_us, frame_us = json.loads(_child(code, backend).strip().splitlines()[-1])
     return float(step_us), float(frame_us)
 
 
@@ -154,17 +158,9 @@ def demo(backend: str) -> tuple[float, float, int]:
             "c = resource.getrusage(resource.RUSAGE_CHILDREN)\n"
             "print(time.perf_counter() - t0, c.ru_utime + c.ru_stime)\n"
         )
-        out = subprocess.run(
-            [sys.executable, "-c", code],
-            env=_env(backend),
-            cwd=_cwd(backend),
-            capture_output=True,
-            text=True,
-            check=True,
-            stdin=subprocess.DEVNULL,
-        )
+        stdout = _child(code, backend)
         doc = json.loads((Path(tmp) / "run" / "vehicle.json").read_text())
-    wall, cpu = (float(x) for x in out.stdout.split()[-2:])
+    wall, cpu = (float(x) for x in stdout.split()[-2:])
     return wall, cpu, round(doc["sim_time_s"] * 1e6 / 10_000)
 
 

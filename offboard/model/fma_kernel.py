@@ -15,8 +15,8 @@ rad, atan2 within 2 ulp. Special values follow C99: exp(-inf) = 0, exp(inf) = in
 -inf, log(x < 0) = NaN, NaN in -> NaN out; sincos of inf or NaN is NaN.
 
 Both packages' kernels inline these (``offboard.model.kernel``, ``sitl_stub.physics_kernel``);
-importing this module compiles nothing, and both kernels' cache keys include this file
-(``kernel_support.keyed_cache_dir``).
+importing this module compiles nothing, and both kernels' cache keys include this file and
+offboard/model/rotations.py, whose sin/cos constants it compiles in (``kernel_support``).
 """
 
 from __future__ import annotations
@@ -28,6 +28,8 @@ from llvmlite import ir as _ir
 from numba import njit, types
 from numba.core import cgutils
 from numba.extending import intrinsic
+
+from offboard.model import rotations as _rot
 
 _OPTS = {"fastmath": False, "nogil": True, "error_model": "numpy", "inline": "always"}
 
@@ -194,28 +196,14 @@ def log1p(x: float) -> float:
     return log(w) * (x / (w - 1.0))
 
 
-# sin and cos: fdlibm's polynomials after a Cody-Waite reduction by pi/2 (offboard.model.
-# rotations.sincos is the same in numpy without the fmas; SINCOS_* are its constants).
-_TWO_OVER_PI = 6.36619772367581382433e-01
-_PIO2_1 = 1.57079632673412561417e00  # first 33 bits of pi/2: k * PIO2_1 is exact
-_PIO2_2 = 6.07710050630396597660e-11  # the next 33 bits: k * PIO2_2 is exact
-_PIO2_2T = 2.02226624879595063154e-21  # pi/2 - PIO2_1 - PIO2_2
-_S1, _S2, _S3, _S4, _S5, _S6 = (
-    -1.66666666666666324348e-01,
-    8.33333333332248946124e-03,
-    -1.98412698298579493134e-04,
-    2.75573137070700676789e-06,
-    -2.50507602534068634195e-08,
-    1.58969099521155010221e-10,
-)
-_C1, _C2, _C3, _C4, _C5, _C6 = (
-    4.16666666666666019037e-02,
-    -1.38888888888741095749e-03,
-    2.48015872894767294178e-05,
-    -2.75573143513906633035e-07,
-    2.08757232129817482790e-09,
-    -1.13596475577881948265e-11,
-)
+# sin and cos: fdlibm's polynomials after a Cody-Waite reduction by pi/2, with the constants of
+# offboard.model.rotations.sincos (the same in numpy without the fmas), compiled in.
+_TWO_OVER_PI = _rot.SINCOS_TWO_OVER_PI
+_PIO2_1 = _rot.SINCOS_PIO2_1  # first 33 bits of pi/2: k * PIO2_1 is exact
+_PIO2_2 = _rot.SINCOS_PIO2_2  # the next 33 bits: k * PIO2_2 is exact
+_PIO2_2T = _rot.SINCOS_PIO2_2T  # pi/2 - PIO2_1 - PIO2_2
+_S1, _S2, _S3, _S4, _S5, _S6 = _rot.SINCOS_S
+_C1, _C2, _C3, _C4, _C5, _C6 = _rot.SINCOS_C
 
 
 @njit(**_OPTS)

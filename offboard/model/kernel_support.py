@@ -34,8 +34,12 @@ def unsupported_reason() -> str | None:
 
 KERNEL_SOURCES_GLOB = "**/*kernel*.py"
 """The modules whose compiled functions call one another (offboard/**/)."""
-FMA_SOURCE = Path(__file__).resolve().parent / "fma_kernel.py"
-"""offboard.model.fma_kernel, which sitl_stub's kernel inlines too (its cache key's extra)."""
+TRIG_SOURCE = Path(__file__).resolve().parent / "rotations.py"
+"""offboard.model.rotations, whose sin/cos constants fma_kernel compiles in (not a kernel
+module: every cache key that covers fma_kernel names it as an extra)."""
+FMA_SOURCES = (Path(__file__).resolve().parent / "fma_kernel.py", TRIG_SOURCE)
+"""offboard.model.fma_kernel and what it compiles in, which sitl_stub's kernel inlines too
+(its cache key's extra)."""
 
 
 CACHE_FOLDER_NAME = r"numba-[0-9a-f]{16}"
