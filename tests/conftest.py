@@ -95,7 +95,7 @@ def pytest_configure(config: pytest.Config) -> None:
     from sitl_stub import fast_step
 
     if kernel_support.unsupported_reason() is None:
-        cache = Path(kernel_support.keyed_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None))
+        cache = Path(kernel_support.offboard_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None))
         if not (cache.is_dir() and any(cache.rglob("*.nbi"))):
             for module in KERNEL_MODULES:  # explicit signatures: importing compiles them
                 importlib.import_module(module)

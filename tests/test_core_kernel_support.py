@@ -101,7 +101,7 @@ def test_the_loaded_kernel_caches_in_the_keyed_folder() -> None:
 
     from offboard.model import kernel  # noqa: F401
 
-    want = kernel_support.keyed_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None)
+    want = kernel_support.offboard_cache_dir(os.environ.get("NUMBA_CACHE_DIR") or None)
     assert numba.config.CACHE_DIR == want  # type: ignore[attr-defined]
     assert any(Path(want).rglob("kernel.*.nbi"))  # the kernel's index files are there
 

@@ -55,7 +55,7 @@ if reason is None:  # offboard's kernels run here: compile them now (into the ca
 print(json.dumps({
     "package": str(package),
     "read_only": read_only,
-    "offboard_cache": kernel_support.keyed_cache_dir(None),
+    "offboard_cache": kernel_support.offboard_cache_dir(None),
     "stub_cache": str(fast_step.cache_folder()),
     "reason": reason,
 }))

@@ -47,11 +47,11 @@ from numba.extending import intrinsic
 
 from offboard.model import fma_kernel as _fk
 from offboard.model.fma_kernel import fma as _fma
-from offboard.model.kernel_support import TRIG_SOURCE, keyed_cache_dir
+from offboard.model.kernel_support import offboard_cache_dir
 from offboard.model.rotations import PITCH_LIMIT_RAD
 
 # Before the first @njit: every kernel module's cache is keyed on all their sources.
-numba.config.CACHE_DIR = keyed_cache_dir(numba.config.CACHE_DIR, extra=(TRIG_SOURCE,))  # type: ignore[attr-defined]
+numba.config.CACHE_DIR = offboard_cache_dir(numba.config.CACHE_DIR)  # type: ignore[attr-defined]
 
 GENERATOR = numba.typeof(np.random.default_rng(0))
 """numba's type of a numpy Generator (any bit generator), for the explicit signatures."""

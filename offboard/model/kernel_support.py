@@ -42,6 +42,12 @@ FMA_SOURCES = (Path(__file__).resolve().parent / "fma_kernel.py", TRIG_SOURCE)
 (its cache key's extra)."""
 
 
+def offboard_cache_dir(user_dir: str | None) -> str:
+    """numba's cache folder of offboard's kernels (``keyed_cache_dir`` of this package, with
+    the sin/cos constants they compile in)."""
+    return keyed_cache_dir(user_dir, extra=(TRIG_SOURCE,))
+
+
 CACHE_FOLDER_NAME = r"numba-[0-9a-f]{16}"
 """The keyed folders' names (``keyed_cache_dir``): the only ones it ever removes."""
 CACHE_SOURCE_MARK = "offboard-source.txt"
